@@ -7,10 +7,10 @@ or a failing handler crash the service."""
 
 from __future__ import annotations
 
-import itertools
 import json
 import logging
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +29,38 @@ DEPLOY_ZENOH = Path(__file__).resolve().parents[3] / "deploy" / "zenoh"
 #: Overrides the configured connect endpoints (comma-separated) unless `--set bus.connect=` is given:
 #: the launcher and the tests use it to point every child at their own router.
 ENV_CONNECT = "HILO_ZENOH_CONNECT"
+
+_time_ns = time.time_ns  # = messages.now_ns, bound here for the hot path
+
+# str() of a sample's Encoding or KeyExpr builds a new string in Rust for every sample; the hot path looks
+# the strings up by the zenoh objects' own hash and equality instead. (Cold, once per round trip, each
+# Python-level step costs several times its warm-loop price; see `hilo bench bus`.)
+_ENCODING_NAMES: dict[zenoh.Encoding, str] = {
+    zenoh.Encoding(m.encoding_of(t)): m.encoding_of(t) for t in m.BUS_TYPES
+}
+_NAME_CACHE_MAX = 4096  # keys and encodings seen by one subscription; beyond this, str() each time
+
+
+def _encoding_name(enc: zenoh.Encoding) -> str:
+    name = _ENCODING_NAMES.get(enc)
+    return name if name is not None else str(enc)
+
+
+class _KeyNames:
+    """The strings of the keys a wildcard subscription sees, cached by KeyExpr."""
+
+    __slots__ = ("_names",)
+
+    def __init__(self) -> None:
+        self._names: dict[zenoh.KeyExpr, str] = {}
+
+    def __call__(self, ke: zenoh.KeyExpr) -> str:
+        name = self._names.get(ke)
+        if name is None:
+            name = str(ke)
+            if len(self._names) < _NAME_CACHE_MAX:
+                self._names[ke] = name
+        return name
 
 
 @dataclass
@@ -69,33 +101,36 @@ class RawSample(NamedTuple):
 
 
 class Publisher:
-    """Publishes one message type on one key: sets the header's publish stamp, sequence and frame."""
+    """Publishes one message type on one key: sets the header's publish stamp, sequence and frame.
+
+    `put` is on every control loop's path: it touches each header field once and counts with the
+    sequence number itself (a lock-free tally), because each Python step costs several times its
+    warm-loop price when it runs once per round trip on a core woken for it."""
 
     def __init__(self, pub: zenoh.Publisher, key: str, msg_type: type[Message], frame_id: str, counters):
+        self._put = pub.put
         self._pub = pub
         self.key = key
         self.msg_type = msg_type
         self.frame_id = frame_id
-        self._counters = counters
-        self._seq = itertools.count()  # next() is atomic in CPython: no lock on the hot path
+        self._next_seq = counters.tally_out(key).bump
 
     def put(self, msg: Message, source_stamp_ns: int | None = None) -> None:
-        if not isinstance(msg, self.msg_type):
+        if type(msg) is not self.msg_type and not isinstance(msg, self.msg_type):
             raise TypeError(
                 f"{self.key} carries {self.msg_type.DESCRIPTOR.full_name}, not {type(msg).__name__}"
             )
         h = msg.header
-        h.seq = next(self._seq)
-        now = m.now_ns()
+        h.seq = self._next_seq()
+        now = _time_ns()
         if source_stamp_ns is not None:
             h.source_stamp_ns = source_stamp_ns
-        elif h.source_stamp_ns == 0:
+        elif not h.source_stamp_ns:
             h.source_stamp_ns = now  # this publisher is the origin of the measurement
         h.publish_stamp_ns = now
-        if not h.frame_id:
+        if not h.frame_id and self.frame_id:
             h.frame_id = self.frame_id
-        self._pub.put(msg.SerializeToString())
-        self._counters.count_out(self.key)
+        self._put(msg.SerializeToString())
 
     def has_subscribers(self) -> bool:
         """Whether Zenoh knows of a subscriber matching this key (puts before that go nowhere)."""
@@ -186,18 +221,28 @@ class Bus:
         a source stamp from the future or going backwards on their key, are dropped and counted."""
         expected = msg_type or keys.type_for_key(keyexpr)
         counters = self.counters
+        decode, validate, Invalid = m.decode, m.validate, m.InvalidMessage
         last_stamp: dict[str, int] = {}
+        # An exact key needs neither its name from each sample nor a lock to count it.
+        exact = keyexpr if not any(c in keyexpr for c in "*$") else None
+        tally = counters.tally_in(exact).bump if exact else None
+        key_name = _KeyNames()
 
         def on_sample(sample: zenoh.Sample) -> None:
-            k = str(sample.key_expr)
-            counters.count_in(k)
+            if exact:
+                k = exact
+                tally()
+            else:
+                k = key_name(sample.key_expr)
+                counters.count_in(k)
             try:
-                msg = m.decode(sample.payload.to_bytes(), str(sample.encoding), expected)
-                stamp = m.validate(msg)
-                if check_backwards and stamp < last_stamp.get(k, 0):
-                    raise m.InvalidMessage("stamp_backwards", f"{(last_stamp[k] - stamp) / 1e6:.1f} ms back")
-                last_stamp[k] = stamp
-            except m.InvalidMessage as e:
+                msg = decode(sample.payload.to_bytes(), _encoding_name(sample.encoding), expected)
+                stamp = validate(msg)
+                if check_backwards:
+                    if stamp < last_stamp.get(k, 0):
+                        raise Invalid("stamp_backwards", f"{(last_stamp[k] - stamp) / 1e6:.1f} ms back")
+                    last_stamp[k] = stamp
+            except Invalid as e:
                 counters.drop(e.kind, e.detail, k)
                 return
             try:
@@ -213,8 +258,14 @@ class Bus:
     def subscribe_raw(self, keyexpr: str, callback: Callable[[RawSample], None]):
         """Every sample as (key, payload bytes, encoding string), undecoded: recorders and monitors."""
 
+        key_name = _KeyNames()
+
         def on_sample(sample: zenoh.Sample) -> None:
-            callback(RawSample(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)))
+            callback(
+                RawSample(
+                    key_name(sample.key_expr), sample.payload.to_bytes(), _encoding_name(sample.encoding)
+                )
+            )
 
         sub = self._session.declare_subscriber(keyexpr, on_sample)
         self._declared.append(sub)

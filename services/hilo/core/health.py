@@ -4,6 +4,7 @@ Bad input is dropped, counted per kind and logged once per kind (DESIGN.md, "Saf
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
 import threading
@@ -13,6 +14,23 @@ from collections import Counter
 from hilo.core import messages as m
 
 log = logging.getLogger(__name__)
+
+
+class Tally:
+    """A count that Zenoh's threads bump without taking a lock: `next()` on an itertools.count is one
+    atomic C call in CPython, so concurrent bumps are never lost. The hot path of a typed publisher or
+    subscriber is a few microseconds of Python, and a lock per sample showed in its round trips."""
+
+    __slots__ = ("_it", "bump")
+
+    def __init__(self) -> None:
+        self._it = itertools.count()
+        self.bump = self._it.__next__  # returns the count before this bump (0, 1, 2, ...)
+
+    @property
+    def value(self) -> int:
+        # An itertools.count shows its next value only in its repr ("count(7)"); reading it must not bump it.
+        return int(repr(self._it)[6:-1])
 
 
 class Counters:
@@ -29,6 +47,9 @@ class Counters:
         self._window_out: Counter[str] = Counter()
         self._window_start = time.monotonic()
         self._logged_kinds: set[str] = set()
+        # Per-key tallies that publishers and exact-key subscribers bump on their own (see Tally).
+        self._tallies_in: list[tuple[str, Tally]] = []
+        self._tallies_out: list[tuple[str, Tally]] = []
         self.last_error = ""
         self.started = time.monotonic()
 
@@ -39,6 +60,33 @@ class Counters:
     def count_out(self, key: str) -> None:
         with self._lock:
             self.published[key] += 1
+
+    def tally_in(self, key: str) -> Tally:
+        """A lock-free tally of samples received on one key, summed into `received` at each read."""
+        t = Tally()
+        with self._lock:
+            self._tallies_in.append((key, t))
+        return t
+
+    def tally_out(self, key: str) -> Tally:
+        t = Tally()
+        with self._lock:
+            self._tallies_out.append((key, t))
+        return t
+
+    def _totals(self) -> tuple[Counter[str], Counter[str]]:
+        # Caller holds the lock.
+        rx, tx = Counter(self.received), Counter(self.published)
+        for k, t in self._tallies_in:
+            rx[k] += t.value
+        for k, t in self._tallies_out:
+            tx[k] += t.value
+        return rx, tx
+
+    def totals(self) -> tuple[Counter[str], Counter[str]]:
+        """(received, published) per key, counted either way."""
+        with self._lock:
+            return self._totals()
 
     def drop(self, kind: str, detail: str = "", key: str = "") -> None:
         with self._lock:
@@ -62,23 +110,24 @@ class Counters:
         now = time.monotonic()
         with self._lock:
             span = max(now - self._window_start, 1e-6)
+            received, published = self._totals()
             msg = m.Health(
                 service=self.service,
                 state=state,
-                received=sum(self.received.values()),
-                published=sum(self.published.values()),
+                received=sum(received.values()),
+                published=sum(published.values()),
                 last_error=self.last_error,
                 uptime_s=now - self.started,
                 detail=detail,
                 pid=os.getpid(),
             )
-            for k, n in self.received.items():
+            for k, n in received.items():
                 msg.rate_in_hz[k] = (n - self._window_in[k]) / span
-            for k, n in self.published.items():
+            for k, n in published.items():
                 msg.rate_out_hz[k] = (n - self._window_out[k]) / span
             for k, n in self.dropped.items():
                 msg.dropped[k] = n
-            self._window_in = Counter(self.received)
-            self._window_out = Counter(self.published)
+            self._window_in = received
+            self._window_out = published
             self._window_start = now
         return msg
