@@ -187,3 +187,21 @@ def test_weights_roundtrip_and_verify(tmp_path):
     bad.architecture = dict(bad.architecture, hidden=32)
     with pytest.raises(weights.WeightsRejected):
         weights.verify(bad, hm.build, expected_model=hm.MODEL_NAME)
+
+
+def test_tracked_windows_take_history_from_the_estimate_and_future_from_the_truth():
+    from hilo.intention.tracked import pair_windows
+
+    n = 40
+    t = np.arange(n, dtype=float)
+    truth = np.stack([t, 0 * t, np.ones(n), np.zeros(n)], axis=1)
+    est = truth + np.array([0.1, 0.2, 0.0, 0.0])  # a constant tracker offset
+    est[5] = np.nan  # not reported: no window may hold it in its history
+    h, f = pair_windows(est, truth, history=4, horizon=3)
+    starts = [s for s in range(n - 6) if not (s <= 5 < s + 4)]
+    assert len(h) == len(starts) and np.isfinite(h).all()
+    s0 = starts[0]
+    assert np.allclose(h[0, :, 0], [0, 1, 2, 3]) and np.allclose(h[0, :, 1], 0)  # relative to est[s0]
+    # the future is the truth in the same frame: it carries the tracker's offset back out
+    assert np.allclose(f[0, :, 0], truth[s0 + 4 : s0 + 7, 0] - est[s0, 0])
+    assert np.allclose(f[0, :, 1], -0.2)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from hilo.data import ethucy
+from hilo.data import ethucy, splits
 from hilo.intention import data as idata
 from hilo.intention import metrics
 from hilo.intention.predictor import WEIGHTS_DIR, IntentionPredictor
@@ -29,6 +29,8 @@ def test_split_is_by_trial(shared_data):
     names = [[t.meta["name"] for t in part] for part in (sp.train, sp.val, sp.test)]
     assert sum(map(len, names)) == 20 and len(set().union(*map(set, names))) == 20
     assert set(names[2]) == set(idata.TEST_TRIALS)
+    # the following evaluation's trials are held out of the intention models too (no leak through HuMIM)
+    assert set(splits.FOLLOWING_TEST) <= set(names[2]) and len(names[0]) == 7
 
 
 def test_baselines_reproduce_the_readme(shared_data):
@@ -41,19 +43,35 @@ def test_baselines_reproduce_the_readme(shared_data):
     assert abs(100 * hold["ade_m"] - 17.5) < 0.2 and abs(100 * hold["fde_m"] - 31.8) < 0.2
 
 
-def test_committed_humim_verifies_and_beats_cv_on_a_held_out_trial(shared_data):
-    pkg = weights.load(WEIGHTS_DIR, "humim")
-    model = weights.verify(pkg, hm.build, expected_model=hm.MODEL_NAME)
-    split = pkg.meta["training"]["split"]
-    name = "sample_26__Walking_Hybrid_1_2"
-    assert name not in split["train"] + split["val"]
-    tr = next(t for t in idata.walking_split().test if t.meta["name"] == name)
-    h, f = idata.windows(idata.states(tr), model.cfg.history, model.cfg.horizon)
+def _forecast(model, h):
     with torch.inference_mode():
-        pred = model(torch.as_tensor(h, dtype=torch.float32)).numpy()
-    ours = metrics.summary(pred, f)
-    cv = metrics.summary(metrics.constant_velocity(h, 10, model.cfg.dt_s, "state"), f)
+        return model(torch.as_tensor(h, dtype=torch.float32)).numpy()
+
+
+def test_committed_humim_models_beat_cv_on_a_held_out_trial(shared_data):
+    """humim_mocap on the mocap CoM, and humim (fine-tuned from it) on the tracker's output, each
+    below constant velocity on a trial neither trained on."""
+    from hilo.intention import tracked
+
+    mocap_pkg, pkg = weights.load(WEIGHTS_DIR, "humim_mocap"), weights.load(WEIGHTS_DIR, "humim")
+    mocap = weights.verify(mocap_pkg, hm.build, expected_model=hm.MODEL_NAME)
+    model = weights.verify(pkg, hm.build, expected_model=hm.MODEL_NAME)
+    assert pkg.meta["finetuned_from"] == mocap_pkg.sha256
+    name = "sample_26__Walking_Hybrid_1_2"
+    for p in (mocap_pkg, pkg):
+        assert name not in p.meta["training"]["split"]["train"] + p.meta["training"]["split"]["val"]
+    tr = next(t for t in idata.walking_split().test if t.meta["name"] == name)
+    cfg = model.cfg
+    h, f = idata.windows(idata.states(tr), cfg.history, cfg.horizon)
+    ours = metrics.summary(_forecast(mocap, h), f)
+    cv = metrics.summary(metrics.constant_velocity(h, 10, cfg.dt_s, "state"), f)
     assert ours["ade_m"] < cv["ade_m"] and ours["fde_m"] < cv["fde_m"]
+    h, f = tracked.tracked_windows([tr], cfg.history, cfg.horizon)
+    assert len(h) > 40 and np.isfinite(h).all()
+    ours = metrics.summary(_forecast(model, h), f)
+    for kind in ("state", "diff2"):
+        cv = metrics.summary(metrics.constant_velocity(h, 10, cfg.dt_s, kind), f)
+        assert ours["ade_m"] < cv["ade_m"] and ours["fde_m"] < cv["fde_m"]
 
 
 def test_committed_coupling_verifies_and_predictor_loads(shared_data):

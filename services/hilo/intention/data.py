@@ -1,9 +1,9 @@
 """Training and evaluation windows for the intention models, from the real data.
 
 Walking trials (`walking/pelvis_csv/`, resampled to the 28 ms laser grid) are split BY TRIAL, never by
-window: `TEST_TRIALS` are held out of all training and model selection, `VAL_TRIALS` pick the epoch,
-the rest train. Of the 20 trials (sorted by name) every 4th from the 4th is a test trial, and the
-2nd, 10th and 18th are validation trials, so each split spans several labs and speeds.
+window (`hilo.data.splits`): `TEST_TRIALS` (ten: the intention models' own five and the following
+evaluation's five) are held out of all training and model selection, `VAL_TRIALS` pick the epoch,
+the other seven train.
 
 ETH/UCY as an extra corpus at 28 ms: the tracks of `ethucy/raw/train/` smoothed and resampled by
 `hilo.data.ethucy.to_walking`; `ethucy/raw/val/` is held out (the coupling model's evaluation).
@@ -18,24 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from hilo.data import ethucy, walking
+from hilo.data import ethucy, splits, walking
 from hilo.data.paths import data_path
 from hilo.data.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 
-TEST_TRIALS = (
-    "sample_03__gait-pig-nz",
-    "sample_09__VER4C3D",
-    "sample_25__analogfpscale04",
-    "sample_26__Walking_Hybrid_1_2",
-    "sample_32__vicon_zerowire",
-)
-VAL_TRIALS = (
-    "sample_00__Motion_Analysis_Corporation__Walk1",
-    "sample_14__sample14",
-    "sample_26__Walking_Hybrid_1_4",
-)
+# The project's split (`hilo.data.splits`): the following evaluation's trials are held out here too.
+TEST_TRIALS = splits.INTENTION_HELD_OUT
+VAL_TRIALS = splits.INTENTION_VAL
 
 
 def states(traj: Trajectory) -> np.ndarray:

@@ -7,7 +7,9 @@
 train or validate on (read from its weights' split; `--include-training` evaluates all, marked):
 ADE and FDE over T = 10 steps of 28 ms for HuMIM, constant velocity (the state's velocity, the
 last step's and the last two steps', see `hilo.intention.metrics`) and holding the last position,
-per trial and pooled over all windows. Then the coupling forecaster beside holding the last value:
+per trial and pooled over all windows. Then HuMIM given the leg tracker's output on simulated scans
+of the same trials under every gait profile, against the truth (`hilo.intention.tracked`), beside
+the mocap-only model and the baselines. Then the coupling forecaster beside holding the last value:
 MAE of separation and bearing on the same held-out trials and on ETH/UCY tracks of
 `ethucy/raw/val/`, under every gait profile of the simulator.
 
@@ -57,8 +59,12 @@ def forecast(model: torch.nn.Module, hist: np.ndarray) -> np.ndarray:
         )
 
 
-def position_table(model, hist: np.ndarray, fut: np.ndarray, horizon: int, dt: float) -> dict[str, dict]:
+def position_table(
+    model, hist: np.ndarray, fut: np.ndarray, horizon: int, dt: float, mocap=None
+) -> dict[str, dict]:
     out = {}
+    if mocap is not None:
+        out["humim_mocap"] = metrics.summary(forecast(mocap, hist), fut)
     if model is not None:
         out["humim"] = metrics.summary(forecast(model, hist), fut)
     out["constant_velocity"] = metrics.summary(metrics.constant_velocity(hist, horizon, dt, "state"), fut)
@@ -72,8 +78,17 @@ def position_table(model, hist: np.ndarray, fut: np.ndarray, horizon: int, dt: f
     return out
 
 
+def load_mocap(wdir: Path):
+    """The mocap-only HuMIM that `humim` was fine-tuned from, or None (no fine-tuning done)."""
+    try:
+        return load_model(wdir, "humim_mocap", hm.build, hm.MODEL_NAME)[0]
+    except FileNotFoundError:
+        return None
+
+
 def eval_walking(directory: Path, wdir: Path, include_training: bool = False) -> tuple[dict, list[str], str]:
     model, pkg = load_model(wdir, "humim", hm.build, hm.MODEL_NAME)
+    mocap = load_mocap(wdir)
     cfg = model.cfg
     split = pkg.meta.get("training", {}).get("split", {})
     seen = set(split.get("train", [])) | set(split.get("val", []))
@@ -86,22 +101,32 @@ def eval_walking(directory: Path, wdir: Path, include_training: bool = False) ->
         h, f = idata.windows(idata.states(t), cfg.history, cfg.horizon)
         if not len(h):
             continue
-        per_trial[t.meta["name"]] = position_table(model, h, f, cfg.horizon, cfg.dt_s)
+        per_trial[t.meta["name"]] = position_table(model, h, f, cfg.horizon, cfg.dt_s, mocap)
         hs.append(h)
         fs.append(f)
-    pooled = position_table(model, np.concatenate(hs), np.concatenate(fs), cfg.horizon, cfg.dt_s)
+    pooled = position_table(model, np.concatenate(hs), np.concatenate(fs), cfg.horizon, cfg.dt_s, mocap)
     res = {"overall": pooled, "per_trial": per_trial}
-    h, cv = pooled["humim"], pooled["constant_velocity"]
-    res["overall"]["humim_vs_constant_velocity"] = {
-        "ade_gain_pct": 100 * (1 - h["ade_m"] / cv["ade_m"]),
-        "fde_gain_pct": 100 * (1 - h["fde_m"] / cv["fde_m"]),
-    }
+    cv = pooled["constant_velocity"]
+    for name in ("humim", "humim_mocap"):
+        if name in pooled:
+            h = pooled[name]
+            res["overall"][f"{name}_vs_constant_velocity"] = {
+                "ade_gain_pct": 100 * (1 - h["ade_m"] / cv["ade_m"]),
+                "fde_gain_pct": 100 * (1 - h["fde_m"] / cv["fde_m"]),
+            }
     rows = [{"trial": "ALL (pooled)", **_row(pooled)}] + [
         {"trial": n[:36], **_row(t)} for n, t in per_trial.items()
     ]
     text = (
-        f"HuMIM vs baselines, ADE/FDE cm over {cfg.horizon} x {1000 * cfg.dt_s:.0f} ms, "
-        f"{len(per_trial)} held-out trials{' (training trials included)' if include_training else ''}\n"
+        f"HuMIM vs baselines on the mocap CoM, ADE/FDE cm over {cfg.horizon} x {1000 * cfg.dt_s:.0f} ms, "
+        f"{len(per_trial)} held-out trials{' (training trials included)' if include_training else ''}"
+        + (
+            "; humim_mocap: trained on mocap only; humim: then fine-tuned on the tracker's output (what the "
+            "service runs, see the tracked table)"
+            if mocap is not None
+            else ""
+        )
+        + "\n"
         + format_table(rows)
     )
     files = [t.source for t in held]
@@ -112,6 +137,7 @@ def _row(tab: dict) -> dict:
     return {
         k: f"{100 * tab[m]['ade_m']:.2f}/{100 * tab[m]['fde_m']:.2f}"
         for k, m in (
+            ("humim_mocap", "humim_mocap"),
             ("humim", "humim"),
             ("cv_state", "constant_velocity"),
             ("cv_step", "constant_velocity_last_step"),
@@ -120,6 +146,42 @@ def _row(tab: dict) -> dict:
         )  # fmt: skip
         if m in tab
     }
+
+
+def eval_tracked(directory: Path, wdir: Path, include_training: bool = False) -> tuple[dict, str]:
+    """HuMIM given the leg tracker's output on simulated scans of the held-out trials (every gait
+    profile, seed 0), scored against the truth (`hilo.intention.tracked`): what the service faces.
+    The mocap-only model (`humim_mocap`, when present) beside the fine-tuned one and the baselines."""
+    from hilo.algorithms.walker_world.profiles import PROFILES
+    from hilo.intention import tracked
+
+    model, pkg = load_model(wdir, "humim", hm.build, hm.MODEL_NAME)
+    mocap = load_mocap(wdir)
+    cfg = model.cfg
+    split = pkg.meta.get("training", {}).get("split", {})
+    seen = set(split.get("train", [])) | set(split.get("val", []))
+    trials = [t for t in idata.load_trials(directory) if include_training or t.meta["name"] not in seen]
+    res, rows = {}, []
+    for p in PROFILES:
+        h, f = tracked.tracked_windows(trials, cfg.history, cfg.horizon, (p,), (0,))
+        tab = {"humim": metrics.summary(forecast(model, h), f)}
+        if mocap is not None:
+            tab["humim_mocap"] = metrics.summary(forecast(mocap, h), f)
+        tab["constant_velocity"] = metrics.summary(
+            metrics.constant_velocity(h, cfg.horizon, cfg.dt_s, "state"), f
+        )
+        tab["constant_velocity_two_steps"] = metrics.summary(
+            metrics.constant_velocity(h, cfg.horizon, cfg.dt_s, "diff2"), f
+        )
+        tab["hold"] = metrics.summary(metrics.hold(h, cfg.horizon), f)
+        res[p] = tab
+        rows.append({"profile": p, "windows": tab["humim"]["windows_count"], **{
+            k: f"{100 * v['ade_m']:.2f}/{100 * v['fde_m']:.2f}" for k, v in tab.items()}})  # fmt: skip
+    text = (
+        f"HuMIM on the leg tracker's output (simulated scans of {len(trials)} held-out trials) against "
+        f"the mocap truth, ADE/FDE cm over {cfg.horizon} x {1000 * cfg.dt_s:.0f} ms\n" + format_table(rows)
+    )
+    return res, text
 
 
 def eval_coupling(directory: Path, wdir: Path, include_training: bool = False) -> tuple[dict, str] | None:
@@ -208,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", type=Path, default=WEIGHTS_DIR)
     ap.add_argument("--include-training", action="store_true", help="also trials the models trained on")
     ap.add_argument("--no-coupling", action="store_true")
+    ap.add_argument("--no-tracked", action="store_true", help="skip HuMIM on the tracker's output")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
@@ -215,6 +278,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.walking is not None:
         res, files, text = eval_walking(args.walking, args.weights, args.include_training)
         metrics_out = {"humim": res}
+        if not args.no_tracked:
+            metrics_out["humim_tracked"], t_text = eval_tracked(
+                args.walking, args.weights, args.include_training
+            )
+            text += "\n\n" + t_text
         if not args.no_coupling:
             c = eval_coupling(args.walking, args.weights, args.include_training)
             if c is not None:

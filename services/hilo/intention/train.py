@@ -2,7 +2,7 @@
 
     hilo train humim [--optimizer adam|sgd|both] [--epochs N] [--out DIR] [--no-ethucy]
     hilo train humim --ethucy-loo [--scenes eth hotel ...]   # the 0.4 s benchmark variants
-    hilo train humim --finetune-on FILE [FILE ...] --init DIR   # tracked data (pending, see below)
+    hilo train humim --finetune-tracked [--init DIR] [--out DIR]   # then on the tracker's output
     hilo train coupling ...
 
 HuMIM at 28 ms trains on the walking trials of the train split (`hilo.intention.data`: split by
@@ -13,13 +13,16 @@ ADE on the validation trials. `--optimizer sgd` is the paper's recipe (SGD, lr 1
 reports them side by side and keeps the better on validation as `humim`.
 
 The committed weights (`weights/`) come from: `hilo train humim --optimizer both --epochs 60`
-(humim = AdamW + MSE; humim_sgd = the paper's recipe), `hilo train coupling --optimizer both
+(AdamW + MSE, then fine-tuned as below: humim; humim_sgd = the paper's recipe), `hilo train coupling --optimizer both
 --epochs 12` and `hilo train humim --ethucy-loo --epochs 8 --loss ade` (humim_ethucy_<scene>).
 
-`--finetune-on`: the paper fine-tunes HuMIM on the tracker's output. Tracked data is not yet
-available (it needs the simulator and the tracker); the hook takes CSVs in the pelvis format
-(`t,x,y` after a `#` line), resamples them like the mocap and fine-tunes the `--init` weights on
-them (all files train; choose the epoch on the validation trials).
+`--finetune-tracked`: the paper trains on motion capture, then fine-tunes on tracking data. The
+`--init` HuMIM is fine-tuned on windows whose history is the leg tracker's output on simulated
+scans of the train trials (every gait profile, three draws) and of 60 ETH/UCY train tracks, and whose
+future is the truth (`hilo.intention.tracked`), half of each epoch still mocap windows; the epoch is
+chosen on the validation trials' tracked windows. It is written as `humim` (what the service loads),
+the model it started from as `humim_mocap`. The committed `humim` is
+`hilo train humim --optimizer both --epochs 60` then `hilo train humim --finetune-tracked`.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from hilo.algorithms.walker_world.profiles import PROFILES
 from hilo.core.report import sha256_file
 from hilo.data import ethucy
 from hilo.data.paths import data_path
@@ -256,8 +260,8 @@ def package(
 def cmd_humim(args) -> int:
     out = Path(args.out)
     mcfg = hm.HuMIMConfig(history=args.history, hidden=args.hidden, fc=args.hidden)
-    if args.finetune_on:
-        return finetune(args, out)
+    if args.finetune_tracked:
+        return finetune_tracked(args, out)
     corpus = walking_corpus(mcfg, use_ethucy=not args.no_ethucy)
     opts = ["sgd", "adam"] if args.optimizer == "both" else [args.optimizer]
     results = {}
@@ -289,26 +293,90 @@ def cmd_humim(args) -> int:
     return 0
 
 
-def finetune(args, out: Path) -> int:
-    """Fine-tune committed weights on tracked trajectories (pelvis CSV format)."""
-    from hilo.data import walking
+@dataclass
+class FinetuneConfig:
+    """Fine-tuning on the tracker's output in simulation (`hilo.intention.tracked`)."""
 
+    profiles: tuple[str, ...] = PROFILES  # every mobility class
+    seeds: tuple[int, ...] = (0, 1, 2)  # draws of profile randomness and laser noise per train trial
+    ethucy_tracks: int = 60  # ETH/UCY train tracks scanned too (long, curving paths; normal profile)
+    epochs: int = 20
+    lr: float = 3e-4  # a third of the from-scratch rate: adapt, do not relearn
+    clean_ratio: float = 1.0  # mocap windows drawn per tracked window each epoch, so it keeps what it learnt
+    seed: int = 0
+
+
+def tracked_corpus(mcfg: hm.HuMIMConfig, fcfg: FinetuneConfig):
+    """Tracked windows of the train trials (every profile and seed) and of some ETH/UCY train tracks;
+    of the val and test trials (every profile, seed 0) for choosing the epoch and reporting."""
+    from hilo.intention import tracked
+
+    split = idata.walking_split()
+    h, t = mcfg.history, mcfg.horizon
+    train = tracked.tracked_windows(
+        split.train, h, t, fcfg.profiles, fcfg.seeds, desc="tracking train trials"
+    )
+    tracks, _ = idata.ethucy_walking("train")
+    pick = np.random.default_rng(fcfg.seed).choice(
+        len(tracks), min(fcfg.ethucy_tracks, len(tracks)), replace=False
+    )
+    eth = tracked.tracked_windows([tracks[i] for i in sorted(pick)], h, t, ("normal",), (0,), stride=2,
+                                  desc="tracking ETH/UCY tracks")  # fmt: skip
+    train = (np.concatenate([train[0], eth[0]]), np.concatenate([train[1], eth[1]]))
+    val = tracked.tracked_windows(split.val, h, t, fcfg.profiles, (0,), desc="tracking val trials")
+    test = tracked.tracked_windows(split.test, h, t, fcfg.profiles, (0,), desc="tracking test trials")
+    return split, train, val, test
+
+
+def finetune_tracked(args, out: Path) -> int:
+    """Fine-tune the `--init` HuMIM on tracked windows; write it as `humim` and the mocap-only model
+    it started from as `humim_mocap`, with both measured on tracked and on mocap test windows."""
     pkg = weights.load(args.init, "humim")
     model = weights.verify(pkg, hm.build, expected_model=hm.MODEL_NAME)
+    start = copy.deepcopy(model)
     mcfg = model.cfg
-    tracked = [walking.load_pelvis(Path(f), resampled=True) for f in args.finetune_on]
-    train = idata.stack_windows(tracked, mcfg.history, mcfg.horizon)
-    split = idata.walking_split()
-    val = idata.stack_windows(split.val, mcfg.history, mcfg.horizon)
-    test = idata.stack_windows(split.test, mcfg.history, mcfg.horizon)
-    cfg = TrainConfig(optimizer=args.optimizer if args.optimizer != "both" else "adam", epochs=args.epochs,
-                      lr=3e-4, ethucy_ratio=0.0, seed=args.seed, device=args.device)  # fmt: skip
-    res = fit(model, train, val, cfg, desc="humim finetune")
-    res["val"], res["test"] = evaluate(model, *val), evaluate(model, *test)
-    res["files"] = [str(f) for f in args.finetune_on]
-    weights.save(package(model, hm.MODEL_NAME, res, {"finetuned_from": pkg.sha256}), out, name="humim")
-    print(f"fine-tuned on {len(train[0])} windows: test ADE/FDE {100 * res['test']['ade_m']:.2f}/"
-          f"{100 * res['test']['fde_m']:.2f} cm -> {out}")  # fmt: skip
+    fcfg = FinetuneConfig(seed=args.seed, epochs=args.epochs or FinetuneConfig.epochs)
+    split, train, val, test = tracked_corpus(mcfg, fcfg)
+    _, clean_train, _, clean_test, clean_extra, files = walking_corpus(mcfg, use_ethucy=True)
+    clean = (
+        np.concatenate([clean_train[0], clean_extra[0]]),
+        np.concatenate([clean_train[1], clean_extra[1]]),
+    )
+    cfg = TrainConfig(optimizer="adam", epochs=fcfg.epochs, lr=fcfg.lr, ethucy_ratio=fcfg.clean_ratio,
+                      seed=fcfg.seed, device=args.device)  # fmt: skip
+    res = fit(model, train, val, cfg, extra=clean, desc="humim finetune on tracked")
+    h, dt = mcfg.horizon, mcfg.dt_s
+    table = {
+        "tracked_test": {
+            "humim_mocap": evaluate(start, *test),
+            "humim_finetuned": evaluate(model, *test),
+            "constant_velocity": metrics.summary(metrics.constant_velocity(test[0], h, dt, "state"), test[1]),
+            "constant_velocity_two_steps": metrics.summary(metrics.constant_velocity(test[0], h, dt, "diff2"), test[1]),
+        },
+        "mocap_test": {
+            "humim_mocap": evaluate(start, *clean_test),
+            "humim_finetuned": evaluate(model, *clean_test),
+            "constant_velocity": metrics.summary(metrics.constant_velocity(clean_test[0], h, dt, "state"), clean_test[1]),
+        },
+    }  # fmt: skip
+    res["val"] = evaluate(model, *val)
+    res["test"] = table["tracked_test"]["humim_finetuned"]
+    res["compared"] = table
+    res["split"] = dict(pkg.meta.get("training", {}).get("split", {}))
+    res["split"]["tracked_train_windows_count"] = int(len(train[0]))
+    res["finetune"] = asdict(fcfg)
+    res["files"] = files
+    extra = {"finetuned_from": pkg.sha256, "input": "leg tracker on simulated scans (hilo.intention.tracked)"}
+    weights.save(pkg, out, name="humim_mocap")
+    weights.save(package(model, hm.MODEL_NAME, res, extra), out, name="humim")
+    lines = ["HuMIM fine-tuned on the tracker's output; ADE/FDE cm over held-out test trials"]
+    for part, tab in table.items():
+        lines.append(f"  {part:12s} " + "   ".join(
+            f"{k} {100 * v['ade_m']:.2f}/{100 * v['fde_m']:.2f}" for k, v in tab.items()))  # fmt: skip
+    lines.append(
+        f"trained on {len(train[0])} tracked windows in {res['train_s']:.0f} s -> {out} (humim, humim_mocap)"
+    )
+    print("\n".join(lines))
     return 0
 
 
@@ -363,7 +431,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ethucy-loo", action="store_true", help="train the 0.4 s ETH/UCY benchmark variants")
     ap.add_argument("--scenes", nargs="+", default=list(ethucy.SCENES))
     ap.add_argument(
-        "--finetune-on", nargs="+", metavar="FILE", help="tracked trajectories (pelvis CSV format)"
+        "--finetune-tracked",
+        action="store_true",
+        help="fine-tune --init on the tracker's output in simulation",
     )
     ap.add_argument("--init", default=str(WEIGHTS_DIR), help="weights folder to fine-tune from")
     ap.add_argument("--loss", choices=["mse", "ade"], default="mse")

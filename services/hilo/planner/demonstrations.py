@@ -35,20 +35,14 @@ from hilo.algorithms.planner import to_robot_frame
 from hilo.algorithms.walker_world.profiles import PROFILES, ProfileConfig
 from hilo.algorithms.walker_world.reference import ReferenceConfig, ReferencePath, reference_for_user
 from hilo.algorithms.walker_world.user import UserMotion, user_from_trajectory
-from hilo.data import ethucy, walking
+from hilo.data import ethucy, splits, walking
 from hilo.data.trajectory import Trajectory
 from hilo.planner.standins import EstimateNoise, noisy_states
 
 log = logging.getLogger(__name__)
 
 #: Held-out walking trials: one of each multi-trial lab, plus single-trial labs with long walks.
-WALKING_HOLDOUT = (
-    "sample_00__Vicon_Motion_Systems__pyCGM2_lower_limb_CGM24_Walking01",
-    "sample_04__sub_labels",
-    "sample_10__TYPE-3",
-    "sample_25__analogfpscale03",
-    "sample_26__Walking_Hybrid_1_3",
-)
+WALKING_HOLDOUT = splits.FOLLOWING_TEST  # the project's split: intention models never see them either
 ETHUCY_FILES = (
     "biwi_hotel.txt",
     "crowds_zara01.txt",

@@ -76,6 +76,7 @@ class TrialRun:
     t: np.ndarray
     com_true: np.ndarray  # (N, 2) mocap pelvis
     com_est: np.ndarray  # (N, 2) tracker estimate, put into the world; NaN where not reported
+    com_v_est: np.ndarray  # (N, 2) its velocity estimate, in the world frame; NaN where not reported
     found: np.ndarray  # (N,) bool
     laser_pose: np.ndarray  # (N, 3) x, y, theta of the laser in the world
     heading: np.ndarray  # (N,) the user's walking direction (truth)
@@ -162,6 +163,7 @@ def run_trial(
     tracker = PersonTracker(geometry_of_laser(world), tracker_cfg or TrackerConfig.rollator())
     n = world.n_ticks
     est = np.full((n, 2), np.nan)
+    est_v = np.full((n, 2), np.nan)
     found = np.zeros(n, dtype=bool)
     poses = np.zeros((n, 3))
     strides: list[tuple[float, float]] = []
@@ -177,6 +179,7 @@ def run_trial(
         if e.found:
             c, s = math.cos(lp[2]), math.sin(lp[2])
             est[k] = (lp[0] + c * e.x - s * e.y, lp[1] + s * e.x + c * e.y)
+            est_v[k] = (c * e.vx - s * e.vy, s * e.vx + c * e.vy)  # world velocity (odometry given)
         if e.heel_strikes and math.isfinite(e.stride_length_m):
             strides.append((float(e.heel_strikes[-1].stamp_s), float(e.stride_length_m)))
     truth = [(h.t, float(h.stride_length_m)) for h in user.heel_strikes if h.stride_length_m is not None]
@@ -188,6 +191,7 @@ def run_trial(
         t=user.t.copy(),
         com_true=user.com.copy(),
         com_est=est,
+        com_v_est=est_v,
         found=found,
         laser_pose=poses,
         heading=user.heading.copy(),
