@@ -12,9 +12,9 @@ from hilo.planner import demonstrations as D
 from hilo.planner.standins import NoisyTruthTracker, cv_forecast, stride_coupling
 
 
-def _demo(name_prefix: str, profile: str = "normal") -> D.Demo:
+def _demo(name_prefix: str, profile: str = "normal", source: str = "standin") -> D.Demo:
     src = next(s for s in D.walking_sources() if s.name.startswith(name_prefix))
-    return D.make_demo(src, profile, D.DemoConfig())
+    return D.make_demo(src, profile, D.DemoConfig(input=source))
 
 
 def test_split_is_by_trial_and_track(shared_data):
@@ -54,16 +54,23 @@ def test_reference_velocities_integrate_back_to_the_reference_path(shared_data):
     assert np.max(np.hypot(*(np.array(uni) - r.pose[:, :2]).T)) < 0.2
 
 
-def test_windows_are_in_the_reference_frame(shared_data):
-    d = _demo("sample_03__gait-raw")
+@pytest.mark.parametrize("source", ["standin", "forecast"])
+def test_windows_are_in_the_reference_frame(shared_data, source):
+    d = _demo("sample_03__gait-raw", source=source)
     X, Y = D.windows(d, 10, 1)
     assert X.shape[1:] == (10, 4) and Y.shape[1:] == (10, 2) and len(X) == len(Y)
     # the user walks behind the rollator, towards it: x < 0, forward velocity > 0
     assert np.all(X[:, 0, 0] < -0.3) and np.median(X[:, :, 2]) > 0.8
-    t = 20
-    assert np.allclose(Y[t, :, 0], d.ref.v[t : t + 10]) and np.allclose(Y[t, :, 1], d.ref.w[t : t + 10])
-    # the robot sees estimates, not the truth
-    assert 0.005 < np.std(d.estimates[:, 0] - d.user.com[:, 0]) < 0.1
+    t = int(np.flatnonzero(np.isfinite(d.views).all(axis=(1, 2)))[0])  # X[0] is the first window seen
+    assert np.allclose(Y[0, :, 0], d.ref.v[t : t + 10]) and np.allclose(Y[0, :, 1], d.ref.w[t : t + 10])
+    # the robot sees the tracker's estimates, not the truth, and the policy gets their forecasts
+    err = d.estimates[:, 0] - d.user.com[:, 0]
+    assert np.isfinite(err).mean() > 0.9 and 0.005 < np.nanstd(err) < 0.1
+    w = np.isfinite(d.views).all(axis=(1, 2))
+    assert w.mean() > 0.7  # from the tracker's first full history on
+    assert np.isfinite(X).all()
+    t = int(np.flatnonzero(w)[5])  # a forecast of the next 10 states: near them, not the same
+    assert np.max(np.hypot(*(d.views[t, :, :2] - d.user.com[t + 1 : t + 11]).T)) < 0.25
 
 
 def test_standins():

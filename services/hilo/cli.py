@@ -48,6 +48,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "closed loop in simulation, every mode, like Table II",
     ),
     "bench planner": ("hilo.planner.bench_planner:main", "planner tick time against N_s and policy size"),
+    "bench chain": (
+        "hilo.tools.bench_chain:main",
+        "replayed scans through sensing, intention, planner: any lost?",
+    ),
     "sim walker": ("hilo.sim.walker:main", "the walker's world: laser, ODrive wheel axes on CAN, truth"),
     "sim odrive": ("hilo.canbus.odrive_emulator:main", "emulated ODrive axes on a CAN bus"),
     "sim gait-fit": ("hilo.algorithms.walker_world.gait:main", "fit the gait model on the mocap trials"),

@@ -19,9 +19,8 @@ from tqdm import tqdm
 
 from hilo.algorithms.walker_world.profiles import ProfileConfig
 from hilo.algorithms.walker_world.user import user_from_trajectory
-from hilo.algorithms.walker_world.world import WorldConfig
 from hilo.data.trajectory import Trajectory
-from hilo.sensing.tracking_walking import WalkingEvalConfig, run_trial
+from hilo.sensing.tracking_walking import tracker_states
 
 
 def tracked_pair(
@@ -30,10 +29,7 @@ def tracked_pair(
     """(est, truth), both (N, 4) [x, y, vx, vy] in the world frame at the scan ticks; est is NaN
     where the tracker reported no user."""
     user = user_from_trajectory(traj, profile=ProfileConfig(name=profile, seed=seed))
-    run = run_trial(
-        user, cfg=WalkingEvalConfig(world_seed=world_seed), world_cfg=WorldConfig(seed=world_seed)
-    )
-    est = np.concatenate([run.com_est, run.com_v_est], axis=1)
+    est = tracker_states(user, world_seed)
     truth = np.concatenate([user.com, user.com_v], axis=1)
     n = min(len(est), len(truth))
     return est[:n], truth[:n]

@@ -16,10 +16,16 @@ path, legs and heel strikes from the fitted gait model), the reference rollator
 
 A demonstration window at tick t: input = the human states x^H_{t+1..t+T} (T = 10, the states a
 forecast at t covers) as the robot will see them, in the reference rollator's frame at t; target =
-the reference rollator's (v, w) at t..t+T-1 (the policy is sequence to sequence). The states the
-robot sees: until the leg tracker is merged, the ground-truth CoM states plus the stand-in
-tracker's noise (`NoisyTruthTracker`, `hilo.planner.standins`); this is flagged in every artefact
-(`input_source`).
+the reference rollator's (v, w) at t..t+T-1 (the policy is sequence to sequence). What the robot
+sees (`DemoConfig.input`, named in every artefact as `input_source`):
+
+- "forecast": what the planner is really given. The rollator's laser on the reference
+  path scans the user's legs, the leg tracker's rollator preset estimates the CoM state from the
+  scans (`hilo.sensing.tracking_walking.tracker_states`), and the committed HuMIM forecasts
+  x^H_{t+1..t+T} from the tracker's last `history` states, as `hilo intention` does. Ticks without a
+  full tracked history give no window.
+- "standin" (the default, which trains the committed policy: see `DemoConfig.input`): the
+  ground-truth future states plus the stand-in tracker's noise (`hilo.planner.standins`).
 """
 
 from __future__ import annotations
@@ -52,7 +58,10 @@ ETHUCY_FILES = (
     "students003.txt",
     "uni_examples.txt",
 )
-INPUT_SOURCE = "ground-truth CoM states + stand-in tracker noise (leg tracker not merged yet)"
+INPUT_SOURCES = {
+    "forecast": "HuMIM forecasts from the leg tracker's output on simulated scans (as hilo intention)",
+    "standin": "ground-truth CoM states + stand-in tracker noise",
+}
 
 
 @dataclass
@@ -67,7 +76,15 @@ class DemoConfig:
     #: Each ETH/UCY track gets one profile (cycled in this order); walking trials get all four.
     profiles: tuple[str, ...] = PROFILES
     window_stride: int = 2  # consecutive windows overlap in 9 of 10 states: every 2nd is plenty
-    noise: EstimateNoise = field(default_factory=EstimateNoise)
+    #: What the policy is given (see the module docstring). "standin" trains the committed policy:
+    #: trained on "forecast" demonstrations (same recipe, 30 epochs, test L1 0.109 on its own held-out
+    #: windows) the policy followed worse in the closed loop on the held-out walking trials with the
+    #: real perception (position RMSE 0.235 vs 0.213 m for policy_mpc, 1.10 vs 0.28 m for imitation,
+    #: `hilo eval following --walking ... --profile all`, 2026-12-13): what the robot sees in closed
+    #: loop differs from the reference rollator's open-loop view, and the noisier stand-in makes the
+    #: policy the more robust to it.
+    input: str = "standin"
+    noise: EstimateNoise = field(default_factory=EstimateNoise)  # input="standin" only
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     seed: int = 0
 
@@ -89,7 +106,8 @@ class Demo:
     profile: str
     user: UserMotion
     ref: ReferencePath
-    estimates: np.ndarray  # (N, 4) the states the robot sees
+    estimates: np.ndarray  # (N, 4) the CoM states the robot estimates (NaN where the tracker lost the user)
+    views: np.ndarray  # (N, T, 4) x^H_{t+1..t+T} as the robot sees them at each t, world frame; NaN: none
 
 
 def ethucy_held_out(track: ethucy.Track, frac: float) -> bool:
@@ -138,9 +156,69 @@ def make_demo(src: WalkSource, profile: str, cfg: DemoConfig, seed: int = 0) -> 
     pc = ProfileConfig(name=profile, seed=seed)
     user = user_from_trajectory(src.traj, profile=pc)
     ref = reference_for_user(user, cfg.reference)
-    rng = np.random.default_rng(seed + 7919)
-    est = noisy_states(user.com, user.com_v, float(np.median(np.diff(user.t))), cfg.noise, rng)
-    return Demo(src, profile, user, ref, est)
+    if cfg.input == "forecast":
+        from hilo.sensing.tracking_walking import tracker_states
+
+        est = tracker_states(user, world_seed=seed)
+        views = forecast_views(est, _humim())
+    elif cfg.input == "standin":
+        rng = np.random.default_rng(seed + 7919)
+        est = noisy_states(user.com, user.com_v, float(np.median(np.diff(user.t))), cfg.noise, rng)
+        idx = np.minimum(np.arange(len(est))[:, None] + 1 + np.arange(cfg.horizon)[None, :], len(est) - 1)
+        views = est[idx]
+        views[len(est) - cfg.horizon :] = np.nan  # no future left to see
+    else:
+        raise ValueError(f"demonstration input {cfg.input!r} unknown (forecast or standin)")
+    return Demo(src, profile, user, ref, est, views)
+
+
+_HUMIM = None
+
+
+def _humim():
+    """The committed HuMIM (the one `hilo intention` loads), verified, loaded once."""
+    global _HUMIM
+    if _HUMIM is None:
+        from hilo.intention.predictor import WEIGHTS_DIR
+        from hilo.models import humim as hm
+        from hilo.models import weights
+
+        _HUMIM = weights.verify(
+            weights.load(WEIGHTS_DIR, "humim"), hm.build, expected_model=hm.MODEL_NAME
+        ).eval()
+    return _HUMIM
+
+
+def humim_sha256() -> str:
+    from hilo.intention.predictor import WEIGHTS_DIR
+    from hilo.models import weights
+
+    return weights.load(WEIGHTS_DIR, "humim").sha256
+
+
+def forecast_views(est: np.ndarray, model) -> np.ndarray:
+    """(N, T, 4): at each tick t with `history` tracked states up to t, the model's forecast of
+    t+1..t+T in the world frame (the network works relative to the window's first position)."""
+    import torch
+
+    h, t_ = model.cfg.history, model.cfg.horizon
+    n = len(est)
+    out = np.full((n, t_, 4), np.nan)
+    if n < h:
+        return out
+    ends = np.arange(h - 1, n)
+    hist = est[ends[:, None] - h + 1 + np.arange(h)[None, :]].copy()
+    ok = np.isfinite(hist).all(axis=(1, 2))
+    hist, ends = hist[ok], ends[ok]
+    if not len(ends):
+        return out
+    origin = hist[:, 0:1, 0:2].copy()
+    hist[..., 0:2] -= origin
+    with torch.inference_mode():
+        pred = model(torch.as_tensor(hist, dtype=torch.float32)).numpy().astype(np.float64)
+    pred[..., 0:2] += origin
+    out[ends] = pred
+    return out
 
 
 def windows(demo: Demo, horizon: int, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -148,11 +226,12 @@ def windows(demo: Demo, horizon: int, stride: int = 1) -> tuple[np.ndarray, np.n
     at t..t+T-1)."""
     n = len(demo.user.t)
     starts = np.arange(0, n - horizon - 1, stride)
+    starts = starts[np.isfinite(demo.views[starts]).all(axis=(1, 2))]  # the robot sees a forecast
     X = np.empty((len(starts), horizon, 4), np.float32)
     Y = np.empty((len(starts), horizon, 2), np.float32)
     vw = np.stack([demo.ref.v, demo.ref.w], axis=1)
     for i, t in enumerate(starts):
-        X[i] = to_robot_frame(demo.estimates[t + 1 : t + 1 + horizon], demo.ref.pose[t])
+        X[i] = to_robot_frame(demo.views[t], demo.ref.pose[t])
         Y[i] = vw[t : t + horizon]
     return X, Y
 
@@ -191,5 +270,7 @@ def config_dict(cfg: DemoConfig) -> dict:
     d = asdict(cfg)
     d["walking_holdout"] = list(WALKING_HOLDOUT)
     d["ethucy_files"] = list(ETHUCY_FILES)
-    d["input_source"] = INPUT_SOURCE
+    d["input_source"] = INPUT_SOURCES[cfg.input]
+    if cfg.input == "forecast":
+        d["humim_sha256"] = humim_sha256()  # the demos change with the forecaster
     return d

@@ -21,6 +21,7 @@ the four RMSEs each divided by its value at the current defaults; written to
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import logging
@@ -42,6 +43,8 @@ from hilo.planner.standins import FLAG_FORECAST, FLAG_TRACKER, NoisyTruthTracker
 log = logging.getLogger(__name__)
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+#: The simulated walker's planner settings: the evaluation runs the planner as deployed.
+DEPLOYED_PLANNER = Path(__file__).resolve().parents[3] / "deploy" / "sim" / "planner.toml"
 KINEMATIC_FILE = WEIGHTS_DIR / "kinematic_gains.json"
 METRICS = ("position_rmse_m", "linear_velocity_rmse_mps", "angular_velocity_rmse_radps", "separation_rmse_m")
 
@@ -149,19 +152,32 @@ def rmse(runs: list[Run]) -> dict[str, float]:
     return dict(zip(METRICS, vals, strict=True))
 
 
-def make_planner(mode: str, policy, gains: KinematicGains, seed: int = 0) -> Planner:
-    cfg = PlannerConfig(mode=mode, seed=seed, kinematic=gains)
+def make_planner(
+    mode: str, policy, gains: KinematicGains, seed: int = 0, base: PlannerConfig | None = None
+) -> Planner:
+    """A planner in `mode` with the settings of `base` (the deployed ones; default: PlannerConfig's)."""
+    cfg = dataclasses.replace(base or PlannerConfig(), mode=mode, seed=seed, kinematic=gains)
     return Planner(cfg, policy if mode in ("policy_mpc", "imitation") else None)
 
 
-def evaluate(sources, profiles, modes, policy, gains, seed=0, max_s=None, progress=True, perception="real"):
+def deployed_planner_config(path: Path) -> PlannerConfig:
+    """The [planner] table of a `hilo planner` config file, as the service would read it."""
+    from hilo.core import config
+    from hilo.planner.service import PlannerServiceConfig
+
+    return config.load(PlannerServiceConfig, path).planner
+
+
+def evaluate(
+    sources, profiles, modes, policy, gains, seed=0, max_s=None, progress=True, perception="real", base=None
+):
     """{mode: {profile: [Run, ...]}} over all sources."""
     from tqdm import tqdm
 
     out = {m: {p: [] for p in profiles} for m in modes}
     jobs = list(itertools.product(range(len(sources)), profiles, modes))
     for i, prof, mode in tqdm(jobs, desc="closed loops", disable=not progress, leave=False):
-        planner = make_planner(mode, policy, gains, seed)
+        planner = make_planner(mode, policy, gains, seed, base)
         out[mode][prof].append(
             closed_loop(sources[i].traj, prof, planner, seed=seed + i, max_s=max_s, perception=perception)
         )
@@ -243,6 +259,12 @@ def main(argv: list[str] | None = None) -> int:
         choices=("real", "standin"),
         help="real: the leg tracker on the simulated scans and the intention models; standin: noisy truth",
     )
+    ap.add_argument(
+        "--planner-config",
+        default=str(DEPLOYED_PLANNER),
+        help="the planner's settings, as `hilo planner` reads them (default: the simulated walker's); "
+        "'' for PlannerConfig's defaults",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -276,8 +298,17 @@ def main(argv: list[str] | None = None) -> int:
     policy = load_policy(args.weights) if {"policy_mpc", "imitation"} & set(args.modes) else None
     gains = load_kinematic_gains()
     t0 = time.monotonic()
+    base = deployed_planner_config(Path(args.planner_config)) if args.planner_config else PlannerConfig()
     res = evaluate(
-        sources, profiles, args.modes, policy, gains, args.seed, args.max_seconds, perception=args.perception
+        sources,
+        profiles,
+        args.modes,
+        policy,
+        gains,
+        args.seed,
+        args.max_seconds,
+        perception=args.perception,
+        base=base,
     )
     flags = [FLAG_TRACKER, FLAG_FORECAST] if args.perception == "standin" else [FLAG_REAL]
     wall = time.monotonic() - t0
@@ -303,6 +334,7 @@ def main(argv: list[str] | None = None) -> int:
         f"planner input: {'; '.join(flags)}",
         f"base and planner speed limit {EVAL_V_MAX_MPS} m/s (the trials' healthy adults walk up to ~1.65 m/s)",
         f"kinematic gains: {asdict(gains)}",
+        f"planner settings: {args.planner_config or 'PlannerConfig defaults'}",
         "",
         "RMSE against the reference rollator, pooled over all ticks:",
         _table(metrics),
@@ -317,7 +349,8 @@ def main(argv: list[str] | None = None) -> int:
             "modes": args.modes,
             "split": args.split,
             "max_seconds": args.max_seconds,
-            "planner": asdict(PlannerConfig(kinematic=gains)),
+            "planner": asdict(dataclasses.replace(base, kinematic=gains)),
+            "planner_config": str(args.planner_config or ""),
             "input": flags,
             "faster_than_real_time": True,
         },

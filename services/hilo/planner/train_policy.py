@@ -269,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     tr, te = load_demos(cfg, args.cache)
     print(
         f"demonstrations: {len(tr.X)} train windows from {len(tr.sources)} walks, {len(te.X)} test windows "
-        f"from {len(te.sources)} held-out walks; input: {D.INPUT_SOURCE}"
+        f"from {len(te.sources)} held-out walks; input: {D.INPUT_SOURCES[cfg.input]}"
     )
     meta = _data_meta(cfg, tr, te)
     train_cfg = {
@@ -337,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
     best["chosen"] = True
     note = (
         f"Same data for all ({len(tr.X)} train windows / {len(tr.sources)} walks, {len(te.X)} test windows / "
-        f"{len(te.sources)} held-out walks; input: {D.INPUT_SOURCE}), same budget each: at most "
+        f"{len(te.sources)} held-out walks; input: {D.INPUT_SOURCES[cfg.input]}), same budget each: at most "
         f"{args.epochs} epochs and {args.budget_s} s of wall time on this shared 2-core CPU (the paper's sizes "
         "get far fewer epochs within it). L1 = mean of |v err| (m/s) and |w err| (rad/s). Tick: the planner's "
         "policy_mpc time at N_s=50, T=10, one thread. Default: lowest test L1 with p99 tick <= "

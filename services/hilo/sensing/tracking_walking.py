@@ -200,6 +200,16 @@ def run_trial(
     )
 
 
+def tracker_states(
+    user: UserMotion, world_seed: int = 0, tracker_cfg: TrackerConfig | None = None
+) -> np.ndarray:
+    """(N, 4) [x, y, vx, vy]: the tracker's CoM state, in the world frame, on the simulated scans of
+    `user` from the reference rollator (exact odometry); NaN where it reported no user."""
+    cfg = WalkingEvalConfig(world_seed=world_seed)
+    run = run_trial(user, tracker_cfg, cfg, WorldConfig(seed=world_seed))
+    return np.concatenate([run.com_est, run.com_v_est], axis=1)
+
+
 def match_strides(
     est: list[tuple[float, float]], true: list[tuple[float, float]], match_s: float, skip: int = 0
 ) -> list[tuple[float, float, float]]:

@@ -1,0 +1,168 @@
+"""`hilo bench chain`: does every scan reach a command? The walker's chain (sensing, intention, planner)
+as real processes on a private loopback router, fed by `hilo play` of a recording's scans at
+increasing rates; the fastest rate at which no scan is lost on the way to a command.
+
+Per rate: the scans played, and of those the source stamps that came back as a human state, a
+forecast and a velocity command (every stage carries its scan's source stamp downstream, so a
+message is matched to its scan exactly); the latency from the scan's source stamp to the command's
+arrival here, p50 and p99. A rate passes when every scan played produced a command. The recording
+(`recordings/walker_ethucy.mcap`: 535 scans, 15 s of real ETH/UCY walking seen by the simulated
+laser) has no odometry, so sensing tracks without it and the planner plans from the origin: the
+work per scan is the same as live."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hilo.core import keys
+from hilo.core import messages as m
+from hilo.core.report import emit, format_table, run_info
+
+log = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parents[3]
+RECORDING = REPO / "recordings" / "walker_ethucy.mcap"
+SERVICES = ("sensing", "intention", "planner")
+ROBOT = "walker1"
+
+
+class _Probe:
+    """Source stamps seen per stage, and when the command for each arrived (wall clock, ns)."""
+
+    def __init__(self, bus):
+        self._lock = threading.Lock()
+        self.stamps: dict[str, set[int]] = {s: set() for s in ("scan", "human", "forecast", "cmd")}
+        self.cmd_arrival: dict[int, int] = {}
+        for stage, topic in (("scan", keys.SCAN), ("human", keys.HUMAN), ("forecast", keys.FORECAST),
+                             ("cmd", keys.CMD)):  # fmt: skip
+            bus.subscribe(keys.key(ROBOT, topic), self._on(stage), check_backwards=False)
+
+    def _on(self, stage: str):
+        def cb(msg, _key):
+            now = m.now_ns()
+            src = msg.header.source_stamp_ns
+            with self._lock:
+                self.stamps[stage].add(src)
+                if stage == "cmd":
+                    self.cmd_arrival.setdefault(src, now)
+
+        return cb
+
+    def reset(self) -> None:
+        with self._lock:
+            for s in self.stamps.values():
+                s.clear()
+            self.cmd_arrival.clear()
+
+    def result(self) -> dict[str, Any]:
+        with self._lock:
+            scans = set(self.stamps["scan"])
+            got = {s: len(scans & v) for s, v in self.stamps.items() if s != "scan"}
+            lat = [(self.cmd_arrival[s] - s) / 1e6 for s in scans & set(self.cmd_arrival)]
+        return {
+            "scans_count": len(scans),
+            "human_count": got["human"],
+            "forecast_count": got["forecast"],
+            "cmd_count": got["cmd"],
+            "lost_count": len(scans) - got["cmd"],
+            "latency_p50_ms": float(np.percentile(lat, 50)) if lat else float("nan"),
+            "latency_p99_ms": float(np.percentile(lat, 99)) if lat else float("nan"),
+        }
+
+
+def _spawn(args: list[str], env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "hilo.cli", *args],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+
+
+def measure(rates: list[float], recording: Path, settle_s: float = 2.0) -> list[dict[str, Any]]:
+    from hilo.core.bus import ENV_CONNECT, Bus, BusConfig
+    from hilo.tools.bench_bus import _end, _free_port, _wait_port
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **{ENV_CONNECT: endpoint})
+    router = _spawn(["router", "--listen", endpoint], env)
+    procs: list[subprocess.Popen] = []
+    try:
+        _wait_port(int(endpoint.rsplit(":", 1)[1]), router)
+        procs = [_spawn([s, "--set", f"robot={ROBOT}"], env) for s in SERVICES]
+        with Bus(BusConfig(connect=[endpoint]), robot=ROBOT, service="bench_chain") as bus:
+            probe = _Probe(bus)
+            want = sorted(keys.alive(ROBOT, s) for s in SERVICES)
+            deadline = time.monotonic() + 60
+            while bus.alive_now(keys.alive_all(ROBOT)) != want:
+                dead = [p for p in procs if p.poll() is not None]
+                if dead or time.monotonic() > deadline:
+                    err = dead[0].stderr.read()[-2000:] if dead else "timeout"
+                    raise RuntimeError(f"the walker's services did not come up: {err}")
+                time.sleep(0.2)
+            rows = []
+            for rate in rates:
+                probe.reset()
+                play = _spawn(
+                    ["play", str(recording), "--rate", str(rate), "--keys", keys.key(ROBOT, keys.SCAN)], env
+                )
+                if play.wait(120 + 30 / rate) != 0:
+                    raise RuntimeError(f"hilo play failed: {play.stderr.read()[-2000:]}")
+                time.sleep(1.0)  # the last scans' commands
+                rows.append({"rate": rate, **probe.result()})
+                log.info("rate %s: %s", rate, rows[-1])
+                time.sleep(settle_s)  # the planner's smooth stop; the tracker loses the user
+            return rows
+    finally:
+        for p in procs:
+            _end(p)
+        _end(router)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="hilo bench chain", description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--rates", default="1,2,3,4,6", help="replay rates, comma-separated, in order")
+    ap.add_argument("--recording", type=Path, default=RECORDING)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    rates = [float(r) for r in args.rates.split(",") if r.strip()]
+    if not rates or min(rates) <= 0:
+        ap.error("--rates must be positive numbers")
+    if not args.recording.exists():
+        ap.error(f"{args.recording} not found")
+    load = os.getloadavg()[0]
+    rows = measure(rates, args.recording)
+    ok = [r["rate"] for r in rows if r["scans_count"] > 0 and r["lost_count"] == 0]
+    metrics = {
+        "by_rate": {f"x{r['rate']:g}": {k: v for k, v in r.items() if k != "rate"} for r in rows},
+        "real_time_lost_count": next((r["lost_count"] for r in rows if r["rate"] == 1.0), None),
+        "fastest_no_drop_rate_ratio": max(ok) if ok else None,
+        "load_average_before_ratio": load,  # 1-min load average (runnable processes) before the run
+    }
+    text = (
+        "hilo bench chain: scans -> sensing -> intention -> planner -> command, real processes on one "
+        f"loopback router, {args.recording.name} replayed by hilo play\n"
+        + format_table([{k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows])
+        + f"\nfastest replay rate with every scan reaching a command: {metrics['fastest_no_drop_rate_ratio']}"
+        f"  (load average before: {load:.2f}, {os.cpu_count()} CPUs)"
+    )
+    emit(metrics, run_info({"rates": rates, "recording": str(args.recording)}, cpus=os.cpu_count()),
+         as_json=args.json, text=text)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
