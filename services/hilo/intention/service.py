@@ -22,6 +22,7 @@ from hilo.intention.predictor import WEIGHTS_DIR, DesiredCoupling, IntentionPred
 from hilo.models import coupling as coupling_model
 from hilo.models import humim as humim_model
 from hilo.models import weights
+from hilo.models.threads import use_torch_threads
 from hilo.models.weights_msg import from_message
 
 log = logging.getLogger(__name__)
@@ -93,6 +94,7 @@ class Intention(Service):
         log.info("%s v%s swapped in", pkg.model, pkg.version)
 
     def on_human(self, msg: m.HumanState, key: str) -> None:
+        use_torch_threads(self.config.torch_threads)  # this runs on a Zenoh thread
         t0 = time.perf_counter()
         out = m.HumanForecast(
             dt=self.predictor.dt_s,

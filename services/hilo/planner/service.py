@@ -27,6 +27,7 @@ from hilo.core import messages as m
 from hilo.core.service import Service, ServiceConfig, run
 from hilo.models import policy as policy_model
 from hilo.models import weights
+from hilo.models.threads import use_torch_threads
 from hilo.models.weights_msg import from_message
 
 log = logging.getLogger(__name__)
@@ -117,6 +118,7 @@ class PlannerService(Service):
         log.info("policy v%s swapped in", pkg.version)
 
     def on_forecast(self, msg: m.HumanForecast, key: str) -> None:
+        use_torch_threads(self.config.torch_threads)  # this runs on a Zenoh thread
         t0 = time.perf_counter()
         if msg.current.lost or len(msg.states) == 0:
             self._lost = True

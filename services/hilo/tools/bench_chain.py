@@ -42,7 +42,7 @@ class _Probe:
     def __init__(self, bus):
         self._lock = threading.Lock()
         self.stamps: dict[str, set[int]] = {s: set() for s in ("scan", "human", "forecast", "cmd")}
-        self.cmd_arrival: dict[int, int] = {}
+        self.arrival: dict[str, dict[int, int]] = {s: {} for s in self.stamps}
         for stage, topic in (("scan", keys.SCAN), ("human", keys.HUMAN), ("forecast", keys.FORECAST),
                              ("cmd", keys.CMD)):  # fmt: skip
             bus.subscribe(keys.key(ROBOT, topic), self._on(stage), check_backwards=False)
@@ -53,8 +53,7 @@ class _Probe:
             src = msg.header.source_stamp_ns
             with self._lock:
                 self.stamps[stage].add(src)
-                if stage == "cmd":
-                    self.cmd_arrival.setdefault(src, now)
+                self.arrival[stage].setdefault(src, now)
 
         return cb
 
@@ -62,14 +61,20 @@ class _Probe:
         with self._lock:
             for s in self.stamps.values():
                 s.clear()
-            self.cmd_arrival.clear()
+            for a in self.arrival.values():
+                a.clear()
 
     def result(self) -> dict[str, Any]:
         with self._lock:
             scans = set(self.stamps["scan"])
             got = {s: len(scans & v) for s, v in self.stamps.items() if s != "scan"}
-            lat = [(self.cmd_arrival[s] - s) / 1e6 for s in scans & set(self.cmd_arrival)]
+            lat = {k: [(a[s] - s) / 1e6 for s in scans & set(a)] for k, a in self.arrival.items()}
+        stage_p50 = {
+            f"{k}_latency_p50_ms": float(np.median(v)) if v else float("nan") for k, v in lat.items()
+        }
+        lat = lat["cmd"]
         return {
+            **{k: v for k, v in stage_p50.items() if not k.startswith("cmd")},
             "scans_count": len(scans),
             "human_count": got["human"],
             "forecast_count": got["forecast"],
@@ -121,7 +126,12 @@ def measure(rates: list[float], recording: Path, settle_s: float = 2.0) -> list[
                 if play.wait(120 + 30 / rate) != 0:
                     raise RuntimeError(f"hilo play failed: {play.stderr.read()[-2000:]}")
                 time.sleep(1.0)  # the last scans' commands
-                rows.append({"rate": rate, **probe.result()})
+                dropped = dict(bus.counters.dropped)
+                bus.counters.dropped.clear()
+                rows.append({"rate": rate, **probe.result(), "invalid_count": sum(dropped.values())})
+                if dropped:
+                    log.warning("rate %s: the probe dropped invalid samples: %s (%s)", rate, dropped,
+                                bus.counters.last_error)  # fmt: skip
                 log.info("rate %s: %s", rate, rows[-1])
                 time.sleep(settle_s)  # the planner's smooth stop; the tracker loses the user
             return rows
