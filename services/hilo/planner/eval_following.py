@@ -43,6 +43,7 @@ from hilo.planner.standins import FLAG_FORECAST, FLAG_TRACKER, NoisyTruthTracker
 log = logging.getLogger(__name__)
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+MPC_TUNING_FILE = Path(__file__).resolve().parent / "results" / "mpc_tuning.json"
 #: The simulated walker's planner settings: the evaluation runs the planner as deployed.
 DEPLOYED_PLANNER = Path(__file__).resolve().parents[3] / "deploy" / "sim" / "planner.toml"
 KINEMATIC_FILE = WEIGHTS_DIR / "kinematic_gains.json"
@@ -231,6 +232,64 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
     }
 
 
+#: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
+#: on training walks: exploration offset in speed, and the weights on speed changes and on heading.
+MPC_GRID = {
+    "explore_v_offset_std": (0.15, 0.3),
+    "cost_dv": (0.02, 0.1),
+    "cost_heading": (0.05, 1.0),
+}
+
+
+def tune_mpc(
+    policy,
+    base: PlannerConfig,
+    n_walking: int = 4,
+    n_ethucy: int = 1,
+    max_s: float = 12.0,
+    progress: bool = True,
+) -> dict:
+    """Grid search of MPC_GRID for policy_mpc on the same seeded subset of training walks as
+    `tune_kinematic` (never a held-out one). Objective: the mean over the four columns of
+    policy_mpc's RMSE divided by the kinematic baseline's on the same walks (below 1: better)."""
+    from tqdm import tqdm
+
+    rng = np.random.default_rng(0)
+    walks = D.walking_sources("train")
+    walks = [walks[i] for i in sorted(rng.choice(len(walks), min(n_walking, len(walks)), replace=False))]
+    tracks = D.ethucy_sources("train")
+    tracks = [tracks[i] for i in sorted(rng.choice(len(tracks), min(n_ethucy, len(tracks)), replace=False))]
+    jobs = [(s, p) for s in walks for p in PROFILES] + [
+        (s, PROFILES[i % len(PROFILES)]) for i, s in enumerate(tracks)
+    ]
+    gains = load_kinematic_gains()
+
+    def score(mode: str, cfg: PlannerConfig) -> dict[str, float]:
+        runs = [
+            closed_loop(s.traj, p, make_planner(mode, policy, gains, 0, cfg), seed=j, max_s=max_s)
+            for j, (s, p) in enumerate(jobs)
+        ]
+        return rmse(runs)
+
+    kin = score("kinematic", base)
+    results = []
+    combos = list(itertools.product(*MPC_GRID.values()))
+    for c in tqdm(combos, desc="policy_mpc grid", disable=not progress, leave=False):
+        cfg = dataclasses.replace(base, **dict(zip(MPC_GRID, c, strict=True)))
+        m = score("policy_mpc", cfg)
+        results.append({"objective_ratio": float(np.mean([m[k] / max(kin[k], 1e-9) for k in METRICS])),
+                        "settings": dict(zip(MPC_GRID, c, strict=True)), "metrics": m})  # fmt: skip
+    results.sort(key=lambda r: r["objective_ratio"])
+    return {
+        "best": results[0],
+        "all": results,
+        "kinematic_metrics": kin,
+        "objective_def": "mean over the four RMSEs of policy_mpc / kinematic on the same training walks",
+        "training_walks": [f"{s.name}@{p}" for s, p in jobs],
+        "max_s_per_walk": max_s,
+    }
+
+
 def _table(metrics: dict) -> str:
     from hilo.core.report import format_table
 
@@ -254,6 +313,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", type=Path, default=WEIGHTS_DIR, help="folder with policy.safetensors/.json")
     ap.add_argument("--tune-kinematic", action="store_true", help="grid-search the kinematic gains first")
     ap.add_argument(
+        "--tune-mpc",
+        action="store_true",
+        help="grid-search policy_mpc's added settings on training walks, print, exit",
+    )
+    ap.add_argument(
         "--perception",
         default="real",
         choices=("real", "standin"),
@@ -270,6 +334,20 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
+    if args.tune_mpc:
+        from hilo.planner.train_policy import load_policy
+
+        base = deployed_planner_config(Path(args.planner_config)) if args.planner_config else PlannerConfig()
+        res = tune_mpc(load_policy(args.weights), base)
+        MPC_TUNING_FILE.parent.mkdir(parents=True, exist_ok=True)
+        MPC_TUNING_FILE.write_text(json.dumps(res, indent=2) + "\n")
+        for r in res["all"]:
+            print(
+                f"{r['objective_ratio']:.3f}  {r['settings']}  "
+                + " ".join(f"{k} {v:.3f}" for k, v in r["metrics"].items())
+            )
+        print(f"kinematic: {res['kinematic_metrics']}\nwritten {MPC_TUNING_FILE}")
+        return 0
     if args.tune_kinematic:
         res = tune_kinematic()
         KINEMATIC_FILE.parent.mkdir(parents=True, exist_ok=True)
