@@ -9,7 +9,12 @@ from torch.autograd import gradcheck
 
 from hilo.models.pilco import LinearPolicy, RBFPolicy, SaturatingCost, StateSpec, rollout
 from hilo.models.pilco.kernels import GPPosterior, exact_posterior
-from hilo.models.pilco.moment_matching import angle_augmentation, gp_moments, trig_moments
+from hilo.models.pilco.moment_matching import (
+    angle_augmentation,
+    gp_moments,
+    gp_moments_reference,
+    trig_moments,
+)
 from hilo.models.pilco.sparse import fitc_nlml
 
 D64 = torch.float64
@@ -47,6 +52,21 @@ def test_gp_moments_gradients():
         return mean, cov, c
 
     assert gradcheck(f, (m, lo, ll, lsf2), eps=1e-6, atol=1e-6, rtol=1e-4)
+
+
+def test_gp_moments_constant_posterior_gradients_and_reference():
+    # the planning case: dynamics posterior fixed, gradients only through the input distribution
+    # (the hand-written backward of the exponent sum); equal to the direct implementation
+    x = torch.randn(10, 3, generator=G, dtype=D64)
+    y = torch.randn(10, 3, generator=G, dtype=D64)
+    post = exact_posterior(x, y, 0.3 * torch.randn(3, 3, generator=G, dtype=D64), torch.zeros(3, dtype=D64),
+                           torch.full((3,), -3.0, dtype=D64))  # fmt: skip
+    m = (0.3 * torch.randn(3, generator=G, dtype=D64)).requires_grad_()
+    lo = _lower(3)
+    assert gradcheck(lambda m, lo: gp_moments(post, m, lo @ lo.T), (m, lo), eps=1e-6, atol=1e-6, rtol=1e-4)
+    s = lo @ lo.T
+    for fast, ref in zip(gp_moments(post, m, s), gp_moments_reference(post, m, s), strict=True):
+        assert torch.allclose(fast, ref, rtol=1e-9, atol=1e-12 * float(ref.abs().max()))
 
 
 def test_trig_and_cost_gradients():

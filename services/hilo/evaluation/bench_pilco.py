@@ -17,17 +17,27 @@ import torch
 from hilo.models.pilco import OptimConfig, Pilco
 
 
-def _time_objective(agent: Pilco, m0, s0, reps: int) -> float:
+def _time_objective(agent: Pilco, m0, s0, reps: int) -> tuple[float, float]:
+    """Median seconds of one objective+gradient, fast path and reference implementation interleaved
+    (so that load from other processes hits both alike)."""
+    from hilo.models.pilco.moment_matching import reference_implementation
+
     if agent.policy is None:
         agent._init_policy()
     m0, s0 = agent._t(m0), agent._t(s0)
-    ts = []
-    for _ in range(reps):
+
+    def once() -> float:
         agent.policy.zero_grad()
         t = time.perf_counter()
         agent.objective(m0, s0).backward()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+        return time.perf_counter() - t
+
+    fast, ref = [], []
+    for _ in range(reps):
+        fast.append(once())
+        with reference_implementation():  # before: all E x E output pairs, nothing cached
+            ref.append(once())
+    return statistics.median(fast), statistics.median(ref)
 
 
 def _pendulum_agent(seed: int):
@@ -71,12 +81,13 @@ def bench_task(name: str, make, evals: int, reps: int, methods, seed: int = 0) -
     t = time.perf_counter()
     info = agent.fit_dynamics(*data)
     fit_s = time.perf_counter() - t
-    og = _time_objective(agent, m0, s0, reps)
+    og, og_ref = _time_objective(agent, m0, s0, reps)
     start = copy.deepcopy(agent.policy.state_dict())
     out = {
         "data_count": info["n"],
         "model_fit_s": fit_s,
         "objective_grad_s": og,
+        "objective_grad_reference_s": og_ref,
         "sparse_count": int(info["sparse"]),
     }
     for m in methods:
@@ -115,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             metrics[task][f"{m}_policy_opt_s"] = r[m]["policy_opt_s"]
             metrics[task][f"{m}_final_cost"] = r[m]["final_cost"]
             rows.append({"task": task, "optimizer": m, **r[m], "objective_grad_s": r["objective_grad_s"],
+                         "objective_grad_reference_s": r["objective_grad_reference_s"],
                          "model_fit_s": r["model_fit_s"], "data_count": r["data_count"]})  # fmt: skip
     emit(
         metrics,

@@ -10,6 +10,7 @@ Gaussian with x). Blocks:
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
@@ -17,6 +18,18 @@ import torch
 from .kernels import GPPosterior
 
 _COMPILED = None
+_REFERENCE = False
+
+
+@contextlib.contextmanager
+def reference_implementation():
+    """Route `gp_moments` through the direct implementation (for before/after timings in the bench)."""
+    global _REFERENCE
+    old, _REFERENCE = _REFERENCE, True
+    try:
+        yield
+    finally:
+        _REFERENCE = old
 
 
 def enable_compile() -> None:
@@ -25,17 +38,124 @@ def enable_compile() -> None:
     on 2 loaded cores; needs a C++ compiler."""
     global _COMPILED
     if _COMPILED is None:
-        _COMPILED = torch.compile(_gp_moments_eager, dynamic=True)
+        _COMPILED = torch.compile(_gp_moments_fast, dynamic=True)
 
 
 def gp_moments(
     post: GPPosterior, m: torch.Tensor, s: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Mean (E,), covariance (E, E) and S^-1 cov[x, f] (D, E) of GP outputs at x ~ N(m, s)."""
+    if _REFERENCE:
+        return gp_moments_reference(post, m, s)
+    st = _static(post)
     if _COMPILED is not None:
-        return _COMPILED(
-            post.centres, post.beta, post.weights, post.log_ls, post.log_sf2, post.iK is not None, m, s
-        )
+        return _COMPILED(*st, post.iK is not None, m, s)
+    return _gp_moments_fast(*st, post.iK is not None, m, s)
+
+
+def _pairs(e: int, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Output pairs a <= b (E(E+1)/2 of them) and the (P, E, E) map that puts each at (a, b) and (b, a)."""
+    ia, ib = torch.triu_indices(e, e, device=device)
+    put = torch.zeros(ia.shape[0], e, e, dtype=torch.float64, device=device)
+    k = torch.arange(ia.shape[0], device=device)
+    put[k, ia, ib] = 1.0
+    put[k, ib, ia] = 1.0
+    return ia, ib, put
+
+
+def _static(post: GPPosterior) -> tuple[torch.Tensor, ...]:
+    """Everything that depends on the posterior only, not on the input distribution: computed once per
+    posterior (once per policy optimisation for the dynamics, once per objective for the policy) and
+    reused over the horizon. Tensors that carry gradients (the policy's) stay in the autograd graph."""
+    cache = post.__dict__.setdefault("_mm_static", {})
+    if "t" in cache:
+        return cache["t"]
+    x, beta = post.centres, post.beta
+    ia, ib, put = _pairs(beta.shape[0], x.device)
+    il = torch.exp(-post.log_ls)  # (E, D)
+    il2 = il * il
+    xil2 = x[None] * il2[:, None, :]  # (E, n, D): Lambda_a^-1 x_i
+    sq = torch.sqrt(il2[ia] + il2[ib])  # (P, D): (Lambda_a^-1 + Lambda_b^-1)^1/2
+    sqo = sq[:, :, None] * sq[:, None, :]  # (P, D, D)
+    w = post.weights[ia, ib]  # (P, n, n)
+    if post.iK is None:
+        cw = w.sum((-1, -2))  # not used: keeps the tuple shape fixed
+    else:
+        cw = torch.exp(post.log_sf2)
+    t = (x, beta, il, il2, xil2, sqo, w, ia, ib, put, post.log_sf2, cw)
+    cache["t"] = t
+    return t
+
+
+def _gp_moments_fast(
+    x, beta, il, il2, xil2, sqo, w, ia, ib, put, log_sf2, sf2, has_var: bool, m, s
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The same moments as `_gp_moments_eager` (kept as the reference), with fewer and larger ops:
+    posterior-only terms precomputed (`_static`), only the E(E+1)/2 output pairs a <= b, and the
+    exponent's row and column terms folded into one matmul."""
+    d = x.shape[1]
+    eye = torch.eye(d, dtype=m.dtype, device=m.device)
+    inp = x - m  # (n, D)
+
+    # mean and input-output covariance; B = Lambda^-1/2 S Lambda^-1/2 + I is SPD
+    i_n = inp[None] * il[:, None, :]  # (E, n, D)
+    lb_chol = torch.linalg.cholesky(il[:, :, None] * s * il[:, None, :] + eye)
+    t = torch.cholesky_solve(i_n.transpose(1, 2), lb_chol).transpose(1, 2)  # (E, n, D) = i_n B^-1
+    half_logdet_b = torch.log(torch.diagonal(lb_chol, dim1=-2, dim2=-1)).sum(-1)
+    c = torch.exp(log_sf2 - half_logdet_b)
+    lb = torch.exp(-0.5 * (i_n * t).sum(-1)) * beta  # (E, n)
+    mean = lb.sum(-1) * c
+    cio = torch.einsum("end,en->de", t * il[:, None, :], lb) * c  # (D, E)
+
+    # covariance over pairs p = (a, b), a <= b; P = dg^1/2 S dg^1/2 + I, tq = R^-1 S (Eq. 2.53)
+    lp = torch.linalg.cholesky(sqo * s + eye)
+    tq = (eye - torch.cholesky_solve(eye.expand_as(lp), lp)) / sqo  # (P, D, D), symmetric
+    half_logdet_r = torch.log(torch.diagonal(lp, dim1=-2, dim2=-1)).sum(-1)  # (P,)
+    ml2 = m * il2  # (E, D)
+    xa = xil2 - ml2[:, None, :]  # (E, n, D): Lambda_a^-1 nu_i
+    logk = log_sf2[:, None] - 0.5 * (inp[None] * xa).sum(-1)  # (E, n): log k_a(x_i, m)
+    xa_a, xa_b = xa[ia], xa[ib]  # (P, n, D)
+    xat = xa_a @ tq  # (P, n, D)
+    ua = logk[ia] + 0.5 * (xat * xa_a).sum(-1) - half_logdet_r[:, None]  # (P, n)
+    vb = logk[ib] + 0.5 * ((xa_b @ tq) * xa_b).sum(-1)  # (P, n)
+    one = torch.ones_like(ua)[..., None]
+    # expo_ij = xat_i . xb_j + ua_i + vb_j as a single matmul of [xat, ua, 1] and [xb, 1, vb]
+    left = torch.cat([xat, ua[..., None], one], -1)
+    right = torch.cat([xa_b, one, vb[..., None]], -1)
+    if w.requires_grad:  # the policy's weights depend on its parameters
+        eff_p = (torch.exp(left @ right.transpose(-1, -2)) * w).sum((-1, -2))  # (P,)
+    else:
+        eff_p = _ExpQuadSum.apply(left, right, w)
+    eff = torch.einsum("p,pab->ab", eff_p, put)
+    if has_var:
+        eff = eff + torch.diag(sf2)
+    cov = eff - mean[:, None] * mean[None, :]
+    cov = 0.5 * (cov + cov.T)
+    return mean, cov, cio
+
+
+class _ExpQuadSum(torch.autograd.Function):
+    """sum_ij exp((L R^T)_ij) W_ij per batch, W constant: one saved (P, n, n) tensor and a backward of one
+    product and two matmuls, instead of autograd's chain through matmul, exp, product and sum."""
+
+    @staticmethod
+    def forward(ctx, left, right, w):
+        e = torch.bmm(left, right.transpose(-1, -2)).exp_().mul_(w)
+        ctx.save_for_backward(left, right, e)
+        return e.sum((-1, -2))
+
+    @staticmethod
+    def backward(ctx, g):
+        left, right, e = ctx.saved_tensors
+        ge = e * g[:, None, None]
+        return torch.bmm(ge, right), torch.bmm(ge.transpose(-1, -2), left), None
+
+
+def gp_moments_reference(
+    post: GPPosterior, m: torch.Tensor, s: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The direct implementation (all E x E pairs, nothing cached): the fast path is tested against it
+    and `hilo bench pilco` times both."""
     return _gp_moments_eager(
         post.centres, post.beta, post.weights, post.log_ls, post.log_sf2, post.iK is not None, m, s
     )
