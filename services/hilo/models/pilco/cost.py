@@ -9,7 +9,29 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from . import moment_matching as _mm
 from .kernels import DTYPE
+
+
+class _ExpectedCost(torch.autograd.Function):
+    """1 - |I + S W|^-1/2 exp(-0.5 d^T isw d), isw = W (I + S W)^-1, with its gradient written out
+    (one node per step instead of a dozen): with E = 1 - c and b = isw d,
+    dc/dd = E b and dc/dS = -0.5 E (b b^T - isw)."""
+
+    @staticmethod
+    def forward(ctx, d, s, w):
+        eye = torch.eye(d.shape[0], dtype=d.dtype, device=d.device)
+        isw = torch.linalg.solve(eye + w @ s, w)
+        isw = 0.5 * (isw + isw.T)
+        e = torch.exp(-0.5 * d @ isw @ d) / torch.sqrt(torch.linalg.det(eye + s @ w))
+        ctx.save_for_backward(isw @ d, isw, e)
+        return 1.0 - e
+
+    @staticmethod
+    def backward(ctx, g):
+        b, isw, e = ctx.saved_tensors
+        ge = g * e
+        return ge * b, -0.5 * ge * (b[:, None] * b[None, :] - isw), None
 
 
 class SaturatingCost:
@@ -48,10 +70,12 @@ class SaturatingCost:
         eye = torch.eye(p, dtype=m.dtype, device=m.device)
         w = self.weight
         d = mi - self.target_at(None if t is None else t - 1)
-        # W (I + S W)^-1 = (I + W S)^-1 W, symmetric
-        isw = torch.linalg.solve(eye + w @ si, w)
-        det = torch.linalg.det(eye + si @ w)
-        return 1.0 - torch.exp(-0.5 * d @ isw @ d) / torch.sqrt(det)
+        if w.requires_grad or _mm._REFERENCE:
+            # W (I + S W)^-1 = (I + W S)^-1 W, symmetric
+            isw = torch.linalg.solve(eye + w @ si, w)
+            det = torch.linalg.det(eye + si @ w)
+            return 1.0 - torch.exp(-0.5 * d @ isw @ d) / torch.sqrt(det)
+        return _ExpectedCost.apply(d, si, w)
 
     def value_np(self, z: np.ndarray) -> np.ndarray:
         """c(z) for deterministic (augmented) states z (..., Dz); with a trajectory z is (H, Dz), x_1..x_H."""

@@ -23,7 +23,9 @@ _REFERENCE = False
 
 @contextlib.contextmanager
 def reference_implementation():
-    """Route `gp_moments` through the direct implementation (for before/after timings in the bench)."""
+    """Route the blocks through their direct autograd implementations (GP moments over all E x E pairs,
+    nothing cached; trigonometric moments and expected cost without hand-written backward): the
+    before/after timings of `hilo bench pilco`."""
     global _REFERENCE
     old, _REFERENCE = _REFERENCE, True
     try:
@@ -210,6 +212,52 @@ def trig_moments(
     m: torch.Tensor, s: torch.Tensor, a: torch.Tensor, phase: torch.Tensor, amp: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """y_k = amp_k sin(a_k^T x + phase_k) for x ~ N(m, s); a (K, D)."""
+    if not (_REFERENCE or a.requires_grad or phase.requires_grad or amp.requires_grad):
+        return _TrigMoments.apply(m, s, a, phase, amp)
+    return _trig_moments(m, s, a, phase, amp)
+
+
+class _TrigMoments(torch.autograd.Function):
+    """`_trig_moments` with its gradient with respect to (m, s) written out: one autograd node instead of
+    about thirty, for a block called twice per prediction step (angle augmentation and squashing)."""
+
+    @staticmethod
+    def forward(ctx, m, s, a, phase, amp):
+        mu = a @ m + phase
+        cc = a @ s @ a.T
+        big_a = amp * torch.exp(-0.5 * torch.diagonal(cc))
+        sin_mu, cos_mu = torch.sin(mu), torch.cos(mu)
+        dm, dp = mu[:, None] - mu[None, :], mu[:, None] + mu[None, :]
+        e1, e2 = torch.expm1(cc), torch.expm1(-cc)
+        f = 0.5 * (e1 * torch.cos(dm) - e2 * torch.cos(dp))
+        cov = big_a[:, None] * big_a[None, :] * f
+        cov = 0.5 * (cov + cov.T)
+        ctx.save_for_backward(a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f)
+        return big_a * sin_mu, cov, a.T * (big_a * cos_mu)[None, :]
+
+    @staticmethod
+    def backward(ctx, g_mean, g_cov, g_cio):
+        a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f = ctx.saved_tensors
+        h = (g_cio * a.T).sum(0)  # (K,): sum_d gI_dk a_kd
+        g_a = g_mean * sin_mu + h * cos_mu
+        g_mu = g_mean * big_a * cos_mu - h * big_a * sin_mu
+        gs = 0.5 * (g_cov + g_cov.T)
+        aa = big_a[:, None] * big_a[None, :]
+        g_a = g_a + 2.0 * (gs * f * big_a[None, :]).sum(1)
+        g_f = gs * aa
+        s_dm, s_dp = torch.sin(dm), torch.sin(dp)
+        g_cc = g_f * 0.5 * ((e1 + 1.0) * torch.cos(dm) + (e2 + 1.0) * torch.cos(dp))
+        # dF/dmu_k (row) and dF/dmu_l (column)
+        d_row = 0.5 * (-e1 * s_dm + e2 * s_dp)
+        d_col = 0.5 * (e1 * s_dm + e2 * s_dp)
+        g_mu = g_mu + (g_f * d_row).sum(1) + (g_f * d_col).sum(0)
+        g_cc = g_cc + torch.diag(-0.5 * g_a * big_a)
+        return a.T @ g_mu, a.T @ g_cc @ a, None, None, None
+
+
+def _trig_moments(
+    m: torch.Tensor, s: torch.Tensor, a: torch.Tensor, phase: torch.Tensor, amp: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     mu = a @ m + phase
     a_s = a @ s
     cc = a_s @ a.T  # (K, K) cov of the arguments
