@@ -32,6 +32,11 @@ class PendulumEvalConfig:
     solved_cos: float = 0.95  # solved: mean cos(theta) over the last 10 steps
     solved_last: int = 10
     optim: OptimConfig = field(default_factory=lambda: OptimConfig(max_iter=150, max_evals=150))
+    # RBF policy length-scales start at >= 1 (GPflow's RbfController starts at 1): the random rollouts
+    # leave cos(theta) within ~0.05 of -1, and a policy started at that spread is flat near upright, so
+    # the optimiser cannot shape the balancing part (seed 0: stuck at J ~35 of 40 for five iterations
+    # without it, solved at iteration 2 with it)
+    policy_ls_min: float = 1.0
     threads: int = 1
 
 
@@ -41,7 +46,8 @@ def make_task(cfg: PendulumEvalConfig, seed: int) -> tuple[StateSpec, Saturating
     # squared tip distance to upright: l^2 (sin^2 + (cos - 1)^2)
     w = np.diag([cfg.velocity_weight, 1.0 / cfg.cost_width**2, 1.0 / cfg.cost_width**2])
     cost = SaturatingCost([0.0, 0.0, 1.0], w, idx=(1, 2, 3))
-    pc = PilcoConfig(n_basis=cfg.n_basis, u_max=(2.0,), horizon=cfg.horizon, optim=cfg.optim, seed=seed)
+    pc = PilcoConfig(n_basis=cfg.n_basis, u_max=(2.0,), horizon=cfg.horizon, optim=cfg.optim, seed=seed,
+                     policy_ls_min=cfg.policy_ls_min)  # fmt: skip
     return spec, cost, pc
 
 

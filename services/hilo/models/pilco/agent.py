@@ -38,6 +38,9 @@ class PilcoConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     seed: int = 0
     device: str = "auto"  # "auto": CUDA when present
+    # floor on the RBF policy's initial length-scales (input units); None: the spread of the visited
+    # states alone, which for an input that barely moved so far (cos theta hanging down) is tiny
+    policy_ls_min: float | None = None
     threads: int | None = 1  # torch CPU threads while fitting/planning: these small dense ops run fastest
     # on one thread (the agent test: 18 s on 2 threads vs 2.5 s on 1 on a loaded 2-core machine); None: leave
 
@@ -111,8 +114,11 @@ class Pilco:
             else:
                 mean, cov = np.zeros(n_in), np.eye(n_in)
             self.policy = RBFPolicy.random(c.n_basis, mean, cov, c.u_max, self.gen)
+            ls = np.sqrt(np.diag(cov)) + 1e-3
+            if c.policy_ls_min is not None:
+                ls = np.maximum(ls, c.policy_ls_min)
             with torch.no_grad():  # length-scales start at the spread of the visited states
-                self.policy.log_ls.copy_(torch.log(torch.as_tensor(np.sqrt(np.diag(cov)) + 1e-3))[None])
+                self.policy.log_ls.copy_(torch.log(torch.as_tensor(ls))[None])
         else:
             raise ValueError(f"unknown policy {c.policy!r}")
         self.policy.to(self.device)

@@ -25,9 +25,9 @@ class OptimConfig:
     method: str = "lbfgs"  # best J per second on the pendulum in `hilo bench pilco`
     max_iter: int = 60  # L-BFGS iterations; J changes < 1e-3 after ~50 on the pendulum
     max_evals: int = 120  # objective+gradient evaluations (line searches included)
-    time_limit_s: float = (
-        16.0  # issue target <= 20 s per optimisation; the last evaluation may overrun; <= 0: none
-    )
+    # issue target <= 20 s per optimisation; the last evaluation overruns the limit by at most one
+    # objective+gradient (< 0.5 s at 400 transitions here); <= 0: no limit
+    time_limit_s: float = 19.0
     adam_lr: float = 0.02
     history: int = 50
 
