@@ -79,18 +79,18 @@ def _static(post: GPPosterior) -> tuple[torch.Tensor, ...]:
     xil2 = x[None] * il2[:, None, :]  # (E, n, D): Lambda_a^-1 x_i
     sq = torch.sqrt(il2[ia] + il2[ib])  # (P, D): (Lambda_a^-1 + Lambda_b^-1)^1/2
     sqo = sq[:, :, None] * sq[:, None, :]  # (P, D, D)
-    w = post.weights[ia, ib]  # (P, n, n)
-    if post.iK is None:
-        cw = w.sum((-1, -2))  # not used: keeps the tuple shape fixed
+    ba, bb = beta.index_select(0, ia), beta.index_select(0, ib)  # (P, n)
+    if post.iK is None:  # RBF network: E[f_a f_b] is the bilinear form beta_a^T Q beta_b, no W needed
+        w, sf2 = None, post.log_sf2
     else:
-        cw = torch.exp(post.log_sf2)
-    t = (x, beta, il, il2, xil2, sqo, w, ia, ib, put, post.log_sf2, cw)
+        w, sf2 = post.weights[ia, ib], torch.exp(post.log_sf2)  # (P, n, n)
+    t = (x, beta, il, il2, xil2, sqo, w, ba, bb, ia, ib, put, post.log_sf2, sf2)
     cache["t"] = t
     return t
 
 
 def _gp_moments_fast(
-    x, beta, il, il2, xil2, sqo, w, ia, ib, put, log_sf2, sf2, has_var: bool, m, s
+    x, beta, il, il2, xil2, sqo, w, ba, bb, ia, ib, put, log_sf2, sf2, has_var: bool, m, s
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The same moments as `_gp_moments_eager` (kept as the reference), with fewer and larger ops:
     posterior-only terms precomputed (`_static`), only the E(E+1)/2 output pairs a <= b, and the
@@ -116,15 +116,23 @@ def _gp_moments_fast(
     ml2 = m * il2  # (E, D)
     xa = xil2 - ml2[:, None, :]  # (E, n, D): Lambda_a^-1 nu_i
     logk = log_sf2[:, None] - 0.5 * (inp[None] * xa).sum(-1)  # (E, n): log k_a(x_i, m)
-    xa_a, xa_b = xa[ia], xa[ib]  # (P, n, D)
+    if xa.shape[0] == 1:  # one output: the only pair is (0, 0), no gather needed
+        xa_a = xa_b = xa
+        lk_a = lk_b = logk
+    else:
+        xa_a, xa_b = xa.index_select(0, ia), xa.index_select(0, ib)  # (P, n, D)
+        lk_a, lk_b = logk.index_select(0, ia), logk.index_select(0, ib)
     xat = xa_a @ tq  # (P, n, D)
-    ua = logk[ia] + 0.5 * (xat * xa_a).sum(-1) - half_logdet_r[:, None]  # (P, n)
-    vb = logk[ib] + 0.5 * ((xa_b @ tq) * xa_b).sum(-1)  # (P, n)
+    ua = lk_a + 0.5 * (xat * xa_a).sum(-1) - half_logdet_r[:, None]  # (P, n)
+    vb = lk_b + 0.5 * ((xa_b @ tq) * xa_b).sum(-1)  # (P, n)
     one = torch.ones_like(ua)[..., None]
     # expo_ij = xat_i . xb_j + ua_i + vb_j as a single matmul of [xat, ua, 1] and [xb, 1, vb]
     left = torch.cat([xat, ua[..., None], one], -1)
     right = torch.cat([xa_b, one, vb[..., None]], -1)
-    if w.requires_grad:  # the policy's weights depend on its parameters
+    if w is None:
+        q = torch.exp(left @ right.transpose(-1, -2))  # (P, n, n)
+        eff_p = ((q @ bb[..., None]).squeeze(-1) * ba).sum(-1)
+    elif w.requires_grad:
         eff_p = (torch.exp(left @ right.transpose(-1, -2)) * w).sum((-1, -2))  # (P,)
     else:
         eff_p = _ExpQuadSum.apply(left, right, w)
