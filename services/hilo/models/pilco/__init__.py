@@ -16,8 +16,8 @@ API for the learner and assist services::
 
 Notes: float64 throughout; tensors live on CUDA when present (`PilcoConfig.device`); fitting and planning
 run on one torch thread by default (`PilcoConfig.threads`), fastest for these small dense ops;
-`moment_matching.enable_compile()` opts in to torch.compile (~3x per objective+gradient after a one-off
-compile). The dynamics GP is factorised once per `fit_dynamics` (`GPPosterior`), the policy's N x N
+`moment_matching.enable_compile()` opts in to torch.compile (little gain over the eager path after a
+compile of over a minute). The dynamics GP is factorised once per `fit_dynamics` (`GPPosterior`), the policy's N x N
 matrix once per objective evaluation, never per time step. Failures raise `GPFitError` /
 `CholeskyError`; the optimiser keeps the best finite parameters, and controllers refuse non-finite
 states.

@@ -37,8 +37,9 @@ def reference_implementation():
 
 def enable_compile() -> None:
     """Opt-in: route GP moment matching through torch.compile (dynamic shapes, so a growing data set
-    recompiles rarely). About 3x faster per objective+gradient here, after a one-off compile of minutes
-    on 2 loaded cores; needs a C++ compiler."""
+    recompiles rarely); needs a C++ compiler. Measured before the numpy exponent sum: 0.16 s per
+    pendulum objective+gradient (200 transitions) against 0.20 s eager, after a 79 s compile on two
+    loaded cores, so it is off by default."""
     global _COMPILED
     if _COMPILED is None:
         _COMPILED = torch.compile(_gp_moments_fast, dynamic=True)
@@ -153,7 +154,7 @@ class _ExpQuadSum(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, left, right, w):
-        if left.device.type == "cpu":
+        if left.device.type == "cpu" and not torch.compiler.is_compiling():
             ln, rn = left.detach().numpy(), right.detach().numpy()
             en = np.matmul(ln, np.ascontiguousarray(rn.transpose(0, 2, 1)))
             np.exp(en, out=en)
@@ -167,7 +168,7 @@ class _ExpQuadSum(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g):
         left, right, e = ctx.saved_tensors
-        if e.device.type == "cpu":
+        if e.device.type == "cpu" and not torch.compiler.is_compiling():
             en = e.numpy()
             gl = torch.from_numpy(np.matmul(en, right.detach().numpy()))
             gr = torch.from_numpy(np.matmul(en.transpose(0, 2, 1), left.detach().numpy()))
