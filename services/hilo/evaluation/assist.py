@@ -38,7 +38,7 @@ class AssistEvalConfig:
     unassisted_episodes: int = 5  # paper: five trials without assistance
     max_exact: int = 100  # FITC above 100 transitions: E = 4 outputs make exact moment matching O(16 n^2)
     n_inducing: int = 50
-    optim: OptimConfig = field(default_factory=lambda: OptimConfig(time_limit_s=16.0))
+    optim: OptimConfig = field(default_factory=lambda: OptimConfig())
 
 
 def make_task(cfg: AssistEvalConfig, seed: int):
@@ -111,7 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--iterations", type=int, default=5)
     ap.add_argument("--plot", default=None, help="PNG of the accumulated cost per iteration (Fig. 6)")
     ap.add_argument("--max-evals", type=int, default=OptimConfig.max_evals)
-    ap.add_argument("--time-limit", type=float, default=16.0, help="seconds per policy optimisation")
+    ap.add_argument(
+        "--time-limit", type=float, default=OptimConfig.time_limit_s, help="seconds per policy optimisation"
+    )
     ap.add_argument("--compile", action="store_true", help="torch.compile the GP moment matching")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
