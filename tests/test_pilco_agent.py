@@ -99,3 +99,21 @@ def test_optimiser_keeps_best_finite_parameters():
         p.data.fill_(2.0)
         r = minimize([p], obj, OptimConfig(method=method, max_evals=60, adam_lr=0.2))
         assert torch.isfinite(p).all() and r.value <= 1.0 + 1e-12 and abs(float(p) - 1.0) < 0.2, (method, p)
+
+
+def test_initial_rbf_policy_spread_and_length_scale_floors():
+    # theta_dot barely varies in these data: without floors the policy starts as narrow as the data
+    x, u, xn = _transitions(n=40)
+    x[:, 1] *= 0.01
+    xn[:, 1] = x[:, 1]
+    widths = {}
+    for floor in (None, 1.0):
+        agent = _agent()
+        agent.config.n_basis = 200  # enough centres for a stable spread estimate
+        agent.config.policy_ls_min = agent.config.policy_spread_min = floor
+        agent.fit_dynamics(x, u, xn)
+        agent._init_policy()
+        ls = torch.exp(agent.policy.log_ls.detach())[0]
+        widths[floor] = (float(agent.policy.centres.detach()[:, 1].std()), float(ls[1]))
+    assert widths[None][0] < 0.1 and widths[None][1] < 0.1
+    assert 0.8 < widths[1.0][0] < 1.2 and widths[1.0][1] >= 1.0

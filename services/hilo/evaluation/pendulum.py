@@ -37,6 +37,11 @@ class PendulumEvalConfig:
     # the optimiser cannot shape the balancing part (seed 0: stuck at J ~35 of 40 for five iterations
     # without it, solved at iteration 2 with it)
     policy_ls_min: float = 1.0
+    # and the initial centres spread at least as widely (GPflow draws them from N(0, 1)): drawn from
+    # the random rollouts alone they all sit near hanging down, none near upright, where balancing
+    # needs them (seeds 2 and 3: J ~24 with the pendulum falling over again at the end without it,
+    # solved at iterations 4 and 5 with it)
+    policy_spread_min: float = 1.0
     threads: int = 1
 
 
@@ -47,7 +52,7 @@ def make_task(cfg: PendulumEvalConfig, seed: int) -> tuple[StateSpec, Saturating
     w = np.diag([cfg.velocity_weight, 1.0 / cfg.cost_width**2, 1.0 / cfg.cost_width**2])
     cost = SaturatingCost([0.0, 0.0, 1.0], w, idx=(1, 2, 3))
     pc = PilcoConfig(n_basis=cfg.n_basis, u_max=(2.0,), horizon=cfg.horizon, optim=cfg.optim, seed=seed,
-                     policy_ls_min=cfg.policy_ls_min)  # fmt: skip
+                     policy_ls_min=cfg.policy_ls_min, policy_spread_min=cfg.policy_spread_min)  # fmt: skip
     return spec, cost, pc
 
 

@@ -41,6 +41,8 @@ class PilcoConfig:
     # floor on the RBF policy's initial length-scales (input units); None: the spread of the visited
     # states alone, which for an input that barely moved so far (cos theta hanging down) is tiny
     policy_ls_min: float | None = None
+    # floor on the spread (std, input units) of the initial RBF centres; None: the visited spread
+    policy_spread_min: float | None = None
     threads: int | None = 1  # torch CPU threads while fitting/planning: these small dense ops run fastest
     # on one thread (the agent test: 18 s on 2 threads vs 2.5 s on 1 on a loaded 2-core machine); None: leave
 
@@ -113,6 +115,9 @@ class Pilco:
                 mean, cov = self._inputs.mean(0), np.cov(self._inputs.T).reshape(n_in, n_in)
             else:
                 mean, cov = np.zeros(n_in), np.eye(n_in)
+            if c.policy_spread_min is not None:  # widen where the visited spread is narrower
+                var = np.diag(cov)
+                cov = cov + np.diag(np.maximum(c.policy_spread_min**2 - var, 0.0))
             self.policy = RBFPolicy.random(c.n_basis, mean, cov, c.u_max, self.gen)
             ls = np.sqrt(np.diag(cov)) + 1e-3
             if c.policy_ls_min is not None:
