@@ -10,32 +10,178 @@ Gaussian with x). Blocks:
 
 from __future__ import annotations
 
+import contextlib
 import math
 
+import numpy as np
 import torch
 
 from .kernels import GPPosterior
 
 _COMPILED = None
+_REFERENCE = False
+
+
+@contextlib.contextmanager
+def reference_implementation():
+    """Route the blocks through their direct autograd implementations (GP moments over all E x E pairs,
+    nothing cached; trigonometric moments and expected cost without hand-written backward): the
+    before/after timings of `hilo bench pilco`."""
+    global _REFERENCE
+    old, _REFERENCE = _REFERENCE, True
+    try:
+        yield
+    finally:
+        _REFERENCE = old
 
 
 def enable_compile() -> None:
     """Opt-in: route GP moment matching through torch.compile (dynamic shapes, so a growing data set
-    recompiles rarely). About 3x faster per objective+gradient here, after a one-off compile of minutes
-    on 2 loaded cores; needs a C++ compiler."""
+    recompiles rarely); needs a C++ compiler. Measured before the numpy exponent sum: 0.16 s per
+    pendulum objective+gradient (200 transitions) against 0.20 s eager, after a 79 s compile on two
+    loaded cores, so it is off by default."""
     global _COMPILED
     if _COMPILED is None:
-        _COMPILED = torch.compile(_gp_moments_eager, dynamic=True)
+        _COMPILED = torch.compile(_gp_moments_fast, dynamic=True)
 
 
 def gp_moments(
     post: GPPosterior, m: torch.Tensor, s: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Mean (E,), covariance (E, E) and S^-1 cov[x, f] (D, E) of GP outputs at x ~ N(m, s)."""
+    if _REFERENCE:
+        return gp_moments_reference(post, m, s)
+    st = _static(post)
     if _COMPILED is not None:
-        return _COMPILED(
-            post.centres, post.beta, post.weights, post.log_ls, post.log_sf2, post.iK is not None, m, s
-        )
+        return _COMPILED(*st, post.iK is not None, m, s)
+    return _gp_moments_fast(*st, post.iK is not None, m, s)
+
+
+def _pairs(e: int, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Output pairs a <= b (E(E+1)/2 of them) and the (P, E, E) map that puts each at (a, b) and (b, a)."""
+    ia, ib = torch.triu_indices(e, e, device=device)
+    put = torch.zeros(ia.shape[0], e, e, dtype=torch.float64, device=device)
+    k = torch.arange(ia.shape[0], device=device)
+    put[k, ia, ib] = 1.0
+    put[k, ib, ia] = 1.0
+    return ia, ib, put
+
+
+def _static(post: GPPosterior) -> tuple[torch.Tensor, ...]:
+    """Everything that depends on the posterior only, not on the input distribution: computed once per
+    posterior (once per policy optimisation for the dynamics, once per objective for the policy) and
+    reused over the horizon. Tensors that carry gradients (the policy's) stay in the autograd graph."""
+    cache = post.__dict__.setdefault("_mm_static", {})
+    if "t" in cache:
+        return cache["t"]
+    x, beta = post.centres, post.beta
+    ia, ib, put = _pairs(beta.shape[0], x.device)
+    il = torch.exp(-post.log_ls)  # (E, D)
+    il2 = il * il
+    xil2 = x[None] * il2[:, None, :]  # (E, n, D): Lambda_a^-1 x_i
+    sq = torch.sqrt(il2[ia] + il2[ib])  # (P, D): (Lambda_a^-1 + Lambda_b^-1)^1/2
+    sqo = sq[:, :, None] * sq[:, None, :]  # (P, D, D)
+    ba, bb = beta.index_select(0, ia), beta.index_select(0, ib)  # (P, n)
+    if post.iK is None:  # RBF network: E[f_a f_b] is the bilinear form beta_a^T Q beta_b, no W needed
+        w, sf2 = None, post.log_sf2
+    else:
+        w, sf2 = post.weights[ia, ib], torch.exp(post.log_sf2)  # (P, n, n)
+    t = (x, beta, il, il2, xil2, sqo, w, ba, bb, ia, ib, put, post.log_sf2, sf2)
+    cache["t"] = t
+    return t
+
+
+def _gp_moments_fast(
+    x, beta, il, il2, xil2, sqo, w, ba, bb, ia, ib, put, log_sf2, sf2, has_var: bool, m, s
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The same moments as `_gp_moments_eager` (kept as the reference), with fewer and larger ops:
+    posterior-only terms precomputed (`_static`), only the E(E+1)/2 output pairs a <= b, and the
+    exponent's row and column terms folded into one matmul."""
+    d = x.shape[1]
+    eye = torch.eye(d, dtype=m.dtype, device=m.device)
+    inp = x - m  # (n, D)
+
+    # mean and input-output covariance; B = Lambda^-1/2 S Lambda^-1/2 + I is SPD
+    i_n = inp[None] * il[:, None, :]  # (E, n, D)
+    lb_chol = torch.linalg.cholesky(il[:, :, None] * s * il[:, None, :] + eye)
+    t = torch.cholesky_solve(i_n.transpose(1, 2), lb_chol).transpose(1, 2)  # (E, n, D) = i_n B^-1
+    half_logdet_b = torch.log(torch.diagonal(lb_chol, dim1=-2, dim2=-1)).sum(-1)
+    c = torch.exp(log_sf2 - half_logdet_b)
+    lb = torch.exp(-0.5 * (i_n * t).sum(-1)) * beta  # (E, n)
+    mean = lb.sum(-1) * c
+    cio = torch.einsum("end,en->de", t * il[:, None, :], lb) * c  # (D, E)
+
+    # covariance over pairs p = (a, b), a <= b; P = dg^1/2 S dg^1/2 + I, tq = R^-1 S (Eq. 2.53)
+    lp = torch.linalg.cholesky(sqo * s + eye)
+    tq = (eye - torch.cholesky_solve(eye.expand_as(lp), lp)) / sqo  # (P, D, D), symmetric
+    half_logdet_r = torch.log(torch.diagonal(lp, dim1=-2, dim2=-1)).sum(-1)  # (P,)
+    ml2 = m * il2  # (E, D)
+    xa = xil2 - ml2[:, None, :]  # (E, n, D): Lambda_a^-1 nu_i
+    logk = log_sf2[:, None] - 0.5 * (inp[None] * xa).sum(-1)  # (E, n): log k_a(x_i, m)
+    if xa.shape[0] == 1:  # one output: the only pair is (0, 0), no gather needed
+        xa_a = xa_b = xa
+        lk_a = lk_b = logk
+    else:
+        xa_a, xa_b = xa.index_select(0, ia), xa.index_select(0, ib)  # (P, n, D)
+        lk_a, lk_b = logk.index_select(0, ia), logk.index_select(0, ib)
+    xat = xa_a @ tq  # (P, n, D)
+    ua = lk_a + 0.5 * (xat * xa_a).sum(-1) - half_logdet_r[:, None]  # (P, n)
+    vb = lk_b + 0.5 * ((xa_b @ tq) * xa_b).sum(-1)  # (P, n)
+    one = torch.ones_like(ua)[..., None]
+    # expo_ij = xat_i . xb_j + ua_i + vb_j as a single matmul of [xat, ua, 1] and [xb, 1, vb]
+    left = torch.cat([xat, ua[..., None], one], -1)
+    right = torch.cat([xa_b, one, vb[..., None]], -1)
+    if w is None:
+        q = torch.exp(left @ right.transpose(-1, -2))  # (P, n, n)
+        eff_p = ((q @ bb[..., None]).squeeze(-1) * ba).sum(-1)
+    elif w.requires_grad:
+        eff_p = (torch.exp(left @ right.transpose(-1, -2)) * w).sum((-1, -2))  # (P,)
+    else:
+        eff_p = _ExpQuadSum.apply(left, right, w)
+    eff = torch.einsum("p,pab->ab", eff_p, put)
+    if has_var:
+        eff = eff + torch.diag(sf2)
+    cov = eff - mean[:, None] * mean[None, :]
+    cov = 0.5 * (cov + cov.T)
+    return mean, cov, cio
+
+
+class _ExpQuadSum(torch.autograd.Function):
+    """sum_ij exp((L R^T)_ij) W_ij per batch, W constant: one saved (P, n, n) tensor and a backward of two
+    thin matmuls, instead of autograd's chain through matmul, exp, product and sum. On the CPU the n x n
+    work goes through numpy, whose float64 exp and thin batched matmuls measured 3-5x faster than
+    torch's here (1 thread, n = 320: exp 0.5 vs 1.3-1.6 ms, L R^T 0.2 vs 1.0 ms, E R 0.1 vs 0.9 ms)."""
+
+    @staticmethod
+    def forward(ctx, left, right, w):
+        if left.device.type == "cpu" and not torch.compiler.is_compiling():
+            ln, rn = left.detach().numpy(), right.detach().numpy()
+            en = np.matmul(ln, np.ascontiguousarray(rn.transpose(0, 2, 1)))
+            np.exp(en, out=en)
+            en *= w.detach().numpy()
+            e = torch.from_numpy(en)
+        else:
+            e = torch.bmm(left, right.transpose(-1, -2)).exp_().mul_(w)
+        ctx.save_for_backward(left, right, e)
+        return e.sum((-1, -2))
+
+    @staticmethod
+    def backward(ctx, g):
+        left, right, e = ctx.saved_tensors
+        if e.device.type == "cpu" and not torch.compiler.is_compiling():
+            en = e.numpy()
+            gl = torch.from_numpy(np.matmul(en, right.detach().numpy()))
+            gr = torch.from_numpy(np.matmul(en.transpose(0, 2, 1), left.detach().numpy()))
+        else:
+            gl, gr = torch.bmm(e, right), torch.bmm(e.transpose(-1, -2), left)
+        return gl * g[:, None, None], gr * g[:, None, None], None
+
+
+def gp_moments_reference(
+    post: GPPosterior, m: torch.Tensor, s: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The direct implementation (all E x E pairs, nothing cached): the fast path is tested against it
+    and `hilo bench pilco` times both."""
     return _gp_moments_eager(
         post.centres, post.beta, post.weights, post.log_ls, post.log_sf2, post.iK is not None, m, s
     )
@@ -90,6 +236,52 @@ def trig_moments(
     m: torch.Tensor, s: torch.Tensor, a: torch.Tensor, phase: torch.Tensor, amp: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """y_k = amp_k sin(a_k^T x + phase_k) for x ~ N(m, s); a (K, D)."""
+    if not (_REFERENCE or a.requires_grad or phase.requires_grad or amp.requires_grad):
+        return _TrigMoments.apply(m, s, a, phase, amp)
+    return _trig_moments(m, s, a, phase, amp)
+
+
+class _TrigMoments(torch.autograd.Function):
+    """`_trig_moments` with its gradient with respect to (m, s) written out: one autograd node instead of
+    about thirty, for a block called twice per prediction step (angle augmentation and squashing)."""
+
+    @staticmethod
+    def forward(ctx, m, s, a, phase, amp):
+        mu = a @ m + phase
+        cc = a @ s @ a.T
+        big_a = amp * torch.exp(-0.5 * torch.diagonal(cc))
+        sin_mu, cos_mu = torch.sin(mu), torch.cos(mu)
+        dm, dp = mu[:, None] - mu[None, :], mu[:, None] + mu[None, :]
+        e1, e2 = torch.expm1(cc), torch.expm1(-cc)
+        f = 0.5 * (e1 * torch.cos(dm) - e2 * torch.cos(dp))
+        cov = big_a[:, None] * big_a[None, :] * f
+        cov = 0.5 * (cov + cov.T)
+        ctx.save_for_backward(a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f)
+        return big_a * sin_mu, cov, a.T * (big_a * cos_mu)[None, :]
+
+    @staticmethod
+    def backward(ctx, g_mean, g_cov, g_cio):
+        a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f = ctx.saved_tensors
+        h = (g_cio * a.T).sum(0)  # (K,): sum_d gI_dk a_kd
+        g_a = g_mean * sin_mu + h * cos_mu
+        g_mu = g_mean * big_a * cos_mu - h * big_a * sin_mu
+        gs = 0.5 * (g_cov + g_cov.T)
+        aa = big_a[:, None] * big_a[None, :]
+        g_a = g_a + 2.0 * (gs * f * big_a[None, :]).sum(1)
+        g_f = gs * aa
+        s_dm, s_dp = torch.sin(dm), torch.sin(dp)
+        g_cc = g_f * 0.5 * ((e1 + 1.0) * torch.cos(dm) + (e2 + 1.0) * torch.cos(dp))
+        # dF/dmu_k (row) and dF/dmu_l (column)
+        d_row = 0.5 * (-e1 * s_dm + e2 * s_dp)
+        d_col = 0.5 * (e1 * s_dm + e2 * s_dp)
+        g_mu = g_mu + (g_f * d_row).sum(1) + (g_f * d_col).sum(0)
+        g_cc = g_cc + torch.diag(-0.5 * g_a * big_a)
+        return a.T @ g_mu, a.T @ g_cc @ a, None, None, None
+
+
+def _trig_moments(
+    m: torch.Tensor, s: torch.Tensor, a: torch.Tensor, phase: torch.Tensor, amp: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     mu = a @ m + phase
     a_s = a @ s
     cc = a_s @ a.T  # (K, K) cov of the arguments
