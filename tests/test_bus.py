@@ -88,7 +88,8 @@ def test_liveliness_shows_killed_process_gone_within_1s(router):
     with Bus(robot="t3", service="watcher") as bus:
         bus.watch_alive(keys.alive_all("t3"), lambda k, alive: events.append((k, alive, time.monotonic())))
         assert wait_for(lambda: any(alive for _, alive, _ in events), timeout=10), victim.stderr.read()
-        assert bus.alive_now(keys.alive_all("t3")) == ["hilo/t3/alive/victim"]
+        # the query goes through the router, which may learn of the token a moment after the watcher
+        assert wait_for(lambda: bus.alive_now(keys.alive_all("t3")) == ["hilo/t3/alive/victim"], timeout=5)
         victim.kill()  # SIGKILL: no chance to undeclare anything
         t_kill = time.monotonic()
         assert wait_for(lambda: any(not alive for _, alive, _ in events), timeout=2)
