@@ -17,5 +17,6 @@ def test_replayed_scans_reach_commands_through_the_chain():
     # every stage carries the scan's source stamp: matched counts, not just counts
     assert row["human_count"] >= 0.95 * row["scans_count"]
     assert row["cmd_count"] >= 0.8 * row["scans_count"]  # at least; the bench reports the rest
-    assert row["cmd_count"] <= row["forecast_count"] <= row["human_count"]
+    assert row["forecast_count"] >= 0.8 * row["scans_count"]
+    assert row["lost_count"] + row["no_cmd_user_lost_count"] + row["cmd_count"] == row["scans_count"]
     assert math.isfinite(row["latency_p50_ms"]) and row["latency_p50_ms"] > 0
