@@ -185,20 +185,26 @@ def evaluate(
     return out
 
 
+def training_subset(n_walking: int, n_ethucy: int) -> list[tuple[D.WalkSource, str]]:
+    """A seeded subset of training walks for tuning (never a held-out one): `n_walking` walking trials
+    under every profile and `n_ethucy` ETH/UCY tracks, one profile each."""
+    rng = np.random.default_rng(0)
+    walks = D.walking_sources("train")
+    walks = [walks[i] for i in sorted(rng.choice(len(walks), min(n_walking, len(walks)), replace=False))]
+    tracks = D.ethucy_sources("train")
+    tracks = [tracks[i] for i in sorted(rng.choice(len(tracks), min(n_ethucy, len(tracks)), replace=False))]
+    return [(s, p) for s in walks for p in PROFILES] + [
+        (s, PROFILES[i % len(PROFILES)]) for i, s in enumerate(tracks)
+    ]
+
+
 def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, progress: bool = True) -> dict:
     """Grid search of the kinematic gains on training walks only (a seeded subset, to fit this
     shared machine: `n_walking` walking training trials under every profile, `n_ethucy` ETH/UCY
     training tracks cut to `max_s`)."""
     from tqdm import tqdm
 
-    rng = np.random.default_rng(0)
-    walks = D.walking_sources("train")
-    walks = [walks[i] for i in sorted(rng.choice(len(walks), min(n_walking, len(walks)), replace=False))]
-    tracks = D.ethucy_sources("train")
-    tracks = [tracks[i] for i in sorted(rng.choice(len(tracks), min(n_ethucy, len(tracks)), replace=False))]
-    jobs = [(s, p) for s in walks for p in PROFILES] + [
-        (s, PROFILES[i % len(PROFILES)]) for i, s in enumerate(tracks)
-    ]
+    jobs = training_subset(n_walking, n_ethucy)
     grid = {
         "k_separation": (0.75, 1.5, 3.0),
         "k_heading": (1.0, 2.0, 4.0),
@@ -254,14 +260,7 @@ def tune_mpc(
     policy_mpc's RMSE divided by the kinematic baseline's on the same walks (below 1: better)."""
     from tqdm import tqdm
 
-    rng = np.random.default_rng(0)
-    walks = D.walking_sources("train")
-    walks = [walks[i] for i in sorted(rng.choice(len(walks), min(n_walking, len(walks)), replace=False))]
-    tracks = D.ethucy_sources("train")
-    tracks = [tracks[i] for i in sorted(rng.choice(len(tracks), min(n_ethucy, len(tracks)), replace=False))]
-    jobs = [(s, p) for s in walks for p in PROFILES] + [
-        (s, PROFILES[i % len(PROFILES)]) for i, s in enumerate(tracks)
-    ]
+    jobs = training_subset(n_walking, n_ethucy)
     gains = load_kinematic_gains()
 
     def score(mode: str, cfg: PlannerConfig) -> dict[str, float]:

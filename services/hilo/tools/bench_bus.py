@@ -17,7 +17,6 @@ import argparse
 import json
 import logging
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -31,6 +30,7 @@ import numpy as np
 from hilo.core import keys
 from hilo.core import messages as m
 from hilo.core.report import emit, run_info
+from hilo.tools.procs import free_port, terminate, wait_port
 
 log = logging.getLogger(__name__)
 
@@ -214,48 +214,21 @@ def run_ping(connect: str, cfg: BenchConfig) -> int:
 
 
 # -- the bench ----------------------------------------------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_port(port: int, proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the router exited with {proc.returncode}")
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise RuntimeError("the router does not listen")
-
-
 def _child(args: list[str], **kw) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, *args], env=env, text=True, start_new_session=True, **kw)
 
 
-def _end(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(3)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(3)
-
-
 def measure_round_trips(cfg: BenchConfig) -> dict[str, Any]:
     """Start router, echo and ping processes; return the ping process's raw result."""
-    port = _free_port()
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     me = "hilo.tools.bench_bus"
     router = _child(["-m", "hilo.cli", "router", "--listen", endpoint], stdout=subprocess.DEVNULL)
     echo = ping = None
     try:
-        _wait_port(port, router)
+        if not wait_port(port, 15.0, router):
+            raise RuntimeError("the router does not listen")
         echo = _child(
             ["-m", me, "--role", "echo", "--connect", endpoint], stdin=subprocess.PIPE, stdout=subprocess.PIPE
         )
@@ -274,7 +247,7 @@ def measure_round_trips(cfg: BenchConfig) -> dict[str, Any]:
             echo.stdin.close()
         for p in (ping, echo, router):
             if p is not None:
-                _end(p)
+                terminate(p, 3.0)
 
 
 def latency_metrics(raw: Mapping[str, Any]) -> dict[str, Any]:

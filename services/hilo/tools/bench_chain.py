@@ -110,14 +110,15 @@ def _spawn(args: list[str], env: dict[str, str]) -> subprocess.Popen:
 
 def measure(rates: list[float], recording: Path, settle_s: float = 2.0) -> list[dict[str, Any]]:
     from hilo.core.bus import ENV_CONNECT, Bus, BusConfig
-    from hilo.tools.bench_bus import _end, _free_port, _wait_port
+    from hilo.tools.procs import free_port, terminate, wait_port
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, PYTHONUNBUFFERED="1", **{ENV_CONNECT: endpoint})
     router = _spawn(["router", "--listen", endpoint], env)
     procs: list[subprocess.Popen] = []
     try:
-        _wait_port(int(endpoint.rsplit(":", 1)[1]), router)
+        if not wait_port(int(endpoint.rsplit(":", 1)[1]), 15.0, router):
+            raise RuntimeError("the router does not listen")
         procs = [_spawn([s, "--set", f"robot={ROBOT}"], env) for s in SERVICES]
         with Bus(BusConfig(connect=[endpoint]), robot=ROBOT, service="bench_chain") as bus:
             probe = _Probe(bus)
@@ -149,8 +150,8 @@ def measure(rates: list[float], recording: Path, settle_s: float = 2.0) -> list[
             return rows
     finally:
         for p in procs:
-            _end(p)
-        _end(router)
+            terminate(p)
+        terminate(router)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,8 +12,6 @@ import argparse
 import json
 import logging
 import os
-import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -21,6 +19,7 @@ import time
 from pathlib import Path
 
 from hilo.core import messages as m
+from hilo.tools.procs import free_port, terminate, wait_port
 
 log = logging.getLogger(__name__)
 
@@ -93,12 +92,6 @@ def publish_load(key: str, rate_hz: float, payload_bytes: int, seconds: float, w
     }
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _spawn(argv: list[str], env: dict[str, str], stdout, stderr) -> subprocess.Popen:
     full = dict(os.environ)
     full.update(env)
@@ -107,26 +100,6 @@ def _spawn(argv: list[str], env: dict[str, str], stdout, stderr) -> subprocess.P
         paths.append(full["PYTHONPATH"])
     full["PYTHONPATH"] = os.pathsep.join(paths)
     return subprocess.Popen(argv, env=full, stdout=stdout, stderr=stderr, start_new_session=True)
-
-
-def _wait_port(port: int, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return True
-        time.sleep(0.05)
-    return False
-
-
-def _terminate(proc: subprocess.Popen, timeout: float = 10.0) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout)
 
 
 def measure_recorder_rate(
@@ -152,13 +125,13 @@ def measure_recorder_rate(
     router = None
     try:
         if endpoint is None:
-            port = _free_port()
+            port = free_port()
             endpoint = f"tcp/127.0.0.1:{port}"
             router = _spawn(
                 hilo + ["router", "--listen", endpoint], {}, subprocess.DEVNULL, subprocess.DEVNULL
             )
             procs.append(router)
-            if not _wait_port(port, 10):
+            if not wait_port(port, 10):
                 raise RuntimeError("hilo router did not start")
         env = {"HILO_ZENOH_CONNECT": endpoint, "PYTHONUNBUFFERED": "1"}
         rec_err = open(d / "record.err", "w+")  # noqa: SIM115 (closed below)
@@ -181,13 +154,13 @@ def measure_recorder_rate(
         try:
             pout, perr = pub.communicate(timeout=seconds * 3 + 30)
         except subprocess.TimeoutExpired:
-            _terminate(pub)
+            terminate(pub)
             raise RuntimeError("publisher did not finish in time") from None
         if pub.returncode != 0:
             raise RuntimeError(f"publisher failed: {perr.decode()[-2000:]}")
         sent = json.loads(pout.decode().strip().splitlines()[-1])
         time.sleep(0.5)  # the last samples in flight
-        _terminate(rec, timeout=60)
+        terminate(rec, timeout_s=60)
         rec_out.seek(0)
         lines = [ln for ln in rec_out.read().splitlines() if ln.startswith("{")]
         rec_out.close()
@@ -236,7 +209,7 @@ def measure_recorder_rate(
         return result
     finally:
         for p in reversed(procs):
-            _terminate(p)
+            terminate(p)
         tmp.cleanup()
 
 
