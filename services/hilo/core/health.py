@@ -40,7 +40,6 @@ class Counters:
         self.service = service
         self._lock = threading.Lock()
         self.received: Counter[str] = Counter()
-        self.published: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
         # Totals at the start of the health window: rates are derived, so the hot path counts once.
         self._window_in: Counter[str] = Counter()
@@ -57,10 +56,6 @@ class Counters:
         with self._lock:
             self.received[key] += 1
 
-    def count_out(self, key: str) -> None:
-        with self._lock:
-            self.published[key] += 1
-
     def tally_in(self, key: str) -> Tally:
         """A lock-free tally of samples received on one key, summed into `received` at each read."""
         t = Tally()
@@ -76,7 +71,7 @@ class Counters:
 
     def _totals(self) -> tuple[Counter[str], Counter[str]]:
         # Caller holds the lock.
-        rx, tx = Counter(self.received), Counter(self.published)
+        rx, tx = Counter(self.received), Counter()  # publishers count with their tallies only
         for k, t in self._tallies_in:
             rx[k] += t.value
         for k, t in self._tallies_out:

@@ -13,7 +13,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from hilo.core import keys
 from hilo.core import messages as m
@@ -59,7 +58,7 @@ class Intention(Service):
 
     def start(self) -> None:
         c: IntentionConfig = self.config
-        torch.set_num_threads(c.torch_threads)
+        use_torch_threads(c.torch_threads)
         try:
             hp = weights.load(c.weights_dir, c.humim)
             cp = weights.load(c.weights_dir, c.coupling)

@@ -333,10 +333,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
+    base = deployed_planner_config(Path(args.planner_config)) if args.planner_config else PlannerConfig()
     if args.tune_mpc:
         from hilo.planner.train_policy import load_policy
 
-        base = deployed_planner_config(Path(args.planner_config)) if args.planner_config else PlannerConfig()
         res = tune_mpc(load_policy(args.weights), base)
         MPC_TUNING_FILE.parent.mkdir(parents=True, exist_ok=True)
         MPC_TUNING_FILE.write_text(json.dumps(res, indent=2) + "\n")
@@ -375,7 +375,6 @@ def main(argv: list[str] | None = None) -> int:
     policy = load_policy(args.weights) if {"policy_mpc", "imitation"} & set(args.modes) else None
     gains = load_kinematic_gains()
     t0 = time.monotonic()
-    base = deployed_planner_config(Path(args.planner_config)) if args.planner_config else PlannerConfig()
     res = evaluate(
         sources,
         profiles,

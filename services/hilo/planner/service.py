@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from hilo.algorithms.planner import Planner, PlannerConfig
 from hilo.core import keys
@@ -77,7 +76,7 @@ class PlannerService(Service):
 
     def start(self) -> None:
         c: PlannerServiceConfig = self.config
-        torch.set_num_threads(c.torch_threads)
+        use_torch_threads(c.torch_threads)
         policy = None
         if c.planner.mode in ("policy_mpc", "imitation"):
             try:
