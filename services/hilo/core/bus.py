@@ -236,8 +236,9 @@ class Bus:
                 k = key_name(sample.key_expr)
                 counters.count_in(k)
             try:
-                msg = decode(sample.payload.to_bytes(), _encoding_name(sample.encoding), expected)
-                stamp = validate(msg)
+                payload = sample.payload.to_bytes()
+                msg = decode(payload, _encoding_name(sample.encoding), expected)
+                stamp = validate(msg, payload=payload)
                 if check_backwards:
                     if stamp < last_stamp.get(k, 0):
                         raise Invalid("stamp_backwards", f"{(last_stamp[k] - stamp) / 1e6:.1f} ms back")

@@ -129,9 +129,11 @@ def _has_floats(desc: Descriptor, seen: set[str]) -> bool:
 def _finite_source(desc: Descriptor) -> str:
     """Python source of the finiteness check of one message type: only the fields that can hold a
     non-finite float, each visited the cheapest way (a generic walk over ListFields and GetOptions
-    costs a few us per message more, which a 64 B round trip notices)."""
+    costs a few us per message more, which a 64 B round trip notices). `payload`, the bytes the
+    message was parsed from (None for nested messages and built ones), lets long packed fields be
+    checked where they lie (`wire_floats`)."""
     full = desc.full_name
-    lines = ["def check(msg):"]
+    lines = ["def check(msg, payload=None):"]
     for f in desc.fields:
         get = f"getattr(msg, {f.name!r})" if keyword.iskeyword(f.name) else f"msg.{f.name}"
         bad = f"raise _Invalid('non_finite', {full + '.' + f.name!r})"
@@ -139,9 +141,11 @@ def _finite_source(desc: Descriptor) -> str:
             if (full, f.name) in _NON_FINITE_ALLOWED:
                 continue
             if f.is_repeated:
+                dtype = "<f4" if f.type == 2 else "<f8"
+                np_check = f"_long_finite(v, payload, {f.number}, {dtype!r})"
                 lines += [
                     f"    v = {get}",
-                    f"    if v and not (_np_finite(v) if len(v) >= {_NUMPY_FROM} else all(map(_isfinite, v))):",
+                    f"    if v and not ({np_check} if len(v) >= {_NUMPY_FROM} else all(map(_isfinite, v))):",
                     f"        {bad}",
                 ]
             else:
@@ -164,21 +168,115 @@ def _finite_source(desc: Descriptor) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _np_finite(values) -> bool:
-    return bool(np.isfinite(np.asarray(values)).all())
+def _varint(buf: bytes, pos: int) -> tuple[int, int]:
+    b = buf[pos]
+    if b < 0x80:
+        return b, pos + 1
+    value, shift = b & 0x7F, 7
+    while True:
+        pos += 1
+        b = buf[pos]
+        value |= (b & 0x7F) << shift
+        if b < 0x80:
+            return value, pos + 1
+        shift += 7
+
+
+def _packed_runs(
+    payload: bytes, field_number: int, itemsize: int, count: int
+) -> list[tuple[int, int]] | None:
+    """Where a top-level packed repeated float/double field lies in serialised bytes: its runs as
+    (offset, length), or None when the bytes do not hold exactly `count` values packed (an unpacked or
+    odd encoding, which parsers must accept: the caller then reads the decoded message instead).
+    Only the top level is walked, one step per field."""
+    field_tag = field_number << 3 | 2
+    runs: list[tuple[int, int]] = []
+    pos, end = 0, len(payload)
+    try:
+        while pos < end:
+            tag, pos = _varint(payload, pos)
+            wire_type = tag & 7
+            if wire_type == 2:
+                length, pos = _varint(payload, pos)
+                if tag == field_tag:
+                    runs.append((pos, length))
+                pos += length
+            elif wire_type == 0:
+                _, pos = _varint(payload, pos)
+            elif (wire_type == 5 or wire_type == 1) and tag >> 3 != field_number:
+                pos += 4 if wire_type == 5 else 8
+            else:  # an unpacked element of the field, or a group
+                return None
+    except IndexError:
+        return None
+    if pos != end or sum(length for _, length in runs) != count * itemsize:
+        return None
+    return runs
+
+
+def wire_floats(payload: bytes, field_number: int, dtype: str, count: int) -> np.ndarray | None:
+    """The values of a top-level packed repeated float (dtype "<f4") or double ("<f8") field, read
+    straight from the serialised bytes as a numpy view (None: see `_packed_runs`)."""
+    itemsize = np.dtype(dtype).itemsize
+    runs = _packed_runs(payload, field_number, itemsize, count)
+    if runs is None:
+        return None
+    if len(runs) == 1:
+        return np.frombuffer(payload, dtype=dtype, count=count, offset=runs[0][0])
+    return np.concatenate(
+        [np.frombuffer(payload, dtype=dtype, count=n // itemsize, offset=o) for o, n in runs]
+    )
+
+
+def float_array(msg: Message, name: str, payload: bytes | None = None) -> np.ndarray:
+    """A repeated float or double field as a numpy array: a view of `payload` (the bytes `msg` was
+    parsed from) when they hold it packed, else a copy of the decoded field."""
+    values = getattr(msg, name)
+    if payload is not None and len(values) >= _NUMPY_FROM:
+        f = msg.DESCRIPTOR.fields_by_name[name]
+        view = wire_floats(payload, f.number, "<f4" if f.type == 2 else "<f8", len(values))
+        if view is not None:
+            return view
+    return np.asarray(values)
+
+
+def _long_finite(values, payload: bytes | None, number: int, dtype: str) -> bool:
+    """Whether a long repeated float field is all finite, read from the bytes it was parsed from.
+
+    Why not numpy on the decoded field: upb's repeated containers have no buffer interface, so numpy
+    copies them element by element, and numpy's call machinery is itself the dearest part of a 16 KiB
+    round trip when it runs cold (`hilo bench bus`). A little-endian float is non-finite only if its
+    top byte, sign aside, is all ones (0x7F or 0xFF); so is a float of magnitude >= 2^127 (float) or
+    2^1009 (double). One strided slice and two byte searches clear a field without any such byte;
+    numpy decides exactly only when one is found."""
+    runs = (
+        _packed_runs(payload, number, 4 if dtype == "<f4" else 8, len(values))
+        if payload is not None
+        else None
+    )
+    if runs is None:
+        return bool(np.isfinite(np.asarray(values)).all())
+    step = 4 if dtype == "<f4" else 8
+    for offset, length in runs:
+        top = payload[offset + step - 1 : offset + length : step]
+        if b"\x7f" in top or b"\xff" in top:
+            view = np.frombuffer(payload, dtype=dtype, count=length // step, offset=offset)
+            if not np.isfinite(view).all():
+                return False
+    return True
 
 
 _CHECKERS: dict[type, Callable[[Message], None]] = {}
 
 
-def _check_finite(msg: Message) -> None:
+def _check_finite(msg: Message, payload: bytes | None = None) -> None:
     check = _CHECKERS.get(type(msg))
     if check is None:
-        scope = {"_isfinite": math.isfinite, "_np_finite": _np_finite, "_Invalid": InvalidMessage}
+        scope = {"_isfinite": math.isfinite, "_long_finite": _long_finite, "_Invalid": InvalidMessage}
         scope["_check_finite"] = _check_finite
         exec(_finite_source(msg.DESCRIPTOR), scope)  # source built from the descriptor's own field names
         check = _CHECKERS[type(msg)] = scope["check"]
-    check(msg)
+    check(msg, payload)
 
 
 def _range(cond: bool, what: str) -> None:
@@ -186,46 +284,49 @@ def _range(cond: bool, what: str) -> None:
         raise InvalidMessage("out_of_range", what)
 
 
-def _check_scan(m: LaserScan) -> None:
+def _check_scan(m: LaserScan, payload: bytes | None) -> None:
     _range(len(m.ranges) > 0, "scan without beams")
     _range(m.angle_increment > 0 and m.range_max > m.range_min >= 0, "scan geometry")
-    _range(not (np.asarray(m.ranges) < 0).any(), "negative range")  # NaN (no return) is not negative
+    _range(
+        not (float_array(m, "ranges", payload) < 0).any(), "negative range"
+    )  # NaN (no return) is not negative
 
 
-def _check_human(m: HumanState) -> None:
+def _check_human(m: HumanState, _payload: bytes | None) -> None:
     _range(len(m.covariance) in (0, 16), "covariance must be 4x4")
     _range(0.0 <= m.confidence <= 1.0, "confidence outside [0, 1]")
     _range(abs(m.com.x) < 1e3 and abs(m.com.y) < 1e3 and abs(m.com.vx) < 20 and abs(m.com.vy) < 20, "com")
 
 
-def _check_forecast(m: HumanForecast) -> None:
+def _check_forecast(m: HumanForecast, _payload: bytes | None) -> None:
     _range(m.dt > 0 and len(m.states) > 0, "forecast without states")
     _range(len(m.coupling) in (0, len(m.states)), "coupling length differs from states")
 
 
-def _check_cmd(m: VelocityCommand) -> None:
+def _check_cmd(m: VelocityCommand, _payload: bytes | None) -> None:
     # Plausibility only: drive enforces the real limits last, whatever arrives.
     _range(abs(m.v) < 10 and abs(m.w) < 20, "velocity command")
 
 
-def _check_torque(m: TorqueCommand) -> None:
+def _check_torque(m: TorqueCommand, _payload: bytes | None) -> None:
     _range(abs(m.torque) < 1e3, "torque command")
 
 
-def _check_emg_raw(m: EmgRawBlock) -> None:
+def _check_emg_raw(m: EmgRawBlock, _payload: bytes | None) -> None:
     n = max(len(m.channels), 1)
     _range(m.sample_rate_hz > 0 and len(m.samples) % n == 0, "emg block shape")
 
 
-def _check_rollouts(m: Rollouts) -> None:
+def _check_rollouts(m: Rollouts, _payload: bytes | None) -> None:
     _range(len(m.sampled_xy) == 2 * m.n_samples * m.horizon, "rollouts shape")
 
 
-def _check_weights(m: ModelWeights) -> None:
+def _check_weights(m: ModelWeights, _payload: bytes | None) -> None:
     _range(bool(m.model) and len(m.sha256) == 64, "weights without model or sha256")
 
 
-RANGE_CHECKS: dict[str, Callable[[Message], None]] = {
+#: Range checks per type: check(msg, payload), payload the parsed bytes or None (see `float_array`).
+RANGE_CHECKS: dict[str, Callable[[Message, bytes | None], None]] = {
     "hilo.v1.LaserScan": _check_scan,
     "hilo.v1.HumanState": _check_human,
     "hilo.v1.HumanForecast": _check_forecast,
@@ -240,17 +341,24 @@ RANGE_CHECKS: dict[str, Callable[[Message], None]] = {
 _RANGE_BY_TYPE = {TYPES_BY_NAME[name]: check for name, check in RANGE_CHECKS.items()}
 
 
-def validate(msg: Message, *, now: int | None = None, future_tolerance_ns: int = 500_000_000) -> int:
+def validate(
+    msg: Message,
+    *,
+    now: int | None = None,
+    future_tolerance_ns: int = 500_000_000,
+    payload: bytes | None = None,
+) -> int:
     """Header present, stamps sane, floats finite, fields in range; raises InvalidMessage. Returns the
-    source stamp (read once: each access to a sub-message costs on the hot path)."""
+    source stamp (read once: each access to a sub-message costs on the hot path). `payload`: the bytes
+    `msg` was parsed from, if at hand, so that long float fields are checked in place."""
     stamp = msg.header.source_stamp_ns if msg.HasField("header") else 0
     if stamp <= 0:
         raise InvalidMessage("missing_header", msg.DESCRIPTOR.full_name)
     now = now_ns() if now is None else now
     if stamp > now + future_tolerance_ns:
         raise InvalidMessage("stamp_future", f"{(stamp - now) / 1e9:.3f} s ahead")
-    _check_finite(msg)
+    _check_finite(msg, payload)
     check = _RANGE_BY_TYPE.get(type(msg))
     if check is not None:
-        check(msg)
+        check(msg, payload)
     return stamp
