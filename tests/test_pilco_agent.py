@@ -117,3 +117,43 @@ def test_initial_rbf_policy_spread_and_length_scale_floors():
         widths[floor] = (float(agent.policy.centres.detach()[:, 1].std()), float(ls[1]))
     assert widths[None][0] < 0.1 and widths[None][1] < 0.1
     assert 0.8 < widths[1.0][0] < 1.2 and widths[1.0][1] >= 1.0
+
+
+def test_optimiser_says_why_it_stopped_after_one_evaluation(caplog):
+    # J = 1 - exp(-p^2) is exactly flat at p = 0: L-BFGS returns after its first evaluation
+    p = torch.nn.Parameter(torch.zeros(1, dtype=torch.float64))
+    with caplog.at_level("WARNING", logger="hilo.models.pilco.optimize"):
+        r = minimize([p], lambda: 1.0 - torch.exp(-(p**2).sum()), OptimConfig(max_evals=50))
+    assert r.n_evals == 1 and r.reason == "grad_tol" and r.grad_max == 0.0
+    assert "stopped after 1 evaluations: grad_tol" in caplog.text
+    q = torch.nn.Parameter(torch.tensor([-1.2, 1.0], dtype=torch.float64))  # Rosenbrock: many steps
+    r = minimize(
+        [q], lambda: (1 - q[0]) ** 2 + 100 * (q[1] - q[0] ** 2) ** 2, OptimConfig(max_evals=5, max_iter=50)
+    )
+    assert r.reason == "max_evals" and r.n_evals == 5
+
+
+def _saturate(policy):
+    """u = u_max sin(0 x + pi/2): the constant top torque, where J is exactly flat in (W, b)."""
+    with torch.no_grad():
+        policy.weight.zero_()
+        policy.bias.fill_(np.pi / 2)
+
+
+def test_flat_warm_start_hands_its_budget_to_a_random_restart():
+    m0, s0 = np.zeros(2), 0.01 * np.eye(2)
+    runs = {}
+    for restarts in (0, 1):
+        agent = _agent("linear")
+        agent.config.policy_restarts = restarts
+        agent.fit_dynamics(*_transitions())
+        agent._init_policy()
+        _saturate(agent.policy)
+        runs[restarts] = (agent.optimize_policy(m0, s0), agent)
+    stuck, _ = runs[0]
+    assert stuck.n_evals == 1 and stuck.reason == "grad_tol"  # alone, the warm start cannot move
+    r, agent = runs[1]
+    starts = agent.last_starts
+    assert [s[0] for s in starts] == ["warm", "random8"] and starts[0][3] == 1
+    assert r.n_evals > 1 and r.value < stuck.value and r.initial == stuck.initial
+    assert abs(float(agent.policy.bias.detach()[0]) - np.pi / 2) > 1e-6  # the restart's policy was kept

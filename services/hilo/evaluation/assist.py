@@ -38,6 +38,8 @@ class AssistEvalConfig:
     unassisted_episodes: int = 5  # paper: five trials without assistance
     max_exact: int = 100  # FITC above 100 transitions: E = 4 outputs make exact moment matching O(16 n^2)
     n_inducing: int = 50
+    # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts)
+    policy_restarts: int = 2
     optim: OptimConfig = field(default_factory=lambda: OptimConfig())
 
 
@@ -47,7 +49,8 @@ def make_task(cfg: AssistEvalConfig, seed: int):
     cost = SaturatingCost([0.0, 0.0], w, idx=(2, 3))
     steps = int(round(cfg.horizon_s / 0.1))
     pc = PilcoConfig(n_basis=cfg.n_basis, u_max=(10.0,), horizon=steps, max_exact=cfg.max_exact,
-                     sparse=SparseGPConfig(n_inducing=cfg.n_inducing), optim=cfg.optim, seed=seed)  # fmt: skip
+                     sparse=SparseGPConfig(n_inducing=cfg.n_inducing), optim=cfg.optim, seed=seed,
+                     policy_restarts=cfg.policy_restarts)  # fmt: skip
     return spec, cost, pc
 
 
@@ -95,9 +98,10 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
         data.append((xs[:-1], us, xs[1:]))
         interaction += steps * dt
         rows.append({"iteration": it, "data_count": fit["n"], "sparse": fit["sparse"], "model_fit_s": fit["seconds"],
-                     "policy_opt_s": res.seconds, "evals_count": res.n_evals, "accumulated_cost": c,
+                     "policy_opt_s": res.seconds, "evals_count": res.n_evals, "stop": res.reason, "accumulated_cost": c,
                      "predicted_cost": res.value, "mvc_pct": float(mvc.mean()),
                      "final_error_rad": float(abs(xs[-1, 0] - math.pi / 2)), "interaction_s": interaction})  # fmt: skip
+        log.info("iteration %d starts: %s", it, agent.last_starts)
         if progress is not None:
             progress.update(1)
     src = getattr(env, "emg_texture_source", "")
@@ -114,16 +118,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--time-limit", type=float, default=OptimConfig.time_limit_s, help="seconds per policy optimisation"
     )
+    ap.add_argument("--restarts", type=int, default=AssistEvalConfig.policy_restarts,
+                    help="random policy starts besides the warm start")  # fmt: skip
     ap.add_argument("--compile", action="store_true", help="torch.compile the GP moment matching")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("-v", "--verbose", action="store_true", help="log each policy start")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    if a.verbose:
+        logging.getLogger("hilo").setLevel(logging.INFO)
     torch.set_num_threads(1)
     if a.compile:
         from hilo.models.pilco.moment_matching import enable_compile
 
         enable_compile()
-    cfg = AssistEvalConfig(iterations=a.iterations, optim=OptimConfig(max_evals=a.max_evals, max_iter=a.max_evals,
+    cfg = AssistEvalConfig(iterations=a.iterations, policy_restarts=a.restarts, optim=OptimConfig(max_evals=a.max_evals, max_iter=a.max_evals,
                                                                       time_limit_s=a.time_limit))  # fmt: skip
     from tqdm import tqdm
 

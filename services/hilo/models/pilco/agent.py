@@ -4,7 +4,9 @@ prediction, hand the policy out as tensors or as a fast numpy controller."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -12,7 +14,7 @@ import numpy as np
 import torch
 
 from .cost import SaturatingCost
-from .kernels import DTYPE, ExactGP, GPFitError, GPPosterior, GPTrainConfig
+from .kernels import DTYPE, CholeskyError, ExactGP, GPFitError, GPPosterior, GPTrainConfig
 from .moment_matching import augment_np
 from .optimize import OptimConfig, OptimResult, minimize
 from .policies import LinearPolicy, RBFPolicy, policy_from_tensors
@@ -43,6 +45,13 @@ class PilcoConfig:
     policy_ls_min: float | None = None
     # floor on the spread (std, input units) of the initial RBF centres; None: the visited spread
     policy_spread_min: float | None = None
+    # restarts of the policy search from fresh random policies when a start stops before the budget
+    # (see optimize_policy); the lowest predicted J is kept. 0: the warm start alone (pendulum: its
+    # budget is always spent)
+    policy_restarts: int = 0
+    policy_screen: int = (
+        8  # random draws screened per restart: forward passes only, ~1/4 of an evaluation each
+    )
     threads: int | None = 1  # torch CPU threads while fitting/planning: these small dense ops run fastest
     # on one thread (the agent test: 18 s on 2 threads vs 2.5 s on 1 on a loaded 2-core machine); None: leave
 
@@ -72,6 +81,9 @@ class Pilco:
         self.dyn: GPPosterior | None = None
         self.policy: RBFPolicy | LinearPolicy | None = None
         self._inputs: np.ndarray | None = None
+        self.last_starts: list[
+            tuple[str, float, float, int, str]
+        ] = []  # (start, J0, J, evals, why it stopped)
 
     # ---- model -------------------------------------------------------------------------------------
     def gp_inputs_np(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -137,22 +149,76 @@ class Pilco:
     def _t(self, a) -> torch.Tensor:
         return torch.as_tensor(np.asarray(a, np.float64), dtype=DTYPE, device=self.device)
 
+    def _screened_random_policy(self, m0, s0, horizon, n: int):
+        """The best of n fresh random policies by predicted J (forward passes only, no gradient)."""
+        best, best_j = None, math.inf
+        for _ in range(max(1, n)):
+            self._init_policy()
+            with torch.no_grad():
+                try:
+                    j = float(self.objective(m0, s0, horizon))
+                except (CholeskyError, torch.linalg.LinAlgError):
+                    j = math.inf
+            if best is None or (math.isfinite(j) and j < best_j):
+                best, best_j = self.policy, j
+        self.policy = best
+        return best
+
     def optimize_policy(
         self, m0, s0, horizon: int | None = None, optim: OptimConfig | None = None
     ) -> OptimResult:
-        """Minimise J = sum_{t=1..H} E[c(x_t)] from x_0 ~ N(m0, s0) over the policy parameters."""
-        if self.policy is None:
-            self._init_policy()
+        """Minimise J = sum_{t=1..H} E[c(x_t)] from x_0 ~ N(m0, s0) over the policy parameters.
+
+        Starts from the previous policy (warm start; a random one the first time). With
+        `policy_restarts` > 0, a start that stops before its budget is spent (a stationary point, a
+        stalled line search: e.g. a policy whose squashed output saturated, where J is flat) hands the
+        rest of the budget to a fresh random policy, the best of `policy_screen` draws by predicted J;
+        the lowest predicted J over all starts wins. The first time, the random start is screened too.
+        The result sums evaluations and seconds over all starts (screening included)."""
+        c = self.config
+        cfg = optim or c.optim
         m0, s0 = self._t(m0), self._t(s0)
-        res = minimize(
-            list(self.policy.parameters()),
-            lambda: self.objective(m0, s0, horizon),
-            optim or self.config.optim,
-        )
-        log.info(
-            "policy J %.4g -> %.4g in %d evals, %.2f s", res.initial, res.value, res.n_evals, res.seconds
-        )
-        return res
+        t0 = time.perf_counter()
+        warm = self.policy
+        results: list[tuple[OptimResult, torch.nn.Module, str]] = []
+        evals_left = cfg.max_evals
+        for k in range(1 + max(0, c.policy_restarts)):
+            if k == 0 and warm is not None:
+                label = "warm"
+            elif c.policy_restarts == 0:
+                self._init_policy()
+                label = "random"
+            else:
+                self._screened_random_policy(m0, s0, horizon, c.policy_screen)
+                label = f"random{c.policy_screen}"
+            time_left = cfg.time_limit_s - (time.perf_counter() - t0) if cfg.time_limit_s > 0 else 0.0
+            if cfg.time_limit_s > 0 and time_left < 0.05 * cfg.time_limit_s:
+                break
+            cfg_k = dataclasses.replace(cfg, max_evals=evals_left, time_limit_s=time_left)
+            try:
+                r = minimize(list(self.policy.parameters()), lambda: self.objective(m0, s0, horizon), cfg_k)
+            except RuntimeError as e:  # no finite value from this start: another may still succeed
+                log.warning("policy start %d (%s) failed: %s", k, label, e)
+                r = None
+            if r is not None:
+                results.append((r, self.policy, label))
+                evals_left -= r.n_evals
+                log.info("policy start %d (%s): J %.4g -> %.4g in %d evals (%s), %.2f s", k, label, r.initial,
+                         r.value, r.n_evals, r.reason, r.seconds)  # fmt: skip
+                if r.reason in ("max_evals", "time_limit", "max_iter"):
+                    break  # the budget is spent: this start was still improving
+            if evals_left <= 0:
+                break
+        if not results:
+            self.policy = warm if warm is not None else self.policy
+            raise RuntimeError("policy optimisation found no finite objective value; policy left unchanged")
+        r, self.policy, label = min(results, key=lambda x: x[0].value)
+        self.last_starts = [(lb, x.initial, x.value, x.n_evals, x.reason) for x, _, lb in results]
+        if len(results) > 1 or label != "warm":
+            r = dataclasses.replace(r, initial=results[0][0].initial, n_evals=sum(x.n_evals for x, _, _ in results),
+                                    seconds=time.perf_counter() - t0, reason=f"{label}: {r.reason}")  # fmt: skip
+        log.info("policy J %.4g -> %.4g in %d evals, %.2f s", r.initial, r.value, r.n_evals, r.seconds)
+        return r
 
     def predict(self, m0, s0, horizon: int | None = None):
         """Predicted state means (H+1, D), covariances (H+1, D, D), expected costs (H,), numpy."""

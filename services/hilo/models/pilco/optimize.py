@@ -39,6 +39,10 @@ class OptimResult:
     n_evals: int
     seconds: float
     method: str
+    # why it stopped: "max_evals", "time_limit", "grad_tol" (a stationary point at the tolerance),
+    # "change_tol" (J or the step stalled), "max_iter", "converged" (scipy), "budget" (adam)
+    reason: str = ""
+    grad_max: float = math.nan  # max |dJ/dtheta| at the returned parameters (nan: not known)
 
     @property
     def seconds_per_eval(self) -> float:
@@ -55,10 +59,19 @@ class _Tracker:
         self.n = 0
         self.t0 = time.perf_counter()
         self.initial = math.nan
+        self.best_grad_max = math.nan
+        self.last_grad_max = math.nan
+        self.reason = ""
 
     def out_of_budget(self) -> bool:
         limit = self.cfg.time_limit_s  # <= 0: no time limit, only max_evals
-        return self.n >= self.cfg.max_evals or (limit > 0 and time.perf_counter() - self.t0 > limit)
+        if self.n >= self.cfg.max_evals:
+            self.reason = "max_evals"
+            return True
+        if limit > 0 and time.perf_counter() - self.t0 > limit:
+            self.reason = "time_limit"
+            return True
+        return False
 
     def eval(self) -> tuple[float, list[torch.Tensor] | None]:
         for p in self.params:
@@ -77,11 +90,13 @@ class _Tracker:
         if not all(bool(torch.isfinite(g).all()) for g in grads):
             return math.inf, None
         fv = float(v.detach())
+        self.last_grad_max = max(float(g.abs().max()) for g in grads) if grads else 0.0
         if self.n == 1:
             self.initial = fv
         if fv < self.best:
             self.best = fv
             self.best_params = [p.detach().clone() for p in self.params]
+            self.best_grad_max = self.last_grad_max
         return fv, grads
 
     def restore(self) -> None:
@@ -110,7 +125,13 @@ def minimize(
     tr.restore()
     if not math.isfinite(tr.best):
         raise RuntimeError("policy optimisation found no finite objective value; policy left unchanged")
-    return OptimResult(tr.best, tr.initial, tr.n, time.perf_counter() - tr.t0, cfg.method)
+    res = OptimResult(
+        tr.best, tr.initial, tr.n, time.perf_counter() - tr.t0, cfg.method, tr.reason, tr.best_grad_max
+    )
+    if res.n_evals <= 2:  # never silent: a start this flat is worth a restart elsewhere (agent.py)
+        log.warning("policy optimisation stopped after %d evaluations: %s (max |grad| %.2e)", res.n_evals,
+                    res.reason, res.grad_max)  # fmt: skip
+    return res
 
 
 def _run_lbfgs(tr: _Tracker, cfg: OptimConfig) -> None:
@@ -133,7 +154,17 @@ def _run_lbfgs(tr: _Tracker, cfg: OptimConfig) -> None:
     try:
         opt.step(closure)
     except _Stop:
-        pass
+        return
+    # torch's L-BFGS returns without saying why; read it off its state (same tests as torch.optim.LBFGS)
+    st = opt.state[opt._params[0]]
+    if st.get("func_evals", 0) >= cfg.max_evals:
+        tr.reason = "max_evals"
+    elif st.get("n_iter", 0) >= cfg.max_iter:
+        tr.reason = "max_iter"
+    elif tr.last_grad_max <= opt.defaults["tolerance_grad"]:
+        tr.reason = "grad_tol"
+    else:
+        tr.reason = "change_tol"
 
 
 def _run_adam(tr: _Tracker, cfg: OptimConfig) -> None:
@@ -146,6 +177,7 @@ def _run_adam(tr: _Tracker, cfg: OptimConfig) -> None:
         for p, gi in zip(tr.params, g, strict=True):
             p.grad = gi
         opt.step()
+    tr.reason = tr.reason or "budget"
 
 
 def _run_scipy(tr: _Tracker, cfg: OptimConfig) -> None:
@@ -172,8 +204,9 @@ def _run_scipy(tr: _Tracker, cfg: OptimConfig) -> None:
 
     x0 = torch.cat([p.detach().reshape(-1) for p in tr.params]).cpu().numpy()
     try:
-        sp_min(
+        r = sp_min(
             fun, x0, jac=True, method="L-BFGS-B", options={"maxiter": cfg.max_iter, "maxfun": cfg.max_evals}
         )
+        tr.reason = f"converged: {r.message}" if r.success else str(r.message)
     except _Stop:
         pass
