@@ -154,6 +154,23 @@ def test_flat_warm_start_hands_its_budget_to_a_random_restart():
     assert stuck.n_evals == 1 and stuck.reason == "grad_tol"  # alone, the warm start cannot move
     r, agent = runs[1]
     starts = agent.last_starts
-    assert [s[0] for s in starts] == ["warm", "random8"] and starts[0][3] == 1
+    # the flat warm start wins the screen (predicted better than the random draws), stalls at once,
+    # and hands the rest of the budget to the random restart, whose lower J is kept
+    assert [s[0] for s in starts] == ["warm", "random8"] and starts[0][3] == 1 and starts[0][4] == "grad_tol"
     assert r.n_evals > 1 and r.value < stuck.value and r.initial == stuck.initial
-    assert abs(float(agent.policy.bias.detach()[0]) - np.pi / 2) > 1e-6  # the restart's policy was kept
+    assert abs(float(agent.policy.bias.detach()[0]) - np.pi / 2) > 1e-6  # the saturated policy was left
+
+
+def test_screen_replaces_a_warm_start_predicted_worse():
+    agent = _agent("linear")
+    agent.config.policy_restarts = 1
+    agent.fit_dynamics(*_transitions())
+    agent._init_policy()
+    with torch.no_grad():  # the full torque away from the target: worse than almost any random policy
+        agent.policy.weight.zero_()
+        agent.policy.bias.fill_(-np.pi / 2)
+    m0, s0 = np.zeros(2), 0.01 * np.eye(2)
+    j_bad = agent._predicted_j(agent._t(m0), agent._t(s0), None)
+    r = agent.optimize_policy(m0, s0)
+    assert agent.last_starts[0][0] == "random8" and agent.last_starts[0][1] < j_bad
+    assert r.value < j_bad

@@ -149,17 +149,22 @@ class Pilco:
     def _t(self, a) -> torch.Tensor:
         return torch.as_tensor(np.asarray(a, np.float64), dtype=DTYPE, device=self.device)
 
+    def _predicted_j(self, m0, s0, horizon) -> float:
+        """J of the current policy, forward pass only; inf where the prediction fails."""
+        with torch.no_grad():
+            try:
+                j = float(self.objective(m0, s0, horizon))
+            except (CholeskyError, torch.linalg.LinAlgError):
+                return math.inf
+        return j if math.isfinite(j) else math.inf
+
     def _screened_random_policy(self, m0, s0, horizon, n: int):
         """The best of n fresh random policies by predicted J (forward passes only, no gradient)."""
         best, best_j = None, math.inf
         for _ in range(max(1, n)):
             self._init_policy()
-            with torch.no_grad():
-                try:
-                    j = float(self.objective(m0, s0, horizon))
-                except (CholeskyError, torch.linalg.LinAlgError):
-                    j = math.inf
-            if best is None or (math.isfinite(j) and j < best_j):
+            j = self._predicted_j(m0, s0, horizon)
+            if best is None or j < best_j:
                 best, best_j = self.policy, j
         self.policy = best
         return best
@@ -170,7 +175,8 @@ class Pilco:
         """Minimise J = sum_{t=1..H} E[c(x_t)] from x_0 ~ N(m0, s0) over the policy parameters.
 
         Starts from the previous policy (warm start; a random one the first time). With
-        `policy_restarts` > 0, a start that stops before its budget is spent (a stationary point, a
+        `policy_restarts` > 0, the first start is the lower predicted J of the warm start and the best
+        of `policy_screen` random draws, and a start that stops before its budget is spent (a stationary point, a
         stalled line search: e.g. a policy whose squashed output saturated, where J is flat) hands the
         rest of the budget to a fresh random policy, the best of `policy_screen` draws by predicted J;
         the lowest predicted J over all starts wins. The first time, the random start is screened too.
@@ -183,7 +189,18 @@ class Pilco:
         results: list[tuple[OptimResult, torch.nn.Module, str]] = []
         evals_left = cfg.max_evals
         for k in range(1 + max(0, c.policy_restarts)):
-            if k == 0 and warm is not None:
+            if k == 0 and warm is not None and c.policy_restarts > 0:
+                # the first start is the lower predicted J of the warm start and the screened random
+                # draw: a previous policy that the new data show to be bad does not hold the search
+                j_warm = self._predicted_j(m0, s0, horizon)
+                cand = self._screened_random_policy(m0, s0, horizon, c.policy_screen)
+                j_rand = self._predicted_j(m0, s0, horizon)
+                if j_warm <= j_rand:
+                    self.policy, label = warm, "warm"
+                else:
+                    self.policy, label = cand, f"random{c.policy_screen}"
+                log.info("first start: warm J %.4g, screened random J %.4g -> %s", j_warm, j_rand, label)
+            elif k == 0 and warm is not None:
                 label = "warm"
             elif c.policy_restarts == 0:
                 self._init_policy()
