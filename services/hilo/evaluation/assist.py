@@ -5,7 +5,16 @@ torque u of the one-link arm driven by a simulated subject's EMG (hilo.algorithm
 The paper's T sits in the exponent as a weight (T_s = 0 makes T^-1 undefined): c = 1 - exp(-E^T T E /
 (2 sigma_c^2)). sigma_c = 0.04 puts the unassisted subject's cost near 0.5 per step (E^T T E averages
 about 0.0024 in an unassisted reach), well inside (0.1, 0.9). The arm error is reported in m of
-arc at the 1 m link tip (equal to rad)."""
+arc at the 1 m link tip (equal to rad).
+
+Why the %MVC ratio lags the cost ratio (measured, seed 0, 4 episodes per point, hand-made assist
+u = a x the subject's intended torque): the cost ranks policies as %MVC does, with its minimum at
+a = 1 for every width tried (sigma_c 0.025-0.06), so the width is not what holds %MVC back. At
+sigma_c = 0.04: a = 0 gives cost 11.56 / 26.9 %MVC, a = 0.75 2.28 / 9.0, a = 0.9 1.24 / 6.7, a = 1
+0.90 / 5.6. The %MVC target (ratio 0.25, ~6.7 %MVC) thus needs a cost ratio of ~0.11, far below the
+cost target's 0.5: the floor (onset pre-tension in step 1, rest noise 2.4 %MVC) leaves the ideal
+assist at ratio 0.21. What limits the learner is the model and the optimiser's budget (see the
+report of `--verbose`: predicted against real cost per iteration)."""
 
 from __future__ import annotations
 
@@ -126,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     if a.verbose:
-        logging.getLogger("hilo").setLevel(logging.INFO)
+        for name in ("hilo", __name__):
+            logging.getLogger(name).setLevel(logging.INFO)
     torch.set_num_threads(1)
     if a.compile:
         from hilo.models.pilco.moment_matching import enable_compile
