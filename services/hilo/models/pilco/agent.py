@@ -231,9 +231,11 @@ class Pilco:
             raise RuntimeError("policy optimisation found no finite objective value; policy left unchanged")
         r, self.policy, label = min(results, key=lambda x: x[0].value)
         self.last_starts = [(lb, x.initial, x.value, x.n_evals, x.reason) for x, _, lb in results]
+        # seconds always cover the whole search, the screening included (the <= 20 s target)
+        r = dataclasses.replace(r, seconds=time.perf_counter() - t0)
         if len(results) > 1 or label != "warm":
             r = dataclasses.replace(r, initial=results[0][0].initial, n_evals=sum(x.n_evals for x, _, _ in results),
-                                    seconds=time.perf_counter() - t0, reason=f"{label}: {r.reason}")  # fmt: skip
+                                    reason=f"{label}: {r.reason}")  # fmt: skip
         log.info("policy J %.4g -> %.4g in %d evals, %.2f s", r.initial, r.value, r.n_evals, r.seconds)
         return r
 
