@@ -83,3 +83,95 @@ def test_planner_refuses_missing_policy_and_bad_mode():
         Planner(PlannerConfig(mode="policy_mpc"))
     with pytest.raises(ValueError):
         Planner(PlannerConfig(mode="nope"))
+
+
+def _quiet_config(**kw) -> PlannerConfig:
+    """policy_mpc with every noise source off: all samples are the policy's own output."""
+    zero = dict.fromkeys(
+        ["explore_v_std", "explore_w_std", "explore_v_offset_std", "explore_w_offset_std"], 0.0
+    )
+    return PlannerConfig(mode="policy_mpc", state_noise_xy_std=0.0, state_noise_theta_std=0.0, **zero, **kw)
+
+
+def _policy(dropout=0.4):
+    torch.manual_seed(0)
+    return FollowPolicy(output_scale=[1.0, 0.5], dropout=dropout).eval()
+
+
+def test_weighted_average_of_identical_samples_is_that_sample():
+    policy = _policy(dropout=0.0)  # no MC-dropout spread: all 50 samples identical
+    states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))
+    r = Planner(_quiet_config(temperature=0.05), policy).plan(np.zeros(3), states, coupling)
+    assert np.allclose(r.sequences, r.sequences[:1])
+    assert np.isclose(r.weights.sum(), 1.0) and np.allclose(r.weights, 1 / 50)
+    assert np.isclose(r.v, r.sequences[0, 0, 0], atol=1e-6) and np.isclose(
+        r.w, r.sequences[0, 0, 1], atol=1e-6
+    )
+
+
+def test_softmin_weights_favour_cheap_samples_and_zero_temperature_is_argmin():
+    policy = _policy()
+    states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))
+    r = Planner(PlannerConfig(mode="policy_mpc", temperature=0.01), policy).plan(
+        np.zeros(3), states, coupling
+    )
+    order = np.argsort(r.costs)
+    assert r.weights[order[0]] == r.weights.max() and np.all(np.diff(r.weights[order]) <= 1e-9)
+    # the command is the weighted average of the first actions (clamped samples)
+    assert np.isclose(r.v, float(r.weights @ r.sequences[:, 0, 0]), atol=1e-5)
+    r0 = Planner(PlannerConfig(mode="policy_mpc", temperature=0.0), policy).plan(
+        np.zeros(3), states, coupling
+    )
+    assert r0.weights[r0.chosen] == 1.0 and r0.v == r0.sequences[r0.chosen, 0, 0]
+
+
+def test_mean_action_is_among_the_candidates():
+    policy = _policy()
+    states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))
+    x = torch.as_tensor(to_robot_frame(states, np.zeros(3)), dtype=torch.float32)
+    mean = policy(x[None])[0].detach().numpy()
+    cfg = PlannerConfig(mode="policy_mpc", include_mean=True, v_max=10.0, w_max=10.0)
+    r = Planner(cfg, policy).plan(np.zeros(3), states, coupling)
+    assert np.allclose(r.sequences[0], mean, atol=1e-5)  # noise-free, dropout off
+    assert not np.allclose(r.sequences[1], mean, atol=1e-3)  # the others stay samples
+    s = policy.sample(x, 8, include_mean=True)
+    assert torch.allclose(s[0], torch.as_tensor(mean), atol=1e-6) and s[1:].std(dim=0).mean() > 0
+
+
+def test_warm_start_offers_the_previous_plan_shifted():
+    policy = _policy()
+    states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))
+    planner = Planner(PlannerConfig(mode="policy_mpc", warm_start=True), policy)
+    r1 = planner.plan(np.zeros(3), states, coupling)
+    r2 = planner.plan(np.zeros(3), states, coupling)
+    prev = r1.sequences[r1.chosen]
+    assert np.allclose(r2.sequences[1, :-1], prev[1:]) and np.allclose(r2.sequences[1, -1], prev[-1])
+    planner.reset()  # a new walk: no incumbent from the old one
+    r3 = planner.plan(np.zeros(3), states, coupling)
+    assert not np.allclose(r3.sequences[1, :-1], r2.sequences[r2.chosen, 1:], atol=1e-3)
+
+
+def test_rollouts_ramp_at_the_base_acceleration_limits():
+    """From standstill a command of 1.5 m/s reaches only a*dt per step; the rollout's end point moves
+    accordingly (without the limits the robot is predicted 0.42 m ahead after 0.28 s)."""
+    cfg = PlannerConfig(mode="mpc", accel_v_mps2=1.0, accel_w_radps2=3.0)
+    planner = Planner(cfg)
+    u = torch.zeros(2, 10, 2)
+    u[:, :, 0] = 1.5
+    u[1, :, 1] = -1.0
+    real = planner._realised(u, np.array([0.0, 0.2]))
+    k = torch.arange(1, 11, dtype=torch.float32)
+    assert torch.allclose(real[0, :, 0], 0.028 * k, atol=1e-6)
+    assert torch.allclose(real[1, :, 1], torch.clamp(0.2 - 0.084 * k, min=-1.0), atol=1e-6)
+    end = rollout(torch.zeros(1, 3), real[:1], 0.028)[0, -1, 0]
+    assert math.isclose(float(end), 0.028 * 0.028 * 55, rel_tol=1e-4)
+    assert Planner(PlannerConfig(mode="mpc"))._realised(u, np.zeros(2)) is u  # off: the bare unicycle
+
+
+def test_command_filter_is_a_first_order_lag():
+    policy = _policy(dropout=0.0)
+    states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))
+    raw = Planner(_quiet_config(), policy).plan(np.zeros(3), states, coupling)
+    f = Planner(_quiet_config(cmd_filter_tau_s=0.1), policy).plan(np.zeros(3), states, coupling)
+    a = 1 - math.exp(-0.028 / 0.1)
+    assert np.isclose(f.v, a * raw.v, atol=1e-6) and np.isclose(f.w, a * raw.w, atol=1e-6)

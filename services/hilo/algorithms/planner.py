@@ -72,6 +72,24 @@ class PlannerConfig:
     #: the position cost alone cannot tell turn rates apart while the user stands (v = 0), and the
     #: sampled w then makes the robot spin in place in front of them. Added to eq. (1).
     cost_heading: float = 0.05  # per rad^2
+    #: Candidates besides the paper's noisy samples (policy_mpc). `include_mean`: sample 0 is the
+    #: policy's mean output (dropout off, no noise), so a noise-free candidate is always on offer.
+    include_mean: bool = False
+    #: `warm_start`: sample 1 is the previous tick's plan shifted by one step (last step held), the
+    #: usual receding-horizon incumbent: the plan changes only when a sample beats it.
+    warm_start: bool = False
+    #: Selection: 0 picks the cheapest sample (the paper). > 0: MPPI-style softmin, the action is the
+    #: average of the samples weighted exp(-(J - J_min) / temperature) (cost units): one noisy
+    #: sample's first action no longer decides the command alone.
+    temperature: float = 0.0
+    #: First-order low-pass on the command (time constant, s; 0 off): the exploration noise in the
+    #: chosen first action reaches the base as jitter the reference rollator does not have.
+    cmd_filter_tau_s: float = 0.0
+    #: The base's acceleration limits in the rollouts (0: off, the paper's bare unicycle). The base
+    #: ramps every command at these limits, so a rollout that jumps to its commanded speed predicts a
+    #: position the robot cannot reach in the 0.28 s horizon; with them the MPC sees the ramp.
+    accel_v_mps2: float = 0.0
+    accel_w_radps2: float = 0.0
     v_min: float = 0.0  # m/s: a rollator in front of its user does not back into them
     v_max: float = 1.5  # m/s: the walking users of the real data reach 1.2-1.6 m/s
     w_max: float = 1.2  # rad/s
@@ -90,7 +108,8 @@ class PlanResult:
     sequences: np.ndarray | None = None  # (N, T, 2) candidate velocity sequences
     trajectories: np.ndarray | None = None  # (N, T, 3) predicted robot poses
     costs: np.ndarray | None = None  # (N,)
-    chosen: int = 0
+    chosen: int = 0  # the cheapest sample
+    weights: np.ndarray | None = None  # (N,) the samples' weights in the action (softmin), sum 1
     tick_ms: float = 0.0
 
 
@@ -160,6 +179,7 @@ class Planner:
         self.policy = policy
         self.gen = torch.Generator().manual_seed(self.config.seed)
         self.last_action = np.zeros(2)
+        self._prev_plan: torch.Tensor | None = None  # (T, 2) the last tick's plan, for warm_start
         self._c = torch.tensor([self.config.cost_x, self.config.cost_y])
 
     def set_policy(self, policy: FollowPolicy) -> None:
@@ -169,16 +189,41 @@ class Planner:
 
     def reset(self) -> None:
         self.last_action = np.zeros(2)
+        self._prev_plan = None
 
     def _clamp(self, u: torch.Tensor) -> torch.Tensor:
         c = self.config
         return torch.stack([u[..., 0].clamp(c.v_min, c.v_max), u[..., 1].clamp(-c.w_max, c.w_max)], dim=-1)
 
+    def _realised(self, u: torch.Tensor, vw: np.ndarray) -> torch.Tensor:
+        """The velocities the base reaches under `u` (N, T, 2) from `vw` within the accel limits."""
+        c = self.config
+        if c.accel_v_mps2 <= 0 and c.accel_w_radps2 <= 0:
+            return u
+        inf = float("inf")
+        step = torch.tensor(
+            [c.accel_v_mps2 * c.dt_s if c.accel_v_mps2 > 0 else inf,
+             c.accel_w_radps2 * c.dt_s if c.accel_w_radps2 > 0 else inf]
+        )  # fmt: skip
+        cur = torch.as_tensor(vw, dtype=torch.float32).expand(u.shape[0], 2)
+        out = []
+        for k in range(u.shape[1]):  # over the T steps, never over samples
+            cur = cur + torch.maximum(torch.minimum(u[:, k] - cur, step), -step)
+            out.append(cur)
+        return torch.stack(out, dim=1)
+
     def plan(
-        self, pose: np.ndarray, states: np.ndarray, coupling: np.ndarray, orientation: float | None = None
+        self,
+        pose: np.ndarray,
+        states: np.ndarray,
+        coupling: np.ndarray,
+        orientation: float | None = None,
+        vw: np.ndarray | None = None,
     ) -> PlanResult:
         """pose [x, y, theta]; states (T, 4) predicted human CoM states; coupling (T, 2) separation and
-        bearing; orientation: the tracker's walking direction, used while the user stands."""
+        bearing; orientation: the tracker's walking direction, used while the user stands; vw: the
+        base's measured (v, w) (odometry), the start of the rollouts' ramps (default: the last
+        command)."""
         t0 = time.perf_counter()
         c = self.config
         T = min(c.horizon, len(states))
@@ -203,7 +248,7 @@ class Planner:
         n = c.n_samples
         if c.mode == "policy_mpc":
             x = torch.as_tensor(to_robot_frame(states, pose), dtype=torch.float32)
-            u = self.policy.sample(x, n)
+            u = self.policy.sample(x, n, include_mean=c.include_mean)
             noise = torch.randn(n, T, 2, generator=self.gen) * torch.tensor(
                 [c.explore_v_std, c.explore_w_std]
             )
@@ -211,7 +256,12 @@ class Planner:
                 [c.explore_v_offset_std, c.explore_w_offset_std]
             )
             offset[0] = 0.0  # one sample stays the policy's own
+            if c.include_mean:
+                noise[0] = 0.0  # ... and, with include_mean, its noise-free mean
             u = u + noise + offset
+            if c.warm_start and self._prev_plan is not None and n > 1 and len(self._prev_plan) >= T:
+                prev = self._prev_plan[:T]
+                u[1] = torch.cat([prev[1:], prev[-1:]], dim=0)
         else:  # mpc: random walks around the last action
             steps = torch.randn(n, T, 2, generator=self.gen) * torch.tensor(
                 [c.shooting_v_std, c.shooting_w_std]
@@ -222,7 +272,7 @@ class Planner:
         p0 = torch.as_tensor(pose, dtype=torch.float32).expand(n, 3).clone()
         p0[:, :2] += torch.randn(n, 2, generator=self.gen) * c.state_noise_xy_std
         p0[:, 2] += torch.randn(n, generator=self.gen) * c.state_noise_theta_std
-        traj = rollout(p0, u, c.dt_s)
+        traj = rollout(p0, self._realised(u, self.last_action if vw is None else np.asarray(vw)), c.dt_s)
         err = traj[..., :2] - torch.as_tensor(goal, dtype=torch.float32)
         costs = 0.5 * (err.square() * self._c).sum(dim=(1, 2))
         if c.cost_heading > 0:
@@ -234,7 +284,19 @@ class Planner:
             du = torch.diff(torch.cat([prev, u], dim=1), dim=1)
             costs = costs + 0.5 * (du.square() * torch.tensor([c.cost_dv, c.cost_dw])).sum(dim=(1, 2))
         best = int(torch.argmin(costs))
-        v, w = float(u[best, 0, 0]), float(u[best, 0, 1])
+        if c.temperature > 0:
+            weights = torch.softmax(-(costs - costs[best]) / c.temperature, dim=0)
+            plan = (weights[:, None, None] * u).sum(dim=0)
+        else:
+            weights = torch.zeros(n)
+            weights[best] = 1.0
+            plan = u[best]
+        self._prev_plan = plan
+        v, w = float(plan[0, 0]), float(plan[0, 1])
+        if c.cmd_filter_tau_s > 0:
+            a = 1.0 - math.exp(-c.dt_s / c.cmd_filter_tau_s)
+            v, w = self.last_action + a * (np.array([v, w]) - self.last_action)
+            v, w = float(v), float(w)
         self.last_action = np.array([v, w])
         return PlanResult(
             v,
@@ -245,5 +307,6 @@ class Planner:
             trajectories=traj.numpy(),
             costs=costs.numpy(),
             chosen=best,
+            weights=weights.numpy(),
             tick_ms=(time.perf_counter() - t0) * 1e3,
         )

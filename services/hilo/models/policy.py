@@ -62,21 +62,26 @@ class FollowPolicy(nn.Module):
             "dropout": self.p,
         }
 
-    def forward(self, x: torch.Tensor, mc_dropout: bool = False) -> torch.Tensor:
-        """x: (B, T, n_in) human states in the robot frame -> (B, T, n_out) velocities."""
+    def forward(self, x: torch.Tensor, mc_dropout: bool = False, keep_first: bool = False) -> torch.Tensor:
+        """x: (B, T, n_in) human states in the robot frame -> (B, T, n_out) velocities. `keep_first`:
+        row 0 passes without dropout (the mean output) while the others are MC-dropout samples."""
         drop = self.training or mc_dropout
         h = x / self.input_scale
         for fc in self.fcs:
-            h = nn.functional.dropout(torch.relu(fc(h)), self.p, training=drop)
+            a = torch.relu(fc(h))
+            h = nn.functional.dropout(a, self.p, training=drop)
+            if drop and keep_first:
+                h = torch.cat([a[:1], h[1:]], dim=0)
         for lstm in self.lstms:
             h, _ = lstm(h)
         return self.head(h) * self.output_scale
 
     @torch.inference_mode()
-    def sample(self, x: torch.Tensor, n_samples: int) -> torch.Tensor:
-        """MC-dropout samples: x (T, n_in) -> (n_samples, T, n_out), one batched pass."""
+    def sample(self, x: torch.Tensor, n_samples: int, include_mean: bool = False) -> torch.Tensor:
+        """MC-dropout samples: x (T, n_in) -> (n_samples, T, n_out), one batched pass. `include_mean`:
+        sample 0 is the mean output (dropout off, as `forward` in eval mode) in the same pass."""
         batch = x.unsqueeze(0).expand(n_samples, *x.shape).contiguous()
-        return self.forward(batch, mc_dropout=True)
+        return self.forward(batch, mc_dropout=True, keep_first=include_mean)
 
 
 def build(arch: Mapping[str, Any]) -> FollowPolicy:

@@ -101,6 +101,10 @@ def closed_loop(
         user.legs, user.feet = user.legs[:n], user.feet[:n]
     world = WalkerWorld(user, base="unicycle", cfg=WorldConfig(seed=seed, base=BaseConfig(v_max_mps=v_max)))
     planner.config.v_max = v_max
+    if planner.config.accel_v_mps2 > 0 or planner.config.accel_w_radps2 > 0:
+        # the planner's base model is the base it drives
+        planner.config.accel_v_mps2 = world.cfg.base.a_max_mps2
+        planner.config.accel_w_radps2 = world.cfg.base.alpha_max_radps2
     T, dt = planner.config.horizon, world.dt
     tracker = NoisyTruthTracker(dt, seed=seed + 1)
     live = None
@@ -128,14 +132,18 @@ def closed_loop(
                 cmd = (0.0, 0.0)
             else:
                 states, coupling, orientation, _lost = seen
-                r = planner.plan(tr.robot_pose, states, coupling, orientation=orientation)
+                r = planner.plan(tr.robot_pose, states, coupling, orientation=orientation, vw=tr.robot_vw)
                 cmd = (r.v, r.w)
         else:
             est, step_m = tracker.update(tr)
             if np.hypot(est[2], est[3]) >= planner.config.min_walk_speed_mps or walk_dir is None:
                 walk_dir = float(np.arctan2(est[3], est[2]))
             r = planner.plan(
-                tr.robot_pose, cv_forecast(est, T, dt), stride_coupling(step_m, T), orientation=walk_dir
+                tr.robot_pose,
+                cv_forecast(est, T, dt),
+                stride_coupling(step_m, T),
+                orientation=walk_dir,
+                vw=tr.robot_vw,
             )
             cmd = (r.v, r.w)
         pos[k] = np.hypot(*(tr.robot_pose[:2] - tr.reference_pose[:2]))
