@@ -247,51 +247,62 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 
 
 #: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
-#: on training walks: exploration offset in speed, and the weights on speed changes and on heading.
+#: on training walks: the selection (0: the paper's cheapest sample; > 0: softmin temperature), the
+#: policy's mean among the candidates, and the weight on speed changes. (explore_v_offset_std 0.3 and
+#: cost_heading 1.0 were the best of an earlier grid of these two with cost_dv; the base's
+#: acceleration limits in the rollouts are a model of the base, not tuned.)
 MPC_GRID = {
-    "explore_v_offset_std": (0.15, 0.3),
+    "temperature": (0.0, 0.01, 0.03),
+    "include_mean": (False, True),
     "cost_dv": (0.02, 0.1),
-    "cost_heading": (0.05, 1.0),
 }
 
 
 def tune_mpc(
     policy,
     base: PlannerConfig,
-    n_walking: int = 4,
-    n_ethucy: int = 1,
+    n_walking: int = 8,
+    n_ethucy: int = 2,
     max_s: float = 12.0,
     progress: bool = True,
 ) -> dict:
-    """Grid search of MPC_GRID for policy_mpc on the same seeded subset of training walks as
-    `tune_kinematic` (never a held-out one). Objective: the mean over the four columns of
-    policy_mpc's RMSE divided by the kinematic baseline's on the same walks (below 1: better)."""
+    """Grid search of MPC_GRID for policy_mpc on a seeded subset of training walks
+    (`training_subset`, never a held-out one). Objective: the mean over the four columns of
+    policy_mpc's RMSE divided by the better of kinematic and imitation in that column on the same
+    walks (below 1: better than both on average)."""
     from tqdm import tqdm
 
     jobs = training_subset(n_walking, n_ethucy)
     gains = load_kinematic_gains()
 
     def score(mode: str, cfg: PlannerConfig) -> dict[str, float]:
-        runs = [
-            closed_loop(s.traj, p, make_planner(mode, policy, gains, 0, cfg), seed=j, max_s=max_s)
-            for j, (s, p) in enumerate(jobs)
-        ]
+        runs = []
+        for j, (s, p) in enumerate(jobs):
+            torch.manual_seed(j)  # the MC-dropout masks: every setting sees the same draws
+            runs.append(
+                closed_loop(s.traj, p, make_planner(mode, policy, gains, 0, cfg), seed=j, max_s=max_s)
+            )
         return rmse(runs)
 
     kin = score("kinematic", base)
+    imi = score("imitation", base)
+    # per column the better baseline: the target is to beat both
+    best_base = {k: min(kin[k], imi[k]) for k in METRICS}
     results = []
     combos = list(itertools.product(*MPC_GRID.values()))
     for c in tqdm(combos, desc="policy_mpc grid", disable=not progress, leave=False):
         cfg = dataclasses.replace(base, **dict(zip(MPC_GRID, c, strict=True)))
         m = score("policy_mpc", cfg)
-        results.append({"objective_ratio": float(np.mean([m[k] / max(kin[k], 1e-9) for k in METRICS])),
+        results.append({"objective_ratio": float(np.mean([m[k] / max(best_base[k], 1e-9) for k in METRICS])),
                         "settings": dict(zip(MPC_GRID, c, strict=True)), "metrics": m})  # fmt: skip
     results.sort(key=lambda r: r["objective_ratio"])
     return {
         "best": results[0],
         "all": results,
         "kinematic_metrics": kin,
-        "objective_def": "mean over the four RMSEs of policy_mpc / kinematic on the same training walks",
+        "imitation_metrics": imi,
+        "objective_def": "mean over the four RMSEs of policy_mpc / min(kinematic, imitation) on the same "
+        "training walks",
         "training_walks": [f"{s.name}@{p}" for s, p in jobs],
         "max_s_per_walk": max_s,
     }
@@ -353,7 +364,10 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r['objective_ratio']:.3f}  {r['settings']}  "
                 + " ".join(f"{k} {v:.3f}" for k, v in r["metrics"].items())
             )
-        print(f"kinematic: {res['kinematic_metrics']}\nwritten {MPC_TUNING_FILE}")
+        print(
+            f"kinematic: {res['kinematic_metrics']}\nimitation: {res['imitation_metrics']}\n"
+            f"written {MPC_TUNING_FILE}"
+        )
         return 0
     if args.tune_kinematic:
         res = tune_kinematic()

@@ -64,6 +64,7 @@ class PlannerService(Service):
         self.tick_period_s = config.planner.dt_s
         self._lock = threading.Lock()
         self._pose = np.zeros(3)
+        self._vw: np.ndarray | None = None  # measured (v, w) from odometry; None before the first message
         self._forecast_t = -math.inf
         self._lost = True
         self.last_cmd = np.zeros(2)
@@ -99,6 +100,7 @@ class PlannerService(Service):
     def on_odom(self, msg: m.Odometry, key: str) -> None:
         with self._lock:
             self._pose = np.array([msg.x, msg.y, msg.theta])
+            self._vw = np.array([msg.v, msg.w])  # the rollouts' ramps start here (accel limits)
 
     def on_weights(self, msg: m.ModelWeights, key: str) -> None:
         pkg = from_message(msg)
@@ -127,7 +129,7 @@ class PlannerService(Service):
         coupling = np.array([[c.separation, c.bearing] for c in msg.coupling])
         with self._lock:
             pose = self._pose.copy()
-            res = self.planner.plan(pose, states, coupling, orientation=msg.current.orientation)
+            res = self.planner.plan(pose, states, coupling, orientation=msg.current.orientation, vw=self._vw)
             version = self.policy_version
         self._lost = False
         self._forecast_t = time.monotonic()
