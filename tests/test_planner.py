@@ -175,3 +175,16 @@ def test_command_filter_is_a_first_order_lag():
     f = Planner(_quiet_config(cmd_filter_tau_s=0.1), policy).plan(np.zeros(3), states, coupling)
     a = 1 - math.exp(-0.028 / 0.1)
     assert np.isclose(f.v, a * raw.v, atol=1e-6) and np.isclose(f.w, a * raw.w, atol=1e-6)
+
+
+def test_terminal_cost_adds_the_last_steps_error():
+    policy = _policy()
+    states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))
+    a = Planner(PlannerConfig(mode="policy_mpc", seed=3), policy)
+    b = Planner(PlannerConfig(mode="policy_mpc", seed=3, cost_terminal=4.0), policy)
+    torch.manual_seed(5)
+    ra = a.plan(np.zeros(3), states, coupling)
+    torch.manual_seed(5)
+    rb = b.plan(np.zeros(3), states, coupling)
+    err = ra.trajectories[:, -1, :2] - ra.goal[-1]
+    assert np.allclose(rb.costs - ra.costs, 0.5 * 4.0 * (err**2).sum(axis=1), atol=1e-5)

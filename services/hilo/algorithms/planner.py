@@ -63,6 +63,9 @@ class PlannerConfig:
     shooting_w_std: float = 0.2  # rad/s per step
     cost_x: float = 1.0  # diag(C): the paper gives no values; equal weights on both axes
     cost_y: float = 1.0
+    #: Extra weight on the last step's position error (a terminal cost; 0: eq. (1) as written). Under
+    #: the base's acceleration limits the samples' positions differ mostly at the end of the horizon.
+    cost_terminal: float = 0.0
     #: Weights on the change of action from step to step, the first from the action now applied:
     #: without them the cheapest sample's first action jumps with the exploration noise from tick to
     #: tick (measured live: v between 0.2 and 1.2 m/s on consecutive ticks). Added to eq. (1).
@@ -208,7 +211,7 @@ class Planner:
         cur = torch.as_tensor(vw, dtype=torch.float32).expand(u.shape[0], 2)
         out = []
         for k in range(u.shape[1]):  # over the T steps, never over samples
-            cur = cur + torch.maximum(torch.minimum(u[:, k] - cur, step), -step)
+            cur = cur + (u[:, k] - cur).clamp(-step, step)
             out.append(cur)
         return torch.stack(out, dim=1)
 
@@ -275,6 +278,8 @@ class Planner:
         traj = rollout(p0, self._realised(u, self.last_action if vw is None else np.asarray(vw)), c.dt_s)
         err = traj[..., :2] - torch.as_tensor(goal, dtype=torch.float32)
         costs = 0.5 * (err.square() * self._c).sum(dim=(1, 2))
+        if c.cost_terminal > 0:
+            costs = costs + 0.5 * c.cost_terminal * (err[:, -1].square() * self._c).sum(dim=1)
         if c.cost_heading > 0:
             want = torch.as_tensor(walk + coupling[:, 1], dtype=torch.float32)
             dth = torch.remainder(traj[..., 2] - want + math.pi, 2 * math.pi) - math.pi

@@ -9,7 +9,9 @@ Sizes: the committed default policy, a mid one [512, 256, 256, 128] and the pape
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -22,11 +24,18 @@ BUDGET_MS = 10.0
 
 
 def time_ticks(
-    policy: FollowPolicy, n_samples: int, horizon: int = 10, reps: int = 100, seed: int = 0
+    policy: FollowPolicy,
+    n_samples: int,
+    horizon: int = 10,
+    reps: int = 100,
+    seed: int = 0,
+    base: PlannerConfig | None = None,
 ) -> np.ndarray:
-    planner = Planner(
-        PlannerConfig(mode="policy_mpc", n_samples=n_samples, horizon=horizon, seed=seed), policy
+    """Tick times (ms) of policy_mpc with the settings of `base` (default: PlannerConfig's)."""
+    cfg = dataclasses.replace(
+        base or PlannerConfig(), mode="policy_mpc", n_samples=n_samples, horizon=horizon, seed=seed
     )
+    planner = Planner(cfg, policy)
     dt = 0.028
     rng = np.random.default_rng(seed)
     out = []
@@ -38,7 +47,7 @@ def time_ticks(
         states = np.array([[-0.6 + v[0] * dt * (k + 1), v[1] * dt * (k + 1), *v] for k in range(horizon)])
         coupling = np.tile([0.6, 0.0], (horizon, 1))
         t0 = time.perf_counter()
-        planner.plan(np.zeros(3), states, coupling)
+        planner.plan(np.zeros(3), states, coupling, vw=np.array([speed, 0.0]))
         if i >= 5:  # warm-up
             out.append((time.perf_counter() - t0) * 1e3)
     return np.array(out)
@@ -54,8 +63,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--sizes", nargs="+", default=["default", "mid", "paper"], choices=["default", "mid", "paper"]
     )
+    ap.add_argument(
+        "--planner-config",
+        default=None,
+        help="the planner's settings as `hilo planner` reads them (default: the simulated walker's, "
+        "deploy/sim/planner.toml); '' for PlannerConfig's defaults",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    from hilo.planner.eval_following import DEPLOYED_PLANNER, deployed_planner_config
+
+    path = str(DEPLOYED_PLANNER) if args.planner_config is None else args.planner_config
+    base = deployed_planner_config(Path(path)) if path else PlannerConfig()
     torch.set_num_threads(1)
     torch.manual_seed(0)
     policies = {}
@@ -69,18 +88,26 @@ def main(argv: list[str] | None = None) -> int:
         layers = "[" + ", ".join(str(n) for _, n in pol.layer_spec) + "]"
         for n in args.samples:
             reps = max(10, args.reps // 10) if s == "paper" else args.reps
-            t = time_ticks(pol, n, reps=reps)
+            t = time_ticks(pol, n, reps=reps, base=base)
             p50, p99 = float(np.percentile(t, 50)), float(np.percentile(t, 99))
             metrics[f"{s}_ns{n}"] = {"tick_p50_ms": p50, "tick_p99_ms": p99, "reps_count": len(t)}
             rows.append(
                 {"policy": s, "layers": layers, "N_s": n, "p50_ms": p50, "p99_ms": p99, "reps": len(t)}
             )
-    text = "planner tick (policy_mpc, T=10, one thread):\n" + format_table(rows)
+    text = f"planner tick (policy_mpc, T=10, one thread, settings {path or 'PlannerConfig defaults'}):\n"
+    text += format_table(rows)
     if "default" in policies and 50 in args.samples:
         p99 = metrics["default_ns50"]["tick_p99_ms"]
         text += f"\ndefault policy at N_s=50: p99 {p99:.2f} ms against the {BUDGET_MS:.0f} ms budget: "
         text += "within" if p99 <= BUDGET_MS else "OVER"
-    cfg = {"samples": args.samples, "sizes": args.sizes, "threads": 1, "horizon": 10}
+    cfg = {
+        "samples": args.samples,
+        "sizes": args.sizes,
+        "threads": 1,
+        "horizon": 10,
+        "planner_config": path,
+        "planner": dataclasses.asdict(base),
+    }
     emit(
         metrics,
         run_info(config=cfg, files=[WEIGHTS_DIR / "policy.safetensors"]),

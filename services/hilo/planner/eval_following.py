@@ -247,13 +247,13 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 
 
 #: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
-#: on training walks: the selection (0: the paper's cheapest sample; > 0: softmin temperature), the
-#: policy's mean among the candidates, and the weight on speed changes. (explore_v_offset_std 0.3 and
-#: cost_heading 1.0 were the best of an earlier grid of these two with cost_dv; the base's
-#: acceleration limits in the rollouts are a model of the base, not tuned.)
+#: on training walks: the selection (softmin temperature; 0, the paper's cheapest sample, lost to
+#: both on a first look), the terminal weight and the weight on speed changes. Fixed from earlier
+#: looks on the same walks: include_mean on; explore_v_offset_std 0.3 and cost_heading 1.0 (the best
+#: of an earlier grid); the base's acceleration limits in the rollouts are a model of the base.
 MPC_GRID = {
-    "temperature": (0.0, 0.01, 0.03),
-    "include_mean": (False, True),
+    "temperature": (0.01, 0.03),
+    "cost_terminal": (0.0, 5.0),
     "cost_dv": (0.02, 0.1),
 }
 
