@@ -14,7 +14,10 @@ minimum at C^-1 g, which is the goal only for C = I; the tracking form keeps the
 
 Modes, named so in every table:
 - `policy_mpc`: N_s samples from the policy (MC dropout + exploration noise, noise on the robot
-  state), unicycle rollouts, cheapest first action;
+  state), unicycle rollouts, cheapest first action. Optional additions (PlannerConfig, each off by
+  default, so the defaults are the paper's rule): the policy's noise-free mean and the last plan
+  shifted among the candidates, an MPPI-style softmin over the costs instead of the cheapest
+  sample, a terminal weight, the base's acceleration limits in the rollouts, a command low-pass;
 - `imitation`: the policy's mean output (dropout off), no MPC;
 - `mpc`: no policy: random shooting around the last action (random walks in (v, w));
 - `kinematic`: a formation controller on distance and bearing errors (see `formation_control`)."""
