@@ -82,14 +82,16 @@ class PlannerConfig:
     #: policy's mean output (dropout off, no noise), so a noise-free candidate is always on offer.
     include_mean: bool = False
     #: `warm_start`: sample 1 is the previous tick's plan shifted by one step (last step held), the
-    #: usual receding-horizon incumbent: the plan changes only when a sample beats it.
+    #: usual receding-horizon incumbent: the plan changes only when a sample beats it. (Off: no gain
+    #: measured on training walks, with or without the softmin.)
     warm_start: bool = False
     #: Selection: 0 picks the cheapest sample (the paper). > 0: MPPI-style softmin, the action is the
     #: average of the samples weighted exp(-(J - J_min) / temperature) (cost units): one noisy
     #: sample's first action no longer decides the command alone.
     temperature: float = 0.0
     #: First-order low-pass on the command (time constant, s; 0 off): the exploration noise in the
-    #: chosen first action reaches the base as jitter the reference rollator does not have.
+    #: chosen first action reaches the base as jitter the reference rollator does not have. (Off:
+    #: tau 0.1 s was worse in position, v and separation on training walks; the base ramps anyway.)
     cmd_filter_tau_s: float = 0.0
     #: The base's acceleration limits in the rollouts (0: off, the paper's bare unicycle). The base
     #: ramps every command at these limits, so a rollout that jumps to its commanded speed predicts a
