@@ -28,14 +28,21 @@ class DiffDriveGeometry:
 class DriveLimits:
     max_speed_mps: float = 1.5  # the real walks the simulator plays reach 1.2-1.6 m/s; a rollator that
     # cannot keep its user's pace is walked into
-    max_yaw_rate_radps: float = 1.0  # a walking turn; more would swing the frame at the user
+    # a walking turn: the planner's w_max (1.2 rad/s, which its rollouts take as reachable); the
+    # reference rollator of the demo walk needs up to 1.75 rad/s (p99) in its U-turn
+    max_yaw_rate_radps: float = 1.2
     max_accel_mps2: float = 0.8  # a user sets off at ~0.5-1 m/s^2; the rollator must keep ahead
     max_decel_mps2: float = 0.5  # never stop dead in front of the user (DESIGN.md, Safety)
-    max_yaw_accel_radps2: float = 1.0
+    # the frame's edge (the wheels and handles, half a track out: 0.25 m) accelerates at most
+    # 3.0 x 0.25 = 0.75 m/s^2 in a turn, within max_accel. 1.0 rad/s^2 was measured to make the
+    # live chain weave: the planner's unicycle rollouts take a turn rate as reached at once, and
+    # 1.0 rad/s^2 lagged its commands by 0.44 s (lateral RMSE 0.42 m on the demo walk's straight,
+    # 0.14 m at 3.0 in the stepped evaluation)
+    max_yaw_accel_radps2: float = 3.0
     # per wheel: 1.6 m/s at r = 0.1 m; the twist limits above bind first in straight driving
     max_wheel_speed_radps: float = 16.0
-    # per wheel: (0.8 m/s^2 + 1.0 rad/s^2 x 0.25 m) / 0.1 m = 10.5 rad/s^2, with a little room
-    max_wheel_accel_radps2: float = 11.0
+    # per wheel: (0.8 m/s^2 + 3.0 rad/s^2 x 0.25 m) / 0.1 m = 15.5 rad/s^2, with a little room
+    max_wheel_accel_radps2: float = 16.0
     # the stale ramp brakes below max_decel: the wheel's own velocity loop (a PI, as ODrive's)
     # overshoots a deceleration step by ~6 %, and the wheel itself must stay within max_decel
     stale_decel_mps2: float = 0.4

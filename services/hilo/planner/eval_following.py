@@ -46,6 +46,9 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 MPC_TUNING_FILE = Path(__file__).resolve().parent / "results" / "mpc_tuning.json"
 #: The simulated walker's planner settings: the evaluation runs the planner as deployed.
 DEPLOYED_PLANNER = Path(__file__).resolve().parents[3] / "deploy" / "sim" / "planner.toml"
+#: ... and its base moves under the limits `hilo drive` enforces there (a stepped base that turns
+#: faster than the live one hid the live chain's weaving: see `deployed_base_config`).
+DEPLOYED_DRIVE = DEPLOYED_PLANNER.with_name("drive.toml")
 KINEMATIC_FILE = WEIGHTS_DIR / "kinematic_gains.json"
 METRICS = ("position_rmse_m", "linear_velocity_rmse_mps", "angular_velocity_rmse_radps", "separation_rmse_m")
 
@@ -99,7 +102,7 @@ def closed_loop(
             user.heading[:n],
         )
         user.legs, user.feet = user.legs[:n], user.feet[:n]
-    world = WalkerWorld(user, base="unicycle", cfg=WorldConfig(seed=seed, base=BaseConfig(v_max_mps=v_max)))
+    world = WalkerWorld(user, base="unicycle", cfg=WorldConfig(seed=seed, base=deployed_base_config(v_max)))
     planner.config.v_max = v_max
     T, dt = planner.config.horizon, world.dt
     tracker = NoisyTruthTracker(dt, seed=seed + 1)
@@ -145,6 +148,21 @@ def closed_loop(
         ms[k] = r.tick_ms if r is not None else 0.0
         path[k] = tr.robot_pose[:2]
     return Run(pos, v, w, sep, ms, path if keep_path else None)
+
+
+def deployed_base_config(v_max: float | None = None, path: Path = DEPLOYED_DRIVE) -> BaseConfig:
+    """The stepped base under the twist limits of `hilo drive` as `path` configures it (the
+    [wheels.limits] and [wheels.geometry] tables over `DriveLimits` / `DiffDriveGeometry`),
+    `v_max` overriding its speed limit. Read without importing the drive service (python-can)."""
+    import tomllib
+
+    from hilo.algorithms.drive_control import DiffDriveGeometry, DriveLimits
+    from hilo.core import config
+
+    wheels = tomllib.loads(path.read_text()).get("wheels", {}) if path.exists() else {}
+    limits = config.from_dict(DriveLimits, wheels.get("limits", {}), "wheels.limits.")
+    geometry = config.from_dict(DiffDriveGeometry, wheels.get("geometry", {}), "wheels.geometry.")
+    return BaseConfig.from_drive(limits, geometry, v_max)
 
 
 def rmse(runs: list[Run]) -> dict[str, float]:
@@ -408,7 +426,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.modes}; stepped in one process faster than real time: {n_ticks} ticks ({sim_s:.0f} s simulated) "
         f"in {wall:.0f} s ({sim_s / max(wall, 1e-9):.1f}x real time)",
         f"planner input: {'; '.join(flags)}",
-        f"base and planner speed limit {EVAL_V_MAX_MPS} m/s (the trials' healthy adults walk up to ~1.65 m/s)",
+        f"base and planner speed limit {EVAL_V_MAX_MPS} m/s (the trials' healthy adults walk up to ~1.65 m/s); "
+        f"the base's other limits those of `hilo drive` ({DEPLOYED_DRIVE.name})",
         f"kinematic gains: {asdict(gains)}",
         f"planner settings: {args.planner_config or 'PlannerConfig defaults'}",
         "",

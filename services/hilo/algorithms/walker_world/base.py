@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hilo.algorithms.drive_control import DiffDriveGeometry, DriveLimits
+
 
 @dataclass
 class BaseConfig:
@@ -14,6 +16,23 @@ class BaseConfig:
     a_max_mps2: float = 1.0  # comfortable for a person holding the handles
     alpha_max_radps2: float = 3.0
     wheel_base_m: float = 0.55  # track width of a rollator; for wheel speeds
+    #: Braking limit; None: a_max_mps2 (`hilo drive` brakes more gently than it sets off).
+    d_max_mps2: float | None = None
+
+    @classmethod
+    def from_drive(
+        cls, limits: DriveLimits, geometry: DiffDriveGeometry, v_max_mps: float | None = None
+    ) -> BaseConfig:
+        """The base as `hilo drive` limits it (its twist limits; its per-wheel ones not), so that a
+        stepped closed loop moves as the live chain does; `v_max_mps` overrides the speed limit."""
+        return cls(
+            v_max_mps=limits.max_speed_mps if v_max_mps is None else v_max_mps,
+            w_max_radps=limits.max_yaw_rate_radps,
+            a_max_mps2=limits.max_accel_mps2,
+            alpha_max_radps2=limits.max_yaw_accel_radps2,
+            wheel_base_m=geometry.track_width_m,
+            d_max_mps2=limits.max_decel_mps2,
+        )
 
 
 @dataclass
@@ -33,7 +52,9 @@ def limit(cmd_v: float, cmd_w: float, state: BaseState, dt: float, cfg: BaseConf
     """The (v, w) reached after `dt` towards the command under the speed and acceleration limits."""
     cv = float(np.clip(cmd_v, -cfg.v_max_mps, cfg.v_max_mps))
     cw = float(np.clip(cmd_w, -cfg.w_max_radps, cfg.w_max_radps))
-    v = state.v + float(np.clip(cv - state.v, -cfg.a_max_mps2 * dt, cfg.a_max_mps2 * dt))
+    dv = cv - state.v
+    a = cfg.d_max_mps2 if cfg.d_max_mps2 is not None and dv * state.v < 0 else cfg.a_max_mps2
+    v = state.v + float(np.clip(dv, -a * dt, a * dt))
     w = state.w + float(np.clip(cw - state.w, -cfg.alpha_max_radps2 * dt, cfg.alpha_max_radps2 * dt))
     return v, w
 
