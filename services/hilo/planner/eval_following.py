@@ -3,8 +3,9 @@
 Per walk (held-out walking trials of `--walking DIR`, in the pelvis_csv layout, or held-out ETH/UCY
 tracks of `--ethucy DIR`), per gait profile and per planner mode: `WalkerWorld(base="unicycle")`
 scans -> tracker -> forecast -> `Planner` -> base, all stepped in one process, faster than real
-time. The planner never sees the ground truth: until the leg tracker and the intention models are
-merged, the tracker is the stand-in `NoisyTruthTracker` (truth + coloured noise) and the forecast a
+time, the base under the twist limits of the deployed `hilo drive` (deploy/sim/drive.toml; its speed
+limit raised to EVAL_V_MAX_MPS). The planner never sees the ground truth: until the leg tracker and
+the intention models are merged, the tracker is the stand-in `NoisyTruthTracker` (truth + coloured noise) and the forecast a
 constant-velocity one with the stride-length coupling (`hilo.planner.standins`); both are flagged in
 the output.
 
