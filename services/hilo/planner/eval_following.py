@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import itertools
 import json
 import logging
@@ -40,6 +41,7 @@ from hilo.algorithms.walker_world.user import user_from_trajectory
 from hilo.algorithms.walker_world.world import WalkerWorld, WorldConfig
 from hilo.planner import demonstrations as D
 from hilo.planner.standins import FLAG_FORECAST, FLAG_TRACKER, NoisyTruthTracker, cv_forecast, stride_coupling
+from hilo.planner.stop import smooth_stop_step
 
 log = logging.getLogger(__name__)
 
@@ -89,10 +91,14 @@ def closed_loop(
     keep_path: bool = False,
     v_max: float = EVAL_V_MAX_MPS,
     perception: str = "real",
+    stop: tuple[float, float] | None = None,
 ) -> Run:
     """One walk under one profile with one planner. `perception="real"`: the planner sees the leg
     tracker's estimate on the simulated scans and the intention models' forecasts (odometry exact);
-    "standin": the noisy-truth tracker and constant-velocity forecast of `standins`."""
+    "standin": the noisy-truth tracker and constant-velocity forecast of `standins`. While the
+    tracker has lost the user, the base gets `hilo planner`'s smooth stop, as live (`stop`: its
+    deceleration and turn-rate decay; default: the deployed service's)."""
+    stop_decel, stop_decay = stop if stop is not None else deployed_stop()
     user = user_from_trajectory(traj, profile=ProfileConfig(name=profile, seed=seed))
     if max_s is not None and user.t[-1] > max_s:
         n = int(np.searchsorted(user.t, max_s))
@@ -131,9 +137,14 @@ def closed_loop(
                 r = None
                 cmd = (0.0, 0.0)
             else:
-                states, coupling, orientation, _lost = seen
-                r = planner.plan(tr.robot_pose, states, coupling, orientation=orientation)
-                cmd = (r.v, r.w)
+                states, coupling, orientation, lost = seen
+                if lost:  # as `hilo planner`: no plan on a lost forecast, the smooth stop instead
+                    r = None
+                    cmd = smooth_stop_step(*cmd, dt, stop_decel, stop_decay)
+                    planner.reset()
+                else:
+                    r = planner.plan(tr.robot_pose, states, coupling, orientation=orientation)
+                    cmd = (r.v, r.w)
         else:
             est, step_m = tracker.update(tr)
             if np.hypot(est[2], est[3]) >= planner.config.min_walk_speed_mps or walk_dir is None:
@@ -164,6 +175,16 @@ def deployed_base_config(v_max: float | None = None, path: Path = DEPLOYED_DRIVE
     limits = config.from_dict(DriveLimits, wheels.get("limits", {}), "wheels.limits.")
     geometry = config.from_dict(DiffDriveGeometry, wheels.get("geometry", {}), "wheels.geometry.")
     return BaseConfig.from_drive(limits, geometry, v_max)
+
+
+@functools.cache
+def deployed_stop(path: Path = DEPLOYED_PLANNER) -> tuple[float, float]:
+    """(stop_decel_mps2, stop_w_decay_per_s) of `hilo planner` as `path` configures it."""
+    from hilo.core import config
+    from hilo.planner.service import PlannerServiceConfig
+
+    c = config.load(PlannerServiceConfig, path)
+    return c.stop_decel_mps2, c.stop_w_decay_per_s
 
 
 def rmse(runs: list[Run]) -> dict[str, float]:

@@ -28,6 +28,7 @@ from hilo.models import policy as policy_model
 from hilo.models import weights
 from hilo.models.threads import use_torch_threads
 from hilo.models.weights_msg import from_message
+from hilo.planner.stop import smooth_stop_step
 
 log = logging.getLogger(__name__)
 
@@ -163,12 +164,9 @@ class PlannerService(Service):
             return
         if not self.last_cmd.any():
             return  # already stopped: publish nothing, drive holds
-        dt = self.tick_period_s
-        v, w = self.last_cmd
-        v = math.copysign(max(0.0, abs(v) - self.config.stop_decel_mps2 * dt), v)
-        w = w * math.exp(-self.config.stop_w_decay_per_s * dt)
-        if abs(w) < 1e-3:
-            w = 0.0
+        v, w = smooth_stop_step(
+            *self.last_cmd, self.tick_period_s, self.config.stop_decel_mps2, self.config.stop_w_decay_per_s
+        )
         self.last_cmd = np.array([v, w])
         # The stop derives from the last forecast: its source stamp, so stamps never go backwards on cmd.
         self.cmd_pub.put(

@@ -1,7 +1,8 @@
-"""The simulated walker's drive, planner and stepped evaluation agree on what the base can do: the
-planner's rollouts take its commands as reached, the drive enforces its limits last, and the
-evaluation's base moves under the drive's limits (a faster-turning stepped base hid the live
-chain's weaving behind the drive's 1.0 rad/s^2 yaw-acceleration limit)."""
+"""The live walker chain and the stepped closed loop of `hilo eval following` agree: on what the base
+can do (the planner's rollouts take its commands as reached, the drive enforces its limits last,
+the evaluation's base moves under the drive's limits: a faster-turning stepped base hid the live
+chain's weaving behind the drive's former 1.0 rad/s^2 yaw-acceleration limit), and on what happens
+after the user is lost (the planner service's smooth stop, in both)."""
 
 from __future__ import annotations
 
@@ -88,3 +89,52 @@ def test_policy_mpc_follows_the_demo_straight_without_weaving_under_the_drive_li
     run = E.closed_loop(traj, "normal", planner, seed=0, v_max=lim.max_speed_mps)
     rmse = float(np.sqrt(np.mean(run.pos_err**2)))
     assert rmse < 0.35, rmse
+
+
+def test_smooth_stop_ramps_to_zero_and_never_through_it():
+    from hilo.planner.stop import smooth_stop_step
+
+    v, w, n = 1.2, -0.8, 0
+    while v > 0.0 or w != 0.0:
+        v2, w2 = smooth_stop_step(v, w, 0.028, 0.3, 3.0)
+        assert v2 >= 0.0 and v - v2 <= 0.3 * 0.028 + 1e-12 and (abs(w2) < abs(w) or w2 == 0.0) and w2 <= 0.0
+        v, w, n = v2, w2, n + 1
+    assert n == pytest.approx(1.2 / (0.3 * 0.028), abs=2)
+    assert smooth_stop_step(-0.5, 0.0, 0.028, 0.3, 3.0)[0] == pytest.approx(-0.5 + 0.3 * 0.028)
+
+
+class _LosesTheUser:
+    """Perception stand-in: a user walking 0.6 m behind the rollator at 1 m/s, lost after 1 s; then
+    held 3 m behind, standing (what `LivePerception` returns for a lost user)."""
+
+    def __init__(self, *args, **kwargs):
+        self.k = 0
+
+    def update(self, ranges, stamp_s, pose):
+        self.k += 1
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        lost = self.k > 36
+        d, speed = (3.0, 0.0) if lost else (0.6, 1.0)
+        state = [pose[0] - d * c, pose[1] - d * s, speed * c, speed * s]
+        return np.tile(state, (10, 1)), np.tile([0.6, 0.0], (10, 1)), float(pose[2]), lost
+
+
+def test_stepped_loop_gives_the_services_smooth_stop_once_the_user_is_lost(monkeypatch):
+    from hilo.algorithms.planner import Planner, PlannerConfig
+    from hilo.data.trajectory import Trajectory
+    from hilo.intention import predictor
+    from hilo.planner import perception
+
+    monkeypatch.setattr(perception, "LivePerception", _LosesTheUser)
+    monkeypatch.setattr(predictor.IntentionPredictor, "from_dir", classmethod(lambda cls, *a, **k: None))
+    t = np.arange(0.0, 5.0, 0.028)
+    traj = Trajectory(t=t, xy=np.stack([t, np.zeros_like(t)], 1), vxy=np.tile([1.0, 0.0], (len(t), 1)))
+    planner = Planner(PlannerConfig(mode="kinematic"))
+    run = E.closed_loop(traj, "normal", planner, keep_path=True, v_max=1.5, stop=(0.3, 3.0))
+    speed = np.hypot(*np.diff(run.robot_xy, axis=0).T) / 0.028
+    k_lost = 36
+    assert speed[k_lost - 5 : k_lost].min() > 0.5  # it was following
+    after = speed[k_lost + 2 :]
+    assert np.all(np.diff(after) <= 1e-6)  # never speeds up again towards the held position
+    dv = after[0] - after[min(20, len(after) - 1)]
+    assert dv == pytest.approx(0.3 * 0.028 * min(20, len(after) - 1), rel=0.2)  # at the stop's ramp
