@@ -3,8 +3,9 @@
 Per walk (held-out walking trials of `--walking DIR`, in the pelvis_csv layout, or held-out ETH/UCY
 tracks of `--ethucy DIR`), per gait profile and per planner mode: `WalkerWorld(base="unicycle")`
 scans -> tracker -> forecast -> `Planner` -> base, all stepped in one process, faster than real
-time. The planner never sees the ground truth: until the leg tracker and the intention models are
-merged, the tracker is the stand-in `NoisyTruthTracker` (truth + coloured noise) and the forecast a
+time, the base under the twist limits of the deployed `hilo drive` (deploy/sim/drive.toml; its speed
+limit raised to EVAL_V_MAX_MPS). The planner never sees the ground truth: until the leg tracker and
+the intention models are merged, the tracker is the stand-in `NoisyTruthTracker` (truth + coloured noise) and the forecast a
 constant-velocity one with the stride-length coupling (`hilo.planner.standins`); both are flagged in
 the output.
 
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import itertools
 import json
 import logging
@@ -39,6 +41,7 @@ from hilo.algorithms.walker_world.user import user_from_trajectory
 from hilo.algorithms.walker_world.world import WalkerWorld, WorldConfig
 from hilo.planner import demonstrations as D
 from hilo.planner.standins import FLAG_FORECAST, FLAG_TRACKER, NoisyTruthTracker, cv_forecast, stride_coupling
+from hilo.planner.stop import smooth_stop_step
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +49,9 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 MPC_TUNING_FILE = Path(__file__).resolve().parent / "results" / "mpc_tuning.json"
 #: The simulated walker's planner settings: the evaluation runs the planner as deployed.
 DEPLOYED_PLANNER = Path(__file__).resolve().parents[3] / "deploy" / "sim" / "planner.toml"
+#: ... and its base moves under the limits `hilo drive` enforces there (a stepped base that turns
+#: faster than the live one hid the live chain's weaving: see `deployed_base_config`).
+DEPLOYED_DRIVE = DEPLOYED_PLANNER.with_name("drive.toml")
 KINEMATIC_FILE = WEIGHTS_DIR / "kinematic_gains.json"
 METRICS = ("position_rmse_m", "linear_velocity_rmse_mps", "angular_velocity_rmse_radps", "separation_rmse_m")
 
@@ -85,10 +91,14 @@ def closed_loop(
     keep_path: bool = False,
     v_max: float = EVAL_V_MAX_MPS,
     perception: str = "real",
+    stop: tuple[float, float] | None = None,
 ) -> Run:
     """One walk under one profile with one planner. `perception="real"`: the planner sees the leg
     tracker's estimate on the simulated scans and the intention models' forecasts (odometry exact);
-    "standin": the noisy-truth tracker and constant-velocity forecast of `standins`."""
+    "standin": the noisy-truth tracker and constant-velocity forecast of `standins`. While the
+    tracker has lost the user, the base gets `hilo planner`'s smooth stop, as live (`stop`: its
+    deceleration and turn-rate decay; default: the deployed service's)."""
+    stop_decel, stop_decay = stop if stop is not None else deployed_stop()
     user = user_from_trajectory(traj, profile=ProfileConfig(name=profile, seed=seed))
     if max_s is not None and user.t[-1] > max_s:
         n = int(np.searchsorted(user.t, max_s))
@@ -99,7 +109,7 @@ def closed_loop(
             user.heading[:n],
         )
         user.legs, user.feet = user.legs[:n], user.feet[:n]
-    world = WalkerWorld(user, base="unicycle", cfg=WorldConfig(seed=seed, base=BaseConfig(v_max_mps=v_max)))
+    world = WalkerWorld(user, base="unicycle", cfg=WorldConfig(seed=seed, base=deployed_base_config(v_max)))
     planner.config.v_max = v_max
     if planner.config.accel_v_mps2 > 0 or planner.config.accel_w_radps2 > 0:
         # the planner's base model is the base it drives
@@ -131,9 +141,14 @@ def closed_loop(
                 r = None
                 cmd = (0.0, 0.0)
             else:
-                states, coupling, orientation, _lost = seen
-                r = planner.plan(tr.robot_pose, states, coupling, orientation=orientation, vw=tr.robot_vw)
-                cmd = (r.v, r.w)
+                states, coupling, orientation, lost = seen
+                if lost:  # as `hilo planner`: no plan on a lost forecast, the smooth stop instead
+                    r = None
+                    cmd = smooth_stop_step(*cmd, dt, stop_decel, stop_decay)
+                    planner.reset()
+                else:
+                    r = planner.plan(tr.robot_pose, states, coupling, orientation=orientation, vw=tr.robot_vw)
+                    cmd = (r.v, r.w)
         else:
             est, step_m = tracker.update(tr)
             if np.hypot(est[2], est[3]) >= planner.config.min_walk_speed_mps or walk_dir is None:
@@ -153,6 +168,31 @@ def closed_loop(
         ms[k] = r.tick_ms if r is not None else 0.0
         path[k] = tr.robot_pose[:2]
     return Run(pos, v, w, sep, ms, path if keep_path else None)
+
+
+def deployed_base_config(v_max: float | None = None, path: Path = DEPLOYED_DRIVE) -> BaseConfig:
+    """The stepped base under the twist limits of `hilo drive` as `path` configures it (the
+    [wheels.limits] and [wheels.geometry] tables over `DriveLimits` / `DiffDriveGeometry`),
+    `v_max` overriding its speed limit. Read without importing the drive service (python-can)."""
+    import tomllib
+
+    from hilo.algorithms.drive_control import DiffDriveGeometry, DriveLimits
+    from hilo.core import config
+
+    wheels = tomllib.loads(path.read_text()).get("wheels", {}) if path.exists() else {}
+    limits = config.from_dict(DriveLimits, wheels.get("limits", {}), "wheels.limits.")
+    geometry = config.from_dict(DiffDriveGeometry, wheels.get("geometry", {}), "wheels.geometry.")
+    return BaseConfig.from_drive(limits, geometry, v_max)
+
+
+@functools.cache
+def deployed_stop(path: Path = DEPLOYED_PLANNER) -> tuple[float, float]:
+    """(stop_decel_mps2, stop_w_decay_per_s) of `hilo planner` as `path` configures it."""
+    from hilo.core import config
+    from hilo.planner.service import PlannerServiceConfig
+
+    c = config.load(PlannerServiceConfig, path)
+    return c.stop_decel_mps2, c.stop_w_decay_per_s
 
 
 def rmse(runs: list[Run]) -> dict[str, float]:
@@ -430,7 +470,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.modes}; stepped in one process faster than real time: {n_ticks} ticks ({sim_s:.0f} s simulated) "
         f"in {wall:.0f} s ({sim_s / max(wall, 1e-9):.1f}x real time)",
         f"planner input: {'; '.join(flags)}",
-        f"base and planner speed limit {EVAL_V_MAX_MPS} m/s (the trials' healthy adults walk up to ~1.65 m/s)",
+        f"base and planner speed limit {EVAL_V_MAX_MPS} m/s (the trials' healthy adults walk up to ~1.65 m/s); "
+        f"the base's other limits those of `hilo drive` ({DEPLOYED_DRIVE.name})",
         f"kinematic gains: {asdict(gains)}",
         f"planner settings: {args.planner_config or 'PlannerConfig defaults'}",
         "",
