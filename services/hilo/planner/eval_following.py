@@ -287,14 +287,16 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 
 
 #: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
-#: on training walks: the selection (softmin temperature; 0, the paper's cheapest sample, lost to
-#: both on a first look), the terminal weight and the weight on speed changes. Fixed from earlier
-#: looks on the same walks: include_mean on; explore_v_offset_std 0.3 and cost_heading 1.0 (the best
-#: of an earlier grid); the base's acceleration limits in the rollouts are a model of the base.
+#: on training walks: the terminal weight, the weight on speed changes and the heading weight (which
+#: swings the robot wide in turns under the drive's yaw limits: measured on the demo walk). Fixed from
+#: earlier grids on the same walks: the softmin temperature 0.03 (0.01 and 0, the paper's cheapest
+#: sample, lost), include_mean on, explore_v_offset_std 0.3; the base's acceleration limits in the
+#: rollouts are a model of the drive, not a tuning choice.
 MPC_GRID = {
-    "temperature": (0.01, 0.03),
-    "cost_terminal": (0.0, 5.0),
+    "temperature": (0.03,),
+    "cost_terminal": (5.0,),  # 5 beat 0 in all of the six pairs of an earlier grid on these walks
     "cost_dv": (0.02, 0.1),
+    "cost_heading": (1.0, 0.3, 0.05),
 }
 
 
@@ -302,14 +304,17 @@ def tune_mpc(
     policy,
     base: PlannerConfig,
     n_walking: int = 8,
-    n_ethucy: int = 2,
+    n_ethucy: int = 6,
     max_s: float = 12.0,
+    max_s_ethucy: float = 30.0,
     progress: bool = True,
 ) -> dict:
     """Grid search of MPC_GRID for policy_mpc on a seeded subset of training walks
     (`training_subset`, never a held-out one). Objective: the mean over the four columns of
     policy_mpc's RMSE divided by the better of kinematic and imitation in that column on the same
-    walks (below 1: better than both on average)."""
+    walks (below 1: better than both on average). ETH/UCY tracks run as long as Table II runs them
+    (30 s): cut to 12 s they hold no sharp turn, and a setting chosen on them lost the user on the
+    held-out tracks' turns."""
     from tqdm import tqdm
 
     jobs = training_subset(n_walking, n_ethucy)
@@ -319,9 +324,8 @@ def tune_mpc(
         runs = []
         for j, (s, p) in enumerate(jobs):
             torch.manual_seed(j)  # the MC-dropout masks: every setting sees the same draws
-            runs.append(
-                closed_loop(s.traj, p, make_planner(mode, policy, gains, 0, cfg), seed=j, max_s=max_s)
-            )
+            cut = max_s_ethucy if s.kind == "ethucy" else max_s
+            runs.append(closed_loop(s.traj, p, make_planner(mode, policy, gains, 0, cfg), seed=j, max_s=cut))
         return rmse(runs)
 
     kin = score("kinematic", base)
@@ -345,6 +349,8 @@ def tune_mpc(
         "training walks",
         "training_walks": [f"{s.name}@{p}" for s, p in jobs],
         "max_s_per_walk": max_s,
+        "max_s_per_ethucy_track": max_s_ethucy,
+        "grid": {k: list(v) for k, v in MPC_GRID.items()},
     }
 
 
