@@ -287,16 +287,19 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 
 
 #: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
-#: on training walks: the terminal weight, the weight on speed changes and the heading weight (which
-#: swings the robot wide in turns under the drive's yaw limits: measured on the demo walk). Fixed from
-#: earlier grids on the same walks: the softmin temperature 0.03 (0.01 and 0, the paper's cheapest
-#: sample, lost), include_mean on, explore_v_offset_std 0.3; the base's acceleration limits in the
-#: rollouts are a model of the drive, not a tuning choice.
+#: on training walks: the weight on speed changes and the per-sequence exploration in speed (wide
+#: exploration lets the samples catch a user who sets off, at the price of jitter in v). Fixed from
+#: earlier grids on the same walks (git history of results/mpc_tuning.json): the softmin temperature
+#: 0.03 (0.01 and 0, the paper's cheapest sample, lost), the terminal weight 5 (it beat 0 in all six
+#: pairs), the heading weight 1.0 (0.3 and 0.05 swing the robot wide in turns under the drive's yaw
+#: limits), include_mean on; the base's acceleration limits in the rollouts are a model of the drive,
+#: not a tuning choice.
 MPC_GRID = {
     "temperature": (0.03,),
-    "cost_terminal": (5.0,),  # 5 beat 0 in all of the six pairs of an earlier grid on these walks
+    "cost_terminal": (5.0,),
+    "cost_heading": (1.0,),
     "cost_dv": (0.02, 0.1),
-    "cost_heading": (1.0, 0.3, 0.05),
+    "explore_v_offset_std": (0.3, 0.15),
 }
 
 
