@@ -131,7 +131,7 @@ def _finite_source(desc: Descriptor) -> str:
     non-finite float, each visited the cheapest way (a generic walk over ListFields and GetOptions
     costs a few us per message more, which a 64 B round trip notices). `payload`, the bytes the
     message was parsed from (None for nested messages and built ones), lets long packed fields be
-    checked where they lie (`wire_floats`)."""
+    checked where they lie (`_long_finite`)."""
     full = desc.full_name
     lines = ["def check(msg, payload=None):"]
     for f in desc.fields:
@@ -141,8 +141,7 @@ def _finite_source(desc: Descriptor) -> str:
             if (full, f.name) in _NON_FINITE_ALLOWED:
                 continue
             if f.is_repeated:
-                dtype = "<f4" if f.type == 2 else "<f8"
-                np_check = f"_long_finite(v, payload, {f.number}, {dtype!r})"
+                np_check = f"_long_finite(v, payload, {f.number}, {_wire_dtype(f)!r})"
                 lines += [
                     f"    v = {get}",
                     f"    if v and not ({np_check} if len(v) >= {_NUMPY_FROM} else all(map(_isfinite, v))):",
@@ -166,6 +165,11 @@ def _finite_source(desc: Descriptor) -> str:
     if len(lines) == 1:
         lines.append("    pass")
     return "\n".join(lines) + "\n"
+
+
+def _wire_dtype(f) -> str:
+    """The little-endian numpy dtype of a float (TYPE_FLOAT) or double field's values on the wire."""
+    return "<f4" if f.type == 2 else "<f8"
 
 
 def _varint(buf: bytes, pos: int) -> tuple[int, int]:
@@ -234,7 +238,7 @@ def float_array(msg: Message, name: str, payload: bytes | None = None) -> np.nda
     values = getattr(msg, name)
     if payload is not None and len(values) >= _NUMPY_FROM:
         f = msg.DESCRIPTOR.fields_by_name[name]
-        view = wire_floats(payload, f.number, "<f4" if f.type == 2 else "<f8", len(values))
+        view = wire_floats(payload, f.number, _wire_dtype(f), len(values))
         if view is not None:
             return view
     return np.asarray(values)
@@ -249,14 +253,10 @@ def _long_finite(values, payload: bytes | None, number: int, dtype: str) -> bool
     top byte, sign aside, is all ones (0x7F or 0xFF); so is a float of magnitude >= 2^127 (float) or
     2^1009 (double). One strided slice and two byte searches clear a field without any such byte;
     numpy decides exactly only when one is found."""
-    runs = (
-        _packed_runs(payload, number, 4 if dtype == "<f4" else 8, len(values))
-        if payload is not None
-        else None
-    )
+    step = 4 if dtype == "<f4" else 8
+    runs = None if payload is None else _packed_runs(payload, number, step, len(values))
     if runs is None:
         return bool(np.isfinite(np.asarray(values)).all())
-    step = 4 if dtype == "<f4" else 8
     for offset, length in runs:
         top = payload[offset + step - 1 : offset + length : step]
         if b"\x7f" in top or b"\xff" in top:
@@ -287,9 +287,8 @@ def _range(cond: bool, what: str) -> None:
 def _check_scan(m: LaserScan, payload: bytes | None) -> None:
     _range(len(m.ranges) > 0, "scan without beams")
     _range(m.angle_increment > 0 and m.range_max > m.range_min >= 0, "scan geometry")
-    _range(
-        not (float_array(m, "ranges", payload) < 0).any(), "negative range"
-    )  # NaN (no return) is not negative
+    negative = (float_array(m, "ranges", payload) < 0).any()  # NaN (no return) is not negative
+    _range(not negative, "negative range")
 
 
 def _check_human(m: HumanState, _payload: bytes | None) -> None:

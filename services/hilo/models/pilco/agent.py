@@ -49,9 +49,8 @@ class PilcoConfig:
     # (see optimize_policy); the lowest predicted J is kept. 0: the warm start alone (pendulum: its
     # budget is always spent)
     policy_restarts: int = 0
-    policy_screen: int = (
-        8  # random draws screened per restart: forward passes only, ~1/4 of an evaluation each
-    )
+    # random draws screened per restart: forward passes only, ~1/4 of an evaluation each
+    policy_screen: int = 8
     threads: int | None = 1  # torch CPU threads while fitting/planning: these small dense ops run fastest
     # on one thread (the agent test: 18 s on 2 threads vs 2.5 s on 1 on a loaded 2-core machine); None: leave
 
@@ -81,9 +80,8 @@ class Pilco:
         self.dyn: GPPosterior | None = None
         self.policy: RBFPolicy | LinearPolicy | None = None
         self._inputs: np.ndarray | None = None
-        self.last_starts: list[
-            tuple[str, float, float, int, str]
-        ] = []  # (start, J0, J, evals, why it stopped)
+        # the last policy search's starts: (start, J0, J, evals, why it stopped)
+        self.last_starts: list[tuple[str, float, float, int, str]] = []
 
     # ---- model -------------------------------------------------------------------------------------
     def gp_inputs_np(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -227,7 +225,8 @@ class Pilco:
             if evals_left <= 0:
                 break
         if not results:
-            self.policy = warm if warm is not None else self.policy
+            if warm is not None:
+                self.policy = warm
             raise RuntimeError("policy optimisation found no finite objective value; policy left unchanged")
         r, self.policy, label = min(results, key=lambda x: x[0].value)
         self.last_starts = [(lb, x.initial, x.value, x.n_evals, x.reason) for x, _, lb in results]
