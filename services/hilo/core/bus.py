@@ -221,7 +221,10 @@ class Bus:
         a source stamp from the future or going backwards on their key, are dropped and counted."""
         expected = msg_type or keys.type_for_key(keyexpr)
         counters = self.counters
-        decode, validate, Invalid = m.decode, m.validate, m.InvalidMessage
+        decode, parse, validate, Invalid = m.decode, m.parse, m.validate, m.InvalidMessage
+        # Comparing the sample's Encoding with the expected one is a single call into zenoh; looking its
+        # name up costs several (hashing in Rust), so that is left to the samples that do not match.
+        expected_encoding = zenoh.Encoding(m.encoding_of(expected)) if expected is not None else None
         last_stamp: dict[str, int] = {}
         # An exact key needs neither its name from each sample nor a lock to count it.
         exact = keyexpr if not any(c in keyexpr for c in "*$") else None
@@ -237,7 +240,11 @@ class Bus:
                 counters.count_in(k)
             try:
                 payload = sample.payload.to_bytes()
-                msg = decode(payload, _encoding_name(sample.encoding), expected)
+                encoding = sample.encoding
+                if encoding == expected_encoding:
+                    msg = parse(expected, payload)
+                else:
+                    msg = decode(payload, _encoding_name(encoding), expected)
                 stamp = validate(msg, payload=payload)
                 if check_backwards:
                     if stamp < last_stamp.get(k, 0):

@@ -72,6 +72,9 @@ def now_ns() -> int:
     return time.time_ns()
 
 
+_time_ns = time.time_ns  # = now_ns, one call less on the hot path
+
+
 class InvalidMessage(Exception):
     """A sample that must be dropped; `kind` names why (counted and logged once per kind)."""
 
@@ -81,14 +84,20 @@ class InvalidMessage(Exception):
         self.detail = detail
 
 
+def parse(msg_type: type[Message], payload: bytes) -> Message:
+    """Parse bytes as `msg_type` (the subscriber's fast path, once the encoding matched); raises
+    InvalidMessage."""
+    try:
+        return msg_type.FromString(payload)
+    except (DecodeError, RuntimeError, ValueError) as e:
+        raise InvalidMessage("undecodable", str(e)) from None
+
+
 def decode(payload: bytes, encoding: str, expected: type[Message] | None = None) -> Message:
     """Decode a sample, its type taken from the encoding; raises InvalidMessage."""
     msg_type = _TYPES_BY_ENCODING.get(encoding)
     if msg_type is not None and (expected is None or msg_type is expected):  # the common case, first
-        try:
-            return msg_type.FromString(payload)
-        except (DecodeError, RuntimeError, ValueError) as e:
-            raise InvalidMessage("undecodable", str(e)) from None
+        return parse(msg_type, payload)
     name = type_name_from_encoding(encoding)
     if name is None:
         raise InvalidMessage("wrong_encoding", encoding or "(none)")
@@ -97,11 +106,7 @@ def decode(payload: bytes, encoding: str, expected: type[Message] | None = None)
     msg_type = TYPES_BY_NAME.get(name)
     if msg_type is None:
         raise InvalidMessage("unknown_type", name)
-    try:
-        msg = msg_type.FromString(payload)
-    except (DecodeError, RuntimeError, ValueError) as e:
-        raise InvalidMessage("undecodable", str(e)) from None
-    return msg
+    return parse(msg_type, payload)
 
 
 # Repeated float fields where non-finite values are data, not corruption: a laser beam without a return.
@@ -198,10 +203,19 @@ def _packed_runs(
     pos, end = 0, len(payload)
     try:
         while pos < end:
-            tag, pos = _varint(payload, pos)
+            # one-byte varints (tags of fields 1-15, lengths below 128) inline: the common case
+            tag = payload[pos]
+            if tag < 0x80:
+                pos += 1
+            else:
+                tag, pos = _varint(payload, pos)
             wire_type = tag & 7
             if wire_type == 2:
-                length, pos = _varint(payload, pos)
+                length = payload[pos]
+                if length < 0x80:
+                    pos += 1
+                else:
+                    length, pos = _varint(payload, pos)
                 if tag == field_tag:
                     runs.append((pos, length))
                 pos += length
@@ -350,10 +364,10 @@ def validate(
     """Header present, stamps sane, floats finite, fields in range; raises InvalidMessage. Returns the
     source stamp (read once: each access to a sub-message costs on the hot path). `payload`: the bytes
     `msg` was parsed from, if at hand, so that long float fields are checked in place."""
-    stamp = msg.header.source_stamp_ns if msg.HasField("header") else 0
+    stamp = msg.header.source_stamp_ns  # an absent header reads 0
     if stamp <= 0:
         raise InvalidMessage("missing_header", msg.DESCRIPTOR.full_name)
-    now = now_ns() if now is None else now
+    now = _time_ns() if now is None else now
     if stamp > now + future_tolerance_ns:
         raise InvalidMessage("stamp_future", f"{(stamp - now) / 1e9:.3f} s ahead")
     _check_finite(msg, payload)
