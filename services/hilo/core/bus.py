@@ -128,7 +128,7 @@ class Publisher:
         elif not h.source_stamp_ns:
             h.source_stamp_ns = now  # this publisher is the origin of the measurement
         h.publish_stamp_ns = now
-        if not h.frame_id and self.frame_id:
+        if self.frame_id and not h.frame_id:  # reading h.frame_id builds a str: only when there is one to set
             h.frame_id = self.frame_id
         self._put(msg.SerializeToString())
 
