@@ -55,6 +55,14 @@ def test_finite_messages_and_beams_without_return_pass():
     assert _invalid(scan) == "out_of_range negative range"
 
 
+def test_huge_finite_values_whose_sum_overflows_pass():
+    # short fields are screened by one sum: finite doubles can overflow it, and must still pass
+    h = _stamped(m.HumanState(confidence=0.5, covariance=[1.7e308] * 16))
+    m.validate(h)
+    h.covariance[3] = float("nan")
+    assert _invalid(h) == "non_finite hilo.v1.HumanState.covariance"
+
+
 # -- long packed fields checked in the bytes they were parsed from (messages.wire_floats) -----------------
 def _varint(n: int) -> bytes:
     out = bytearray()

@@ -146,11 +146,18 @@ def _finite_source(desc: Descriptor) -> str:
             if (full, f.name) in _NON_FINITE_ALLOWED:
                 continue
             if f.is_repeated:
-                np_check = f"_long_finite(v, payload, {f.number}, {_wire_dtype(f)!r})"
+                # short: one sum over a list copy (a NaN or inf makes it non-finite; the exact test runs
+                # only then, for finite values whose sum overflowed), half the cost of a test per value
                 lines += [
                     f"    v = {get}",
-                    f"    if v and not ({np_check} if len(v) >= {_NUMPY_FROM} else all(map(_isfinite, v))):",
-                    f"        {bad}",
+                    "    if v:",
+                    f"        if len(v) >= {_NUMPY_FROM}:",
+                    f"            if not _long_finite(v, payload, {f.number}, {_wire_dtype(f)!r}):",
+                    f"                {bad}",
+                    "        else:",
+                    "            s = sum(v[:])",
+                    "            if s - s != 0.0 and not all(map(_isfinite, v)):",
+                    f"                {bad}",
                 ]
             else:
                 lines += [f"    if not _isfinite({get}):", f"        {bad}"]  # unset proto3 scalars read 0.0
