@@ -149,6 +149,39 @@ def test_sigterm_stops_all_within_5s_even_one_ignoring_it(tmp_path):
             os.kill(pid, 0)
 
 
+def _on_term(path: Path, delay_s: float) -> str:
+    """A child that, on SIGTERM, takes delay_s to stop (a drive ramping down), then writes when it was
+    told and when it was done."""
+    return (
+        "import signal, sys, time\n"
+        "def term(*_):\n"
+        "    t = time.time(); time.sleep(%r)\n"
+        "    open(%r, 'w').write(f'{t} {time.time()}'); sys.exit(0)\n"
+        "signal.signal(signal.SIGTERM, term)\nwhile True: time.sleep(0.05)" % (delay_s, str(path))
+    )
+
+
+def test_a_slow_stopper_gets_its_time_before_what_it_stands_on(tmp_path):
+    """drive ramps the wheels to standstill on SIGTERM (up to 2.6 s) through the CAN bus it comes after:
+    it must not be killed mid-ramp, and the bus must outlive it."""
+    slow, base = tmp_path / "slow.txt", tmp_path / "base.txt"
+    services = _service("base", _on_term(base, 0.0)) + _service("slow", _on_term(slow, 2.0), after='["base"]')
+    run = Run(_manifest(tmp_path, services, router=True))
+    try:
+        run.wait(service="slow", state="running")
+        t0 = time.monotonic()
+        run.proc.send_signal(signal.SIGTERM)
+        rc = run.proc.wait(8)
+        took = time.monotonic() - t0
+    finally:
+        run.close()
+    assert rc == 0 and took < 5.0, (rc, took)
+    assert not any("SIGKILL" in ln for ln in run.lines), "".join(run.lines)
+    slow_told, slow_done = map(float, slow.read_text().split())
+    base_told, _ = map(float, base.read_text().split())
+    assert slow_done - slow_told >= 2.0 and base_told >= slow_done
+
+
 def test_liveliness_shown_and_router_shared(tmp_path):
     """Children meet at the launcher's router (HILO_ZENOH_CONNECT); their tokens show as alive=yes."""
     services = _service("talker", ALIVE.format(name="talker"), alive="true", after='["router"]')

@@ -52,6 +52,8 @@ log = logging.getLogger(__name__)
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 ROUTER_NAME = "router"
+#: On stop, the part of the grace period kept for each later wave of services (a clean exit takes less).
+WAVE_RESERVE_S = 0.3
 HILO_ARGV = [sys.executable, "-m", "hilo.cli"]
 
 
@@ -571,10 +573,15 @@ class Launcher:
         # Services first, while the router still carries their goodbyes; then the bus; then the router.
         # Among the services, those nothing depends on go first and what they stand on (a CAN
         # server, say) last, so that none loses its peer while it shuts down cleanly.
+        # Each wave may use what is left of the grace period but a short reserve for every wave after
+        # it, so that a service that needs its time to stop gets it when it stops early: `drive`
+        # (wave 0: nothing depends on it) ramps the wheels to standstill, up to its shutdown_ramp_s,
+        # while the CAN bus it ramps through waits in a later wave.
         waves = self._stop_waves(services)
         kill_until = deadline - 0.5 if router else deadline
+        grace_end = t0 + self.cfg.grace_s
         for i, wave in enumerate(waves):
-            grace_until = t0 + self.cfg.grace_s * (i + 1) / len(waves)
+            grace_until = grace_end - (len(waves) - 1 - i) * WAVE_RESERVE_S
             self._terminate(wave, grace_until, min(kill_until, grace_until + 0.3))
         if self.bus is not None:
             bus, self.bus = self.bus, None
