@@ -4,6 +4,7 @@ CAN -> emulated ODrive wheel axes -> odometry, and what drive does when the comm
 from __future__ import annotations
 
 import math
+import signal
 import time
 
 import numpy as np
@@ -94,3 +95,51 @@ def test_drive_ramps_to_standstill_when_commands_stop(router):
         if j < len(tt):
             assert (vv[i] - vv[j]) / (tt[j] - tt[i]) < 0.5 * 1.15
     assert abs(v[-1]) < 0.02 and trace[-1][2], "standstill, and the axes stay armed"
+
+
+def test_drive_sigterm_ramps_to_standstill_while_a_planner_still_commands(router):
+    """SIGTERM to drive while commands keep coming (a planner still running): drive ignores them,
+    ramps the wheels down within the deceleration limit, and exits 0 only once at standstill. The
+    speed is the simulator's ground truth (drive's own odometry stops with it)."""
+    port = free_port()
+    can = spawn(["can", "serve", "--port", str(port)])
+    sim = spawn(["sim", "walker", "--set", "robot=live3", "--set", 'base="can"', "--set", f"can.port={port}"])
+    drive = spawn(["drive", "--set", "robot=live3", "--set", f"can.port={port}"])
+    poses: list[tuple[float, float, float]] = []
+    try:
+        with Bus(robot="live3", service="probe") as bus:
+            bus.subscribe(keys.truth("live3", "world"),
+                          lambda t, k: poses.append((time.monotonic(), t.robot.x, t.robot.y)))  # fmt: skip
+            odom: list[float] = []
+            bus.subscribe(keys.key("live3", keys.ODOM), lambda o, k: odom.append(o.v))
+            assert wait_for(lambda: len(odom) > 5, timeout=20)
+            pub = bus.publisher(keys.key("live3", keys.CMD))
+            t_end = time.monotonic() + 6.0
+            t_term = None
+            while time.monotonic() < t_end:
+                pub.put(m.VelocityCommand(v=1.0, w=0.0))
+                if t_term is None and time.monotonic() > t_end - 4.0:  # at speed: 1 m/s for ~1 s
+                    drive.send_signal(signal.SIGTERM)
+                    t_term = time.monotonic()
+                time.sleep(0.028)
+            rc = drive.wait(5)
+            t_exit = time.monotonic()
+    finally:
+        for p in (drive, sim, can):
+            stop(p)
+    assert rc == 0
+    t = np.array([p[0] for p in poses])
+    xy = np.array([p[1:] for p in poses])
+    # speed over 100 ms windows of ground truth
+    i = np.searchsorted(t, t + 0.1)
+    ok = i < len(t)
+    tw = t[ok]
+    v = np.hypot(*(xy[i[ok]] - xy[ok]).T) / (t[i[ok]] - tw)
+    at_term = v[(tw > t_term - 0.3) & (tw < t_term)]
+    assert at_term.mean() > 0.9, "the base was not at speed when drive got SIGTERM"
+    after = (tw > t_term) & (tw < t_exit)
+    vv, ta = v[after], tw[after]
+    dv = np.diff(vv) / np.diff(ta)
+    assert (-dv < 0.5 * 1.3).all(), "decelerated faster than the limit"  # 0.5 m/s^2, 28 ms truth jitter
+    assert vv[-3:].max() < 0.05, "drive exited before standstill"
+    assert 2.3 < t_exit - t_term < 3.4 + 1.0  # 1 m/s at the stale ramp's 0.4 m/s^2: 2.5 s

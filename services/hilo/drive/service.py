@@ -35,8 +35,10 @@ class DriveServiceConfig(ServiceConfig):
     gear_ratio: float = 1.0  # motor turns per output turn
     wheels: DriveConfig = field(default_factory=DriveConfig)
     joint: JointDriveConfig = field(default_factory=JointDriveConfig)
-    #: On SIGTERM, ramp to standstill (never stop dead in front of the user) for at most this long.
-    shutdown_ramp_s: float = 2.6
+    #: On SIGTERM, ramp to standstill (never stop dead in front of the user) for at most this long:
+    #: from the planner's top speed, 1.2 m/s at the stale ramp's 0.4 m/s^2, takes 3.0 s (measured in
+    #: `make demo`: 3.09 s, turning). A launcher must give drive that long (deploy/sim.toml: grace_s).
+    shutdown_ramp_s: float = 3.4
 
 
 class Drive(Service):
@@ -51,6 +53,7 @@ class Drive(Service):
             raise ValueError(f"kind must be wheels or joint, got {config.kind!r}")
         self.tick_period_s = 1.0 / config.tick_hz
         self._lock = threading.Lock()  # commands arrive on Zenoh's thread, ticks on the main thread
+        self._stopping = False
         self._last_source_ns = 0
         self.status = None
 
@@ -76,12 +79,16 @@ class Drive(Service):
 
     def on_cmd(self, msg: m.VelocityCommand, key: str) -> None:
         with self._lock:
+            if self._stopping:  # shutting down: the ramp to standstill wins over any planner still talking
+                return
             if not self.controller.command(msg.v, msg.w, time.monotonic()):
                 self.counters.drop("rejected_command", f"v={msg.v} w={msg.w}", key)
             self._last_source_ns = msg.header.source_stamp_ns
 
     def on_torque(self, msg: m.TorqueCommand, key: str) -> None:
         with self._lock:
+            if self._stopping:
+                return
             if not self.controller.command(msg.torque, time.monotonic()):
                 self.counters.drop("rejected_command", f"torque={msg.torque}", key)
             self._last_source_ns = msg.header.source_stamp_ns
@@ -124,6 +131,8 @@ class Drive(Service):
         return m.health_pb2.SERVICE_STATE_OK, "stale command: ramp/hold" if stale else "in control"
 
     def stop(self) -> None:
+        with self._lock:
+            self._stopping = True  # from now on commands are ignored: they go stale and the ramp runs
         ctl = getattr(self, "controller", None)
         if ctl is not None:
             # Keep ticking (and feeding the watchdog) until standstill, then disarm.
