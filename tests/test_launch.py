@@ -155,9 +155,9 @@ def _on_term(path: Path, delay_s: float) -> str:
     return (
         "import signal, sys, time\n"
         "def term(*_):\n"
-        "    t = time.time(); time.sleep(%r)\n"
-        "    open(%r, 'w').write(f'{t} {time.time()}'); sys.exit(0)\n"
-        "signal.signal(signal.SIGTERM, term)\nwhile True: time.sleep(0.05)" % (delay_s, str(path))
+        f"    t = time.time(); time.sleep({delay_s!r})\n"
+        f"    open({str(path)!r}, 'w').write(f'{{t}} {{time.time()}}'); sys.exit(0)\n"
+        "signal.signal(signal.SIGTERM, term)\nwhile True: time.sleep(0.05)"
     )
 
 

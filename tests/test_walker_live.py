@@ -109,7 +109,7 @@ def test_drive_sigterm_ramps_to_standstill_while_a_planner_still_commands(router
     try:
         with Bus(robot="live3", service="probe") as bus:
             bus.subscribe(keys.truth("live3", "world"),
-                          lambda t, k: poses.append((time.monotonic(), t.robot.x, t.robot.y)))  # fmt: skip
+                          lambda t, k: poses.append((t.header.source_stamp_ns * 1e-9, t.robot.x, t.robot.y)))  # fmt: skip
             odom: list[float] = []
             bus.subscribe(keys.key("live3", keys.ODOM), lambda o, k: odom.append(o.v))
             assert wait_for(lambda: len(odom) > 5, timeout=20)
@@ -120,26 +120,28 @@ def test_drive_sigterm_ramps_to_standstill_while_a_planner_still_commands(router
                 pub.put(m.VelocityCommand(v=1.0, w=0.0))
                 if t_term is None and time.monotonic() > t_end - 4.0:  # at speed: 1 m/s for ~1 s
                     drive.send_signal(signal.SIGTERM)
-                    t_term = time.monotonic()
+                    t_term = time.time()  # the truth's stamps are wall time
                 time.sleep(0.028)
             rc = drive.wait(5)
-            t_exit = time.monotonic()
+            t_exit = time.time()
     finally:
         for p in (drive, sim, can):
             stop(p)
     assert rc == 0
     t = np.array([p[0] for p in poses])
     xy = np.array([p[1:] for p in poses])
-    # speed over 100 ms windows of ground truth
-    i = np.searchsorted(t, t + 0.1)
+    # speed over 200 ms windows of ground truth (stamped by the simulator), and its change over 200 ms
+    i = np.searchsorted(t, t + 0.2)
     ok = i < len(t)
     tw = t[ok]
     v = np.hypot(*(xy[i[ok]] - xy[ok]).T) / (t[i[ok]] - tw)
-    at_term = v[(tw > t_term - 0.3) & (tw < t_term)]
+    at_term = v[(tw > t_term - 0.5) & (tw < t_term - 0.2)]
     assert at_term.mean() > 0.9, "the base was not at speed when drive got SIGTERM"
     after = (tw > t_term) & (tw < t_exit)
     vv, ta = v[after], tw[after]
-    dv = np.diff(vv) / np.diff(ta)
-    assert (-dv < 0.5 * 1.3).all(), "decelerated faster than the limit"  # 0.5 m/s^2, 28 ms truth jitter
+    j = np.searchsorted(ta, ta + 0.2)
+    k = j < len(ta)
+    decel = (vv[k] - vv[j[k]]) / (ta[j[k]] - ta[k])
+    assert decel.max() < 0.5 * 1.15, "decelerated faster than the limit (0.5 m/s^2)"
     assert vv[-3:].max() < 0.05, "drive exited before standstill"
     assert 2.3 < t_exit - t_term < 3.4 + 1.0  # 1 m/s at the stale ramp's 0.4 m/s^2: 2.5 s
