@@ -6,6 +6,11 @@ shifted so that it continues from the end of the first in its direction of trave
 is smoothed and resampled to 28 ms as `hilo.data.ethucy.to_walking` does. ETH/UCY via
 StanfordASL/Trajectron-plus-plus, MIT licence. Rebuild with
 `python -m hilo.data.recordings` (needs the shared data).
+
+Pedestrian 25 is cut after its first 24 positions (9.2 s): it then brakes from 1.6 m/s and reverses
+within a second, a turn on the spot that a person pushing a rollator cannot make (the reference
+rollator would have to turn at up to 4.4 rad/s, the drive allows 1.2) and that no rollator follows.
+The held-out ETH/UCY evaluation (`hilo eval following --ethucy`) keeps whatever turns its tracks have.
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ from hilo.data.paths import REPO_ROOT
 from hilo.data.trajectory import Trajectory
 
 DEMO_WALK = REPO_ROOT / "recordings" / "ethucy_walk.csv"
-DEMO_SOURCE = ("students001.txt", (126, 25))
+#: (file, ((pedestrian, positions kept or None for all), ...)): see the module docstring
+DEMO_SOURCE = ("students001.txt", ((126, None), (25, 24)))
 
 
 def chain_tracks(tracks: list[ethucy.Track]) -> ethucy.Track:
@@ -49,7 +55,12 @@ def chain_tracks(tracks: list[ethucy.Track]) -> ethucy.Track:
 def build_demo_walk(path: Path = DEMO_WALK) -> Trajectory:
     fname, peds = DEMO_SOURCE
     tracks = ethucy.load_file(ethucy.raw_file(fname), min_steps=20)
-    chosen = [max((t for t in tracks if t.ped_id == p), key=lambda t: t.duration_s) for p in peds]
+    chosen = []
+    for p, keep in peds:
+        tr = max((t for t in tracks if t.ped_id == p), key=lambda t: t.duration_s)
+        if keep is not None:
+            tr = ethucy.Track(tr.file, tr.ped_id, tr.frames[:keep], tr.t[:keep], tr.xy[:keep])
+        chosen.append(tr)
     traj = ethucy.to_walking(chain_tracks(chosen))
     path.parent.mkdir(parents=True, exist_ok=True)
     spans = ", ".join(f"ped {t.ped_id} frames {t.frames[0]}-{t.frames[-1]}" for t in chosen)

@@ -2,7 +2,8 @@
 
 It launches the walker's services of `deploy/sim.toml` (router, CAN bus, sim, drive, sensing and,
 with their trained weights, intention and planner), a recorder of everything under hilo/walker1/**
-into MCAP, and `hilo hz` showing the tracked user live; the walk is 51 s of real ETH/UCY walking.
+into MCAP, and `hilo hz` showing the tracked user live; the walk is 38 s of real ETH/UCY walking
+(recordings/ethucy_walk.csv).
 When the walk ends it prints a summary table against the simulator's ground truth and writes a plot
 of the paths, the MCAP recording and the summary as JSON into the output folder."""
 
