@@ -217,18 +217,23 @@ def deployed_planner_config(path: Path) -> PlannerConfig:
     return config.load(PlannerServiceConfig, path).planner
 
 
+SEED_STRIDE = 1000  # more walks than this in one evaluation would make two seeds share runs
+
+
 def evaluate(
     sources, profiles, modes, policy, gains, seed=0, max_s=None, progress=True, perception="real", base=None
 ):
-    """{mode: {profile: [Run, ...]}} over all sources."""
+    """{mode: {profile: [Run, ...]}} over all sources. Walk i runs with seed `seed * SEED_STRIDE + i` (the
+    profile's draws, the tracker's, the planner's), so that runs of different seeds never share one."""
     from tqdm import tqdm
 
     out = {m: {p: [] for p in profiles} for m in modes}
     jobs = list(itertools.product(range(len(sources)), profiles, modes))
-    for i, prof, mode in tqdm(jobs, desc="closed loops", disable=not progress, leave=False):
+    for i, prof, mode in tqdm(jobs, desc=f"closed loops, seed {seed}", disable=not progress, leave=False):
         planner = make_planner(mode, policy, gains, seed, base)
+        run_seed = seed * SEED_STRIDE + i
         out[mode][prof].append(
-            closed_loop(sources[i].traj, prof, planner, seed=seed + i, max_s=max_s, perception=perception)
+            closed_loop(sources[i].traj, prof, planner, seed=run_seed, max_s=max_s, perception=perception)
         )
     return out
 
@@ -396,7 +401,14 @@ def main(argv: list[str] | None = None) -> int:
         help="the planner's settings, as `hilo planner` reads them (default: the simulated walker's); "
         "'' for PlannerConfig's defaults",
     )
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="first seed; it also picks the ETH/UCY tracks")
+    ap.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="closed-loop seeds pooled (--seed, --seed+1, ...): each draws the profiles' irregularities, "
+        "the tracker's noise and the planner's samples anew; the table pools them and lists each",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -446,17 +458,16 @@ def main(argv: list[str] | None = None) -> int:
     policy = load_policy(args.weights) if {"policy_mpc", "imitation"} & set(args.modes) else None
     gains = load_kinematic_gains()
     t0 = time.monotonic()
-    res = evaluate(
-        sources,
-        profiles,
-        args.modes,
-        policy,
-        gains,
-        args.seed,
-        args.max_seconds,
-        perception=args.perception,
-        base=base,
-    )
+    seeds = list(range(args.seed, args.seed + max(1, args.seeds)))
+    res: dict = {m: {p: [] for p in profiles} for m in args.modes}
+    per_seed = {}
+    for seed in seeds:
+        r = evaluate(sources, profiles, args.modes, policy, gains, seed, args.max_seconds,
+                     perception=args.perception, base=base)  # fmt: skip
+        per_seed[seed] = {m: rmse([x for p in profiles for x in r[m][p]]) for m in args.modes}
+        for m in args.modes:
+            for p in profiles:
+                res[m][p] += r[m][p]
     flags = [FLAG_TRACKER, FLAG_FORECAST] if args.perception == "standin" else [FLAG_REAL]
     wall = time.monotonic() - t0
     n_ticks = sum(len(r.pos_err) for p in res[args.modes[0]].values() for r in p) * len(args.modes)
@@ -476,7 +487,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     lines = [
         f"closed loop in simulation, {len(sources)} walks ({args.split} split) x profiles {profiles} x modes "
-        f"{args.modes}; stepped in one process faster than real time: {n_ticks} ticks ({sim_s:.0f} s simulated) "
+        f"{args.modes}, seeds {seeds}; stepped in one process faster than real time: {n_ticks} ticks ({sim_s:.0f} s simulated) "
         f"in {wall:.0f} s ({sim_s / max(wall, 1e-9):.1f}x real time)",
         f"planner input: {'; '.join(flags)}",
         f"base and planner speed limit {EVAL_V_MAX_MPS} m/s (the trials' healthy adults walk up to ~1.65 m/s); "
@@ -484,9 +495,13 @@ def main(argv: list[str] | None = None) -> int:
         f"kinematic gains: {asdict(gains)}",
         f"planner settings: {args.planner_config or 'PlannerConfig defaults'}",
         "",
-        "RMSE against the reference rollator, pooled over all ticks:",
+        "RMSE against the reference rollator, pooled over all ticks"
+        + (" of every seed:" if len(seeds) > 1 else ":"),
         _table(metrics),
     ]
+    if len(seeds) > 1:
+        for seed in seeds:
+            lines += ["", f"seed {seed} alone, pooled over its ticks:", _table(per_seed[seed])]
     if len(profiles) > 1:
         for p in profiles:
             lines += ["", f"profile {p}:", _table(by_profile[p])]
@@ -503,8 +518,9 @@ def main(argv: list[str] | None = None) -> int:
             "faster_than_real_time": True,
         },
         files=files,
-        seeds=args.seed,
+        seeds=seeds,
         walks=[s.name for s in sources],
+        per_seed={str(k): v for k, v in per_seed.items()},
         by_profile=by_profile,
         planner_tick=tick,
         wall_s=wall,
