@@ -165,3 +165,19 @@ def test_eval_following_pools_seeds_and_lists_each(shared_data, capsys):
     assert main([*args, "--json"]) == 0  # one seed: seed 0 alone, as before
     one = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert one["metrics"]["kinematic"]["position_rmse_m"] == pytest.approx(s0)
+
+
+def test_a_policy_mpc_run_does_not_depend_on_what_ran_before(shared_data):
+    """MC dropout draws from torch's generator: evaluate() seeds it per run, so a run gives the same
+    result whatever consumed random numbers before it."""
+    from hilo.planner.eval_following import evaluate, load_kinematic_gains, rmse
+    from hilo.planner.train_policy import load_policy
+
+    torch.set_num_threads(1)
+    src = [next(s for s in D.walking_sources("test") if s.name.startswith("sample_10"))]
+    policy, gains = load_policy(), load_kinematic_gains()
+    first = evaluate(src, ["normal"], ["policy_mpc"], policy, gains, seed=0, max_s=8.0, progress=False)
+    torch.rand(1000)  # anything else drawing from torch's global generator
+    second = evaluate(src, ["normal"], ["policy_mpc"], policy, gains, seed=0, max_s=8.0, progress=False)
+    a, b = (rmse(r["policy_mpc"]["normal"]) for r in (first, second))
+    assert a == b

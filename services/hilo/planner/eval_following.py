@@ -224,7 +224,8 @@ def evaluate(
     sources, profiles, modes, policy, gains, seed=0, max_s=None, progress=True, perception="real", base=None
 ):
     """{mode: {profile: [Run, ...]}} over all sources. Walk i runs with seed `seed * SEED_STRIDE + i` (the
-    profile's draws, the tracker's, the planner's), so that runs of different seeds never share one."""
+    profile's draws, the tracker's, the planner's and torch's), so that runs of different seeds never
+    share one and every run is reproducible on its own."""
     from tqdm import tqdm
 
     out = {m: {p: [] for p in profiles} for m in modes}
@@ -232,6 +233,8 @@ def evaluate(
     for i, prof, mode in tqdm(jobs, desc=f"closed loops, seed {seed}", disable=not progress, leave=False):
         planner = make_planner(mode, policy, gains, seed, base)
         run_seed = seed * SEED_STRIDE + i
+        # the MC-dropout masks: a run's result does not depend on the runs before it
+        torch.manual_seed(run_seed)
         out[mode][prof].append(
             closed_loop(sources[i].traj, prof, planner, seed=run_seed, max_s=max_s, perception=perception)
         )
