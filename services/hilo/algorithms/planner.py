@@ -66,6 +66,10 @@ class PlannerConfig:
     shooting_w_std: float = 0.2  # rad/s per step
     cost_x: float = 1.0  # diag(C): the paper gives no values; equal weights on both axes
     cost_y: float = 1.0
+    #: Extra weight on the position error's component along the walking direction: the separation
+    #: kept ahead of the user, which the kinematic baseline regulates directly, against the sideways
+    #: error. 0: the isotropic C above.
+    cost_along: float = 0.0
     #: Extra weight on the last step's position error (a terminal cost; 0: eq. (1) as written). Under
     #: the base's acceleration limits the samples' positions differ mostly at the end of the horizon.
     cost_terminal: float = 0.0
@@ -283,6 +287,9 @@ class Planner:
         traj = rollout(p0, self._realised(u, self.last_action if vw is None else np.asarray(vw)), c.dt_s)
         err = traj[..., :2] - torch.as_tensor(goal, dtype=torch.float32)
         costs = 0.5 * (err.square() * self._c).sum(dim=(1, 2))
+        if c.cost_along > 0:
+            along = torch.as_tensor(np.stack([np.cos(walk), np.sin(walk)], axis=-1), dtype=torch.float32)
+            costs = costs + 0.5 * c.cost_along * (err * along).sum(dim=-1).square().sum(dim=1)
         if c.cost_terminal > 0:
             costs = costs + 0.5 * c.cost_terminal * (err[:, -1].square() * self._c).sum(dim=1)
         if c.cost_heading > 0:

@@ -295,8 +295,9 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 
 
 #: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
-#: on training walks: the weight on speed changes and the per-sequence exploration in speed (wide
-#: exploration lets the samples catch a user who sets off, at the price of jitter in v). Fixed from
+#: on training walks: now the extra weight on the along-walk error (separation); before it the weight
+#: on speed changes and the per-sequence exploration in speed (wide exploration lets the samples catch
+#: a user who sets off, at the price of jitter in v), fixed at that grid's best. Fixed from
 #: earlier grids on the same walks (git history of results/mpc_tuning.json): the softmin temperature
 #: 0.03 (0.01 and 0, the paper's cheapest sample, lost), the terminal weight 5 (it beat 0 in all six
 #: pairs), the heading weight 1.0 (0.3 and 0.05 swing the robot wide in turns under the drive's yaw
@@ -306,8 +307,9 @@ MPC_GRID = {
     "temperature": (0.03,),
     "cost_terminal": (5.0,),
     "cost_heading": (1.0,),
-    "cost_dv": (0.02, 0.1),
-    "explore_v_offset_std": (0.3, 0.15),
+    "cost_dv": (0.02,),  # of (0.02, 0.1) with explore_v_offset_std of (0.3, 0.15), the grid before
+    "explore_v_offset_std": (0.15,),
+    "cost_along": (0.0, 1.0, 3.0),
 }
 
 
