@@ -197,3 +197,24 @@ def test_liveliness_shown_and_router_shared(tmp_path):
         run.close()
     gone = run.wait(service="talker", state="exited")
     assert gone["code"] == str(128 + signal.SIGKILL)
+
+
+def test_a_grace_period_shorter_than_the_wheels_ramp_is_warned_of(tmp_path):
+    from hilo.data.paths import REPO_ROOT
+
+    wheels = str(REPO_ROOT / "deploy" / "sim" / "drive.toml")
+    joint = str(REPO_ROOT / "deploy" / "joint" / "drive.toml")
+
+    def warnings(grace: float, drive_toml: str) -> list[str]:
+        services = (
+            '[[service]]\nname = "can"\nprogram = ["true"]\n'
+            f'[[service]]\nname = "drive"\ncommand = ["drive", "--config", {json.dumps(drive_toml)}]\n'
+            'after = ["can"]\n'
+        )
+        man = launch.load_manifest(_manifest(tmp_path, services, launch_extra=f"grace_s = {grace}"))
+        return launch.Launcher(man).stop_time_warnings()
+
+    short = warnings(3.0, wheels)
+    assert len(short) == 1 and short[0].startswith("drive: launch.grace_s 3 s") and "4.0" in short[0]
+    assert warnings(4.4, wheels) == []
+    assert warnings(3.0, joint) == []  # the joint's drive sets its torque to zero at once

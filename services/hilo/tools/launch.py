@@ -332,6 +332,37 @@ class Launcher:
         if exit_with is not None and exit_with not in {c.name for c in self.children}:
             raise configlib.ConfigError(f"--exit-with {exit_with!r}: no such service in the manifest")
 
+    def stop_time_warnings(self) -> list[str]:
+        """What the stop schedule cannot give: a wheel `drive` ramps the wheels to standstill on
+        SIGTERM for up to its shutdown_ramp_s, and one killed before the end leaves the ODrives to
+        disarm at speed."""
+        services = [c for c in self.children if c.name != ROUTER_NAME or not self.router_endpoint]
+        waves = self._stop_waves(services)
+        out = []
+        for i, wave in enumerate(waves):
+            for c in wave:
+                if c.spec.command[:1] != ["drive"]:
+                    continue
+                from hilo.drive.service import DriveServiceConfig  # only for manifests with a drive
+
+                args = c.spec.command[1:]
+                path = args[args.index("--config") + 1] if "--config" in args[:-1] else None
+                sets = [args[k + 1] for k, a in enumerate(args[:-1]) if a == "--set"]
+                try:
+                    cfg = configlib.load(DriveServiceConfig, path, sets)
+                except configlib.ConfigError as e:
+                    out.append(f"{c.name}: cannot read its config to check the stop schedule: {e}")
+                    continue
+                budget = self.cfg.grace_s - (len(waves) - 1 - i) * WAVE_RESERVE_S
+                if cfg.kind == "wheels" and budget < cfg.shutdown_ramp_s + WAVE_RESERVE_S:
+                    out.append(
+                        f"{c.name}: launch.grace_s {self.cfg.grace_s:g} s leaves it {budget:.1f} s to stop, "
+                        f"its ramp to standstill takes up to {cfg.shutdown_ramp_s:g} s: it may be killed "
+                        f"with the wheels still turning (set launch.grace_s >= "
+                        f"{cfg.shutdown_ramp_s + (len(waves) - i) * WAVE_RESERVE_S:.1f})"
+                    )
+        return out
+
     def _env(self, spec: ServiceSpec) -> dict[str, str]:
         env = dict(os.environ)
         env["PYTHONUNBUFFERED"] = "1"  # children's logs arrive as they are written
@@ -605,6 +636,8 @@ class Launcher:
     # -- main loop ----------------------------------------------------------------------------
     def run(self) -> int:
         t0 = time.monotonic()
+        for w in self.stop_time_warnings():
+            self.display.event("warning: " + w)
         if not self.router_endpoint:
             self._open_bus()
         next_status = t0
