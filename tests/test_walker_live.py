@@ -115,15 +115,17 @@ def test_drive_sigterm_ramps_to_standstill_while_a_planner_still_commands(router
             assert wait_for(lambda: len(odom) > 5, timeout=20)
             pub = bus.publisher(keys.key("live3", keys.CMD))
             t_end = time.monotonic() + 6.0
-            t_term = None
-            while time.monotonic() < t_end:
+            t_term = t_exit = None
+            while time.monotonic() < t_end:  # commands go on after SIGTERM and after drive is gone
                 pub.put(m.VelocityCommand(v=1.0, w=0.0))
                 if t_term is None and time.monotonic() > t_end - 4.0:  # at speed: 1 m/s for ~1 s
                     drive.send_signal(signal.SIGTERM)
                     t_term = time.time()  # the truth's stamps are wall time
+                if t_term is not None and t_exit is None and drive.poll() is not None:
+                    t_exit = time.time()
                 time.sleep(0.028)
             rc = drive.wait(5)
-            t_exit = time.time()
+            t_exit = t_exit or time.time()
     finally:
         for p in (drive, sim, can):
             stop(p)
@@ -144,4 +146,4 @@ def test_drive_sigterm_ramps_to_standstill_while_a_planner_still_commands(router
     decel = (vv[k] - vv[j[k]]) / (ta[j[k]] - ta[k])
     assert decel.max() < 0.5 * 1.15, "decelerated faster than the limit (0.5 m/s^2)"
     assert vv[-3:].max() < 0.05, "drive exited before standstill"
-    assert 2.3 < t_exit - t_term < 3.4 + 1.0  # 1 m/s at the stale ramp's 0.4 m/s^2: 2.5 s
+    assert 2.3 < t_exit - t_term < 3.4 + 0.5  # 1 m/s at the stale ramp's 0.4 m/s^2: 2.5 s
