@@ -129,16 +129,21 @@ def test_exit_0_not_restarted_unless_always(tmp_path):
         assert run.close() == 0
 
 
+def _sigterm_and_wait(run: Run) -> tuple[int, float]:
+    """SIGTERM to the launcher; its exit code and how long it took to exit."""
+    t0 = time.monotonic()
+    run.proc.send_signal(signal.SIGTERM)
+    rc = run.proc.wait(8)
+    return rc, time.monotonic() - t0
+
+
 def test_sigterm_stops_all_within_5s_even_one_ignoring_it(tmp_path):
     run = Run(
         _manifest(tmp_path, _service("polite", SLEEPER) + _service("stubborn", IGNORES_TERM), router=True)
     )
     try:
         pids = [int(run.wait(service=n, state="running")["pid"]) for n in ("router", "polite", "stubborn")]
-        t0 = time.monotonic()
-        run.proc.send_signal(signal.SIGTERM)
-        rc = run.proc.wait(8)
-        took = time.monotonic() - t0
+        rc, took = _sigterm_and_wait(run)
     finally:
         run.close()
     assert rc == 0
@@ -162,17 +167,14 @@ def _on_term(path: Path, delay_s: float) -> str:
 
 
 def test_a_slow_stopper_gets_its_time_before_what_it_stands_on(tmp_path):
-    """drive ramps the wheels to standstill on SIGTERM (up to 2.6 s) through the CAN bus it comes after:
+    """drive ramps the wheels to standstill on SIGTERM (up to 3.4 s) through the CAN bus it comes after:
     it must not be killed mid-ramp, and the bus must outlive it."""
     slow, base = tmp_path / "slow.txt", tmp_path / "base.txt"
     services = _service("base", _on_term(base, 0.0)) + _service("slow", _on_term(slow, 2.0), after='["base"]')
     run = Run(_manifest(tmp_path, services, router=True))
     try:
         run.wait(service="slow", state="running")
-        t0 = time.monotonic()
-        run.proc.send_signal(signal.SIGTERM)
-        rc = run.proc.wait(8)
-        took = time.monotonic() - t0
+        rc, took = _sigterm_and_wait(run)
     finally:
         run.close()
     assert rc == 0 and took < 5.0, (rc, took)

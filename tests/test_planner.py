@@ -177,15 +177,18 @@ def test_command_filter_is_a_first_order_lag():
     assert np.isclose(f.v, a * raw.v, atol=1e-6) and np.isclose(f.w, a * raw.w, atol=1e-6)
 
 
+def _same_draws_with_and_without(states, **extra):
+    """policy_mpc's plans (without, with `extra` settings) from the same samples."""
+    policy, coupling = _policy(), np.tile([0.6, 0.0], (len(states), 1))
+    out = []
+    for cfg in (PlannerConfig(mode="policy_mpc", seed=3), PlannerConfig(mode="policy_mpc", seed=3, **extra)):
+        torch.manual_seed(5)
+        out.append(Planner(cfg, policy).plan(np.zeros(3), states, coupling))
+    return out
+
+
 def test_terminal_cost_adds_the_last_steps_error():
-    policy = _policy()
-    states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))
-    a = Planner(PlannerConfig(mode="policy_mpc", seed=3), policy)
-    b = Planner(PlannerConfig(mode="policy_mpc", seed=3, cost_terminal=4.0), policy)
-    torch.manual_seed(5)
-    ra = a.plan(np.zeros(3), states, coupling)
-    torch.manual_seed(5)
-    rb = b.plan(np.zeros(3), states, coupling)
+    ra, rb = _same_draws_with_and_without(_walk(), cost_terminal=4.0)
     err = ra.trajectories[:, -1, :2] - ra.goal[-1]
     assert np.allclose(rb.costs - ra.costs, 0.5 * 4.0 * (err**2).sum(axis=1), atol=1e-5)
 
@@ -193,16 +196,9 @@ def test_terminal_cost_adds_the_last_steps_error():
 def test_along_walk_cost_adds_the_separation_errors_share():
     """cost_along weighs the error's component along the walking direction alone: a user walking
     along +y puts it on the y error, none on x."""
-    policy = _policy()
     states = _walk()
     states[:, 2:4] = states[:, 3:1:-1]  # walking along +y instead of +x
     states[:, :2] = states[:, 1::-1]
-    coupling = np.tile([0.6, 0.0], (10, 1))
-    a = Planner(PlannerConfig(mode="policy_mpc", seed=3), policy)
-    b = Planner(PlannerConfig(mode="policy_mpc", seed=3, cost_along=2.0), policy)
-    torch.manual_seed(5)
-    ra = a.plan(np.zeros(3), states, coupling)
-    torch.manual_seed(5)
-    rb = b.plan(np.zeros(3), states, coupling)
+    ra, rb = _same_draws_with_and_without(states, cost_along=2.0)
     err = ra.trajectories[:, :, :2] - ra.goal
     assert np.allclose(rb.costs - ra.costs, 0.5 * 2.0 * (err[..., 1] ** 2).sum(axis=1), atol=1e-4)

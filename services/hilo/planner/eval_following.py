@@ -4,10 +4,10 @@ Per walk (held-out walking trials of `--walking DIR`, in the pelvis_csv layout, 
 tracks of `--ethucy DIR`), per gait profile and per planner mode: `WalkerWorld(base="unicycle")`
 scans -> tracker -> forecast -> `Planner` -> base, all stepped in one process, faster than real
 time, the base under the twist limits of the deployed `hilo drive` (deploy/sim/drive.toml; its speed
-limit raised to EVAL_V_MAX_MPS). The planner never sees the ground truth: until the leg tracker and
-the intention models are merged, the tracker is the stand-in `NoisyTruthTracker` (truth + coloured noise) and the forecast a
-constant-velocity one with the stride-length coupling (`hilo.planner.standins`); both are flagged in
-the output.
+limit raised to EVAL_V_MAX_MPS). The planner never sees the ground truth: by default it gets the leg
+tracker's estimates on the simulated scans and the intention models' forecasts; `--perception
+standin` swaps in `NoisyTruthTracker` (truth + coloured noise) and a constant-velocity forecast with
+the stride-length coupling (`hilo.planner.standins`), flagged in the output.
 
 Scored against the reference rollator (`walker_world.reference`): RMSE of the robot's position,
 linear and angular velocity, and of the human-robot separation against the reference's, pooled
@@ -193,6 +193,11 @@ def deployed_stop(path: Path = DEPLOYED_PLANNER) -> tuple[float, float]:
 
     c = config.load(PlannerServiceConfig, path)
     return c.stop_decel_mps2, c.stop_w_decay_per_s
+
+
+def pooled_rmse(res: dict, profiles) -> dict[str, dict[str, float]]:
+    """{mode: rmse} over every run of `profiles` in an `evaluate` result."""
+    return {m: rmse([r for p in profiles for r in by_profile[p]]) for m, by_profile in res.items()}
 
 
 def rmse(runs: list[Run]) -> dict[str, float]:
@@ -469,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
     for seed in seeds:
         r = evaluate(sources, profiles, args.modes, policy, gains, seed, args.max_seconds,
                      perception=args.perception, base=base)  # fmt: skip
-        per_seed[seed] = {m: rmse([x for p in profiles for x in r[m][p]]) for m in args.modes}
+        per_seed[seed] = pooled_rmse(r, profiles)
         for m in args.modes:
             for p in profiles:
                 res[m][p] += r[m][p]
@@ -477,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.monotonic() - t0
     n_ticks = sum(len(r.pos_err) for p in res[args.modes[0]].values() for r in p) * len(args.modes)
     sim_s = n_ticks * 0.028
-    metrics = {m: rmse([r for p in profiles for r in res[m][p]]) for m in args.modes}
+    metrics = pooled_rmse(res, profiles)
     by_profile = {p: {m: rmse(res[m][p]) for m in args.modes} for p in profiles}
     tick = {
         m: {

@@ -332,14 +332,22 @@ class Launcher:
         if exit_with is not None and exit_with not in {c.name for c in self.children}:
             raise configlib.ConfigError(f"--exit-with {exit_with!r}: no such service in the manifest")
 
+    def _stop_schedule(self) -> list[tuple[list[Child], float]]:
+        """The services' stop waves, each with its SIGKILL time in seconds after the stop begins: a
+        wave may use what is left of the grace period but a short reserve for every wave after it,
+        so a service that needs its time to stop gets it when it stops early (`drive` ramping the
+        wheels to standstill, while the CAN bus it ramps through waits in a later wave). The router
+        is not in it: it goes last, after the bus."""
+        services = [c for c in self.children if c.name != ROUTER_NAME or not self.router_endpoint]
+        waves = self._stop_waves(services)
+        return [(w, self.cfg.grace_s - (len(waves) - 1 - i) * WAVE_RESERVE_S) for i, w in enumerate(waves)]
+
     def stop_time_warnings(self) -> list[str]:
         """What the stop schedule cannot give: a wheel `drive` ramps the wheels to standstill on
         SIGTERM for up to its shutdown_ramp_s, and one killed before the end leaves the ODrives to
         disarm at speed."""
-        services = [c for c in self.children if c.name != ROUTER_NAME or not self.router_endpoint]
-        waves = self._stop_waves(services)
         out = []
-        for i, wave in enumerate(waves):
+        for wave, budget in self._stop_schedule():
             for c in wave:
                 if c.spec.command[:1] != ["drive"]:
                     continue
@@ -353,13 +361,12 @@ class Launcher:
                 except configlib.ConfigError as e:
                     out.append(f"{c.name}: cannot read its config to check the stop schedule: {e}")
                     continue
-                budget = self.cfg.grace_s - (len(waves) - 1 - i) * WAVE_RESERVE_S
-                if cfg.kind == "wheels" and budget < cfg.shutdown_ramp_s + WAVE_RESERVE_S:
+                short = cfg.shutdown_ramp_s + WAVE_RESERVE_S - budget
+                if cfg.kind == "wheels" and short > 0:
                     out.append(
                         f"{c.name}: launch.grace_s {self.cfg.grace_s:g} s leaves it {budget:.1f} s to stop, "
                         f"its ramp to standstill takes up to {cfg.shutdown_ramp_s:g} s: it may be killed "
-                        f"with the wheels still turning (set launch.grace_s >= "
-                        f"{cfg.shutdown_ramp_s + (len(waves) - i) * WAVE_RESERVE_S:.1f})"
+                        f"with the wheels still turning (set launch.grace_s >= {self.cfg.grace_s + short:.1f})"
                     )
         return out
 
@@ -599,20 +606,14 @@ class Launcher:
     def stop_all(self) -> None:
         t0 = time.monotonic()
         deadline = t0 + self.cfg.stop_timeout_s
-        services = [c for c in self.children if c.name != ROUTER_NAME or not self.router_endpoint]
-        router = [c for c in self.children if c not in services]
+        router = [c for c in self.children if c.name == ROUTER_NAME and self.router_endpoint]
         # Services first, while the router still carries their goodbyes; then the bus; then the router.
         # Among the services, those nothing depends on go first and what they stand on (a CAN
         # server, say) last, so that none loses its peer while it shuts down cleanly.
-        # Each wave may use what is left of the grace period but a short reserve for every wave after
-        # it, so that a service that needs its time to stop gets it when it stops early: `drive`
-        # (wave 0: nothing depends on it) ramps the wheels to standstill, up to its shutdown_ramp_s,
-        # while the CAN bus it ramps through waits in a later wave.
-        waves = self._stop_waves(services)
+        # The waves' SIGKILL times: `_stop_schedule`.
         kill_until = deadline - 0.5 if router else deadline
-        grace_end = t0 + self.cfg.grace_s
-        for i, wave in enumerate(waves):
-            grace_until = grace_end - (len(waves) - 1 - i) * WAVE_RESERVE_S
+        for wave, grace_s in self._stop_schedule():
+            grace_until = t0 + grace_s
             self._terminate(wave, grace_until, min(kill_until, grace_until + 0.3))
         if self.bus is not None:
             bus, self.bus = self.bus, None
