@@ -128,3 +128,22 @@ def test_shins_from_feet_match_the_marker_shins(shared_data, folder, name):
     heel = np.einsum("nkd,nd->nk", lt.foot - lt.shin, h)
     assert np.sqrt(np.mean(err**2)) < 0.05
     assert np.sqrt(np.mean(err**2)) < 0.5 * np.sqrt(np.mean(heel**2))
+
+
+def test_a_pelvis_offset_the_laser_cannot_see_is_reported_and_scored_apart():
+    """Moving a user's pelvis 15 cm back from the same legs (a crouch-like posture) leaves the legs the
+    laser sees as they were (the rollator, which keeps its distance from the pelvis, stands 15 cm further
+    back): the CoM RMSE grows by about the offset, `legs_pelvis_along_m` reports it, and the error once
+    it is known (`com_rmse_given_offset_m`) stays that of the tracking."""
+    user = U.user_from_trajectory(_straight(1.0, 6.0))
+    base = tw.score_run(tw.run_trial(user, TrackerConfig.rollator(), name="synthetic"))
+    shifted = U.user_from_trajectory(_straight(1.0, 6.0))
+    shifted.com = shifted.com - np.array([0.15, 0.0])  # walking along +x: 15 cm behind
+    sc = tw.score_run(tw.run_trial(shifted, TrackerConfig.rollator(), name="synthetic"))
+    assert sc["legs_pelvis_along_m"] == pytest.approx(base["legs_pelvis_along_m"] + 0.15, abs=1e-9)
+    assert sc["com_bias_along_m"] == pytest.approx(base["com_bias_along_m"] + 0.15, abs=0.005)
+    assert sc["com_rmse_m"] > base["com_rmse_m"] + 0.08
+    assert sc["com_rmse_given_offset_m"] == pytest.approx(base["com_rmse_given_offset_m"], abs=0.005)
+    assert base["com_rmse_given_offset_m"] < 0.04
+    pooled = tw.pool([base, sc])
+    assert pooled["com_rmse_given_offset_m"] == pytest.approx(base["com_rmse_given_offset_m"], abs=0.005)

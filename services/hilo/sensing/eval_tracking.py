@@ -135,11 +135,12 @@ def split_mask(ann: Annotations, split: str) -> np.ndarray | None:
 
 
 TRIAL_COLUMNS = (
-    "trial", "legs", "split", "com_rmse_m", "com_bias_along_m", "found_frac", "acquire_s",
+    "trial", "legs", "split", "com_rmse_m", "com_bias_along_m", "legs_pelvis_along_m",
+    "com_rmse_given_offset_m", "found_frac", "acquire_s",
     "stride_error_m", "stride_bias_m", "strides_matched_count", "strides_true_count",
 )  # fmt: skip
 POOL_COLUMNS = (
-    "set", "trials_count", "com_rmse_m", "com_rmse_worst_trial_m", "stride_error_m",
+    "set", "trials_count", "com_rmse_m", "com_rmse_worst_trial_m", "com_rmse_given_offset_m", "stride_error_m",
     "stride_error_worst_trial_m", "stride_detected_frac", "strides_matched_count", "found_frac",
     "acquire_max_s",
 )  # fmt: skip

@@ -13,6 +13,12 @@ Scoring, per trial:
   (`com_rmse_m`; the first `skip_s` of each trial excluded: the filter's velocity starts at zero).
   `found_frac` is the share of scans after the first acquisition where the user is reported;
   `acquire_s` how long the first acquisition took.
+- What the laser cannot see: `legs_pelvis_along_m` is the trial's mean offset, along the walking
+  direction, of the midpoint of its two legs at the laser's height from its pelvis (from the mocap).
+  It is each subject's own anatomy and gait (a crouch gait's shins run far ahead of its pelvis), and
+  the tracker, which sees only the legs, carries it as a bias. `com_rmse_given_offset_m` scores the
+  estimate against the pelvis moved by that trial's mean offset (along and across): the CoM RMSE a
+  tracker calibrated to this user would reach, i.e. the error of the tracking itself.
 - Strides: each tracker heel strike with a stride estimate is matched to the nearest mocap heel
   strike (within `match_s`) that closes a mocap stride (distance between successive heel strikes of
   the same foot); `stride_error_m` is the mean absolute error over the matched ones. The first
@@ -80,6 +86,7 @@ class TrialRun:
     found: np.ndarray  # (N,) bool
     laser_pose: np.ndarray  # (N, 3) x, y, theta of the laser in the world
     heading: np.ndarray  # (N,) the user's walking direction (truth)
+    legs_mid_true: np.ndarray  # (N, 2) midpoint of the user's two legs at the laser's height (truth)
     strides_est: list[tuple[float, float]]  # (strike time, stride length) from the tracker
     strides_true: list[tuple[float, float]]  # (strike time, stride length) from the mocap
     meta: dict = field(default_factory=dict)
@@ -195,6 +202,7 @@ def run_trial(
         found=found,
         laser_pose=poses,
         heading=user.heading.copy(),
+        legs_mid_true=user.legs.mean(axis=1),
         strides_est=strides,
         strides_true=truth,
     )
@@ -240,6 +248,13 @@ def score_run(run: TrialRun, cfg: WalkingEvalConfig | None = None) -> dict:
     h = np.stack([np.cos(run.heading), np.sin(run.heading)], axis=1)
     along = np.sum(d * h, axis=1)
     lat = d[:, 0] * -h[:, 1] + d[:, 1] * h[:, 0]
+    # The legs' mean offset from the pelvis in the walking frame, and the error once it is known.
+    o = run.legs_mid_true - run.com_true
+    o_along = float(np.mean(np.sum(o[use] * h[use], axis=1))) if use.any() else math.nan
+    o_lat = float(np.mean(o[use, 0] * -h[use, 1] + o[use, 1] * h[use, 0])) if use.any() else math.nan
+    n_left = np.stack([-h[:, 1], h[:, 0]], axis=1)
+    d_cal = d - (o_along * h + o_lat * n_left)
+    err_cal = np.hypot(d_cal[:, 0], d_cal[:, 1])
     m = match_strides(run.strides_est, run.strides_true, cfg.match_s, cfg.skip_strides)
     se = np.array([a - b for _, a, b in m])
     return {
@@ -247,6 +262,8 @@ def score_run(run: TrialRun, cfg: WalkingEvalConfig | None = None) -> dict:
         "com_max_m": float(np.max(err[use])) if use.any() else math.nan,
         "com_bias_along_m": float(np.mean(along[use])) if use.any() else math.nan,
         "com_bias_lateral_m": float(np.mean(lat[use])) if use.any() else math.nan,
+        "legs_pelvis_along_m": o_along,
+        "com_rmse_given_offset_m": float(np.sqrt(np.mean(err_cal[use] ** 2))) if use.any() else math.nan,
         "found_frac": float(run.found[after].mean()) if after.any() else 0.0,
         "acquire_s": float(run.t[first] - run.t[0]) if first < n else math.nan,
         "stride_error_m": float(np.mean(np.abs(se))) if se.size else math.nan,
@@ -257,6 +274,7 @@ def score_run(run: TrialRun, cfg: WalkingEvalConfig | None = None) -> dict:
         "stride_detected_frac": se.size / len(run.strides_true) if run.strides_true else math.nan,
         "scans_count": n,
         "_sq_err_sum": float(np.sum(err[use] ** 2)),
+        "_sq_err_cal_sum": float(np.sum(err_cal[use] ** 2)),
         "_n_com": int(use.sum()),
         "_stride_errors": se.tolist(),
     }
@@ -275,6 +293,9 @@ def pool(scores: list[dict]) -> dict:
     return {
         "com_rmse_m": math.sqrt(sum(s["_sq_err_sum"] for s in scores) / n) if n else math.nan,
         "com_rmse_worst_trial_m": max(rm) if rm else math.nan,
+        "com_rmse_given_offset_m": math.sqrt(sum(s["_sq_err_cal_sum"] for s in scores) / n)
+        if n
+        else math.nan,
         "stride_error_m": float(np.mean(np.abs(se))) if se.size else math.nan,
         "stride_bias_m": float(np.mean(se)) if se.size else math.nan,
         "stride_error_worst_trial_m": max(st) if st else math.nan,
