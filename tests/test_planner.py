@@ -202,3 +202,17 @@ def test_along_walk_cost_adds_the_separation_errors_share():
     ra, rb = _same_draws_with_and_without(states, cost_along=2.0)
     err = ra.trajectories[:, :, :2] - ra.goal
     assert np.allclose(rb.costs - ra.costs, 0.5 * 2.0 * (err[..., 1] ** 2).sum(axis=1), atol=1e-4)
+
+
+def test_lookahead_projects_the_terminal_error_at_the_last_velocities():
+    """cost_lookahead_s moves each sample's last error by tau times its speed mismatch with the user
+    at the horizon's end; 0 leaves the terminal term the error itself."""
+    states = _walk()
+    ra, rb = _same_draws_with_and_without(states, cost_terminal=4.0, cost_lookahead_s=0.5)
+    tr = ra.trajectories
+    end = tr[:, -1, :2] - ra.goal[-1] + 0.5 * ((tr[:, -1, :2] - tr[:, -2, :2]) / 0.028 - states[-1, 2:4])
+    err = tr[:, -1, :2] - ra.goal[-1]
+    assert np.allclose(rb.costs - ra.costs, 0.5 * 4.0 * (end**2).sum(axis=1), atol=1e-4)
+    assert not np.allclose(end, err, atol=1e-3)
+    _, rc = _same_draws_with_and_without(states, cost_terminal=4.0, cost_lookahead_s=0.0)
+    assert np.allclose(rc.costs - ra.costs, 0.5 * 4.0 * (err**2).sum(axis=1), atol=1e-4)

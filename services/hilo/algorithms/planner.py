@@ -17,7 +17,8 @@ Modes, named so in every table:
   state), unicycle rollouts, cheapest first action. Optional additions (PlannerConfig, each off by
   default, so the defaults are the paper's rule): the policy's noise-free mean and the last plan
   shifted among the candidates, an MPPI-style softmin over the costs instead of the cheapest
-  sample, a terminal weight, the base's acceleration limits in the rollouts, a command low-pass;
+  sample, a terminal weight (optionally on the last error projected ahead at the speed mismatch),
+  the base's acceleration limits in the rollouts, a command low-pass;
 - `imitation`: the policy's mean output (dropout off), no MPC;
 - `mpc`: no policy: random shooting around the last action (random walks in (v, w));
 - `kinematic`: a formation controller on distance and bearing errors (see `formation_control`)."""
@@ -73,6 +74,11 @@ class PlannerConfig:
     #: Extra weight on the last step's position error (a terminal cost; 0: eq. (1) as written). Under
     #: the base's acceleration limits the samples' positions differ mostly at the end of the horizon.
     cost_terminal: float = 0.0
+    #: With a terminal weight: the last step's error projected this far ahead (s) at the rollout's and
+    #: the forecast's last velocities, err_T + tau (v_R,T - v_H,T). The 0.28 s horizon ends long before
+    #: a speed mismatch has moved the robot far, so without it a sample that ends at the goal but
+    #: slower than the user costs as little as one that keeps pace (0: the error itself).
+    cost_lookahead_s: float = 0.0
     #: Weights on the change of action from step to step, the first from the action now applied:
     #: without them the cheapest sample's first action jumps with the exploration noise from tick to
     #: tick (measured live: v between 0.2 and 1.2 m/s on consecutive ticks). Added to eq. (1).
@@ -291,7 +297,12 @@ class Planner:
             along = torch.as_tensor(np.stack([np.cos(walk), np.sin(walk)], axis=-1), dtype=torch.float32)
             costs = costs + 0.5 * c.cost_along * (err * along).sum(dim=-1).square().sum(dim=1)
         if c.cost_terminal > 0:
-            costs = costs + 0.5 * c.cost_terminal * (err[:, -1].square() * self._c).sum(dim=1)
+            end = err[:, -1]
+            if c.cost_lookahead_s > 0 and T >= 2:
+                v_robot = (traj[:, -1, :2] - traj[:, -2, :2]) / c.dt_s
+                v_user = torch.as_tensor(states[-1, 2:4], dtype=torch.float32)
+                end = end + c.cost_lookahead_s * (v_robot - v_user)
+            costs = costs + 0.5 * c.cost_terminal * (end.square() * self._c).sum(dim=1)
         if c.cost_heading > 0:
             want = torch.as_tensor(walk + coupling[:, 1], dtype=torch.float32)
             dth = torch.remainder(traj[..., 2] - want + math.pi, 2 * math.pi) - math.pi

@@ -300,7 +300,9 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 
 
 #: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
-#: on training walks: now the extra weight on the along-walk error (separation); before it the weight
+#: on training walks: now the terminal error's look-ahead (cost_lookahead_s; its grid ran as two
+#: invocations, (0, 0.3, 0.6) and (0.6, 1.0, 1.5), whose common 0.6 scored the same 0.855, merged in
+#: results/mpc_tuning.json); before it the extra weight on the along-walk error (separation), the weight
 #: on speed changes and the per-sequence exploration in speed (wide exploration lets the samples catch
 #: a user who sets off, at the price of jitter in v), fixed at that grid's best. Fixed from
 #: earlier grids on the same walks (git history of results/mpc_tuning.json): the softmin temperature
@@ -314,7 +316,8 @@ MPC_GRID = {
     "cost_heading": (1.0,),
     "cost_dv": (0.02,),  # of (0.02, 0.1) with explore_v_offset_std of (0.3, 0.15), the grid before
     "explore_v_offset_std": (0.15,),
-    "cost_along": (0.0, 1.0, 3.0),
+    "cost_along": (1.0,),  # of (0, 1.0, 3.0), the grid before
+    "cost_lookahead_s": (0.0, 0.3, 0.6, 1.0, 1.5),
 }
 
 
