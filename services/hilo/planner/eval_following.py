@@ -300,9 +300,10 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 
 
 #: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
-#: on training walks: now the terminal error's look-ahead (cost_lookahead_s; its grid ran as two
-#: invocations, (0, 0.3, 0.6) and (0.6, 1.0, 1.5), whose common 0.6 scored the same 0.855, merged in
-#: results/mpc_tuning.json); before it the extra weight on the along-walk error (separation), the weight
+#: on training walks: now the along-walk weight and the weight on turn-rate changes under the terminal
+#: look-ahead, 3 seeds pooled (`--seeds 3`; a tie, 0.856-0.859: the incumbent 1.0 and 0.01 stay);
+#: before it the look-ahead (cost_lookahead_s, 1.0 of 0, 0.3, 0.6, 1.0, 1.5, seed 0), the extra
+#: weight on the along-walk error (separation) without it (1.0 of 0, 1.0, 3.0), the weight
 #: on speed changes and the per-sequence exploration in speed (wide exploration lets the samples catch
 #: a user who sets off, at the price of jitter in v), fixed at that grid's best. Fixed from
 #: earlier grids on the same walks (git history of results/mpc_tuning.json): the softmin temperature
@@ -316,8 +317,9 @@ MPC_GRID = {
     "cost_heading": (1.0,),
     "cost_dv": (0.02,),  # of (0.02, 0.1) with explore_v_offset_std of (0.3, 0.15), the grid before
     "explore_v_offset_std": (0.15,),
-    "cost_along": (1.0,),  # of (0, 1.0, 3.0), the grid before
-    "cost_lookahead_s": (0.0, 0.3, 0.6, 1.0, 1.5),
+    "cost_along": (1.0, 3.0),
+    "cost_lookahead_s": (1.0,),
+    "cost_dw": (0.01, 0.05),
 }
 
 
@@ -329,13 +331,15 @@ def tune_mpc(
     max_s: float = 12.0,
     max_s_ethucy: float = 30.0,
     progress: bool = True,
+    seeds: tuple[int, ...] = (0,),
 ) -> dict:
     """Grid search of MPC_GRID for policy_mpc on a seeded subset of training walks
     (`training_subset`, never a held-out one). Objective: the mean over the four columns of
     policy_mpc's RMSE divided by the better of kinematic and imitation in that column on the same
     walks (below 1: better than both on average). ETH/UCY tracks run as long as Table II runs them
     (30 s): cut to 12 s they hold no sharp turn, and a setting chosen on them lost the user on the
-    held-out tracks' turns."""
+    held-out tracks' turns. `seeds`: pooled as in Table II (walk j of seed s runs with seed SEED_STRIDE s + j),
+    so that a setting does not win on one seed's draws alone."""
     from tqdm import tqdm
 
     jobs = training_subset(n_walking, n_ethucy)
@@ -343,10 +347,13 @@ def tune_mpc(
 
     def score(mode: str, cfg: PlannerConfig) -> dict[str, float]:
         runs = []
-        for j, (s, p) in enumerate(jobs):
-            torch.manual_seed(j)  # the MC-dropout masks: every setting sees the same draws
-            cut = max_s_ethucy if s.kind == "ethucy" else max_s
-            runs.append(closed_loop(s.traj, p, make_planner(mode, policy, gains, 0, cfg), seed=j, max_s=cut))
+        for sd in seeds:
+            for j, (s, p) in enumerate(jobs):
+                run_seed = SEED_STRIDE * sd + j
+                torch.manual_seed(run_seed)  # the MC-dropout masks: every setting sees the same draws
+                cut = max_s_ethucy if s.kind == "ethucy" else max_s
+                planner = make_planner(mode, policy, gains, sd, cfg)  # as `evaluate` seeds them
+                runs.append(closed_loop(s.traj, p, planner, seed=run_seed, max_s=cut))
         return rmse(runs)
 
     kin = score("kinematic", base)
@@ -371,6 +378,7 @@ def tune_mpc(
         "training_walks": [f"{s.name}@{p}" for s, p in jobs],
         "max_s_per_walk": max_s,
         "max_s_per_ethucy_track": max_s_ethucy,
+        "seeds": list(seeds),
         "grid": {k: list(v) for k, v in MPC_GRID.items()},
     }
 
@@ -430,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.tune_mpc:
         from hilo.planner.train_policy import load_policy
 
-        res = tune_mpc(load_policy(args.weights), base)
+        res = tune_mpc(load_policy(args.weights), base, seeds=tuple(range(args.seed, args.seed + args.seeds)))
         MPC_TUNING_FILE.parent.mkdir(parents=True, exist_ok=True)
         MPC_TUNING_FILE.write_text(json.dumps(res, indent=2) + "\n")
         for r in res["all"]:
