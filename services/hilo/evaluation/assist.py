@@ -49,7 +49,9 @@ class AssistEvalConfig:
     n_inducing: int = 50
     # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts)
     policy_restarts: int = 2
-    optim: OptimConfig = field(default_factory=lambda: OptimConfig())
+    # bounded by evaluations alone: a wall-clock limit made the result depend on the machine's load
+    # (seed 0 with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502; alone: 0.189 / 0.334)
+    optim: OptimConfig = field(default_factory=lambda: OptimConfig(time_limit_s=0.0))
 
 
 def make_task(cfg: AssistEvalConfig, seed: int):
@@ -125,7 +127,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", default=None, help="PNG of the accumulated cost per iteration (Fig. 6)")
     ap.add_argument("--max-evals", type=int, default=OptimConfig.max_evals)
     ap.add_argument(
-        "--time-limit", type=float, default=OptimConfig.time_limit_s, help="seconds per policy optimisation"
+        "--time-limit",
+        type=float,
+        default=0.0,
+        help="seconds per policy optimisation (0: none, the default: --max-evals bounds it, so the "
+        "result does not depend on the machine's load)",
     )
     ap.add_argument("--restarts", type=int, default=AssistEvalConfig.policy_restarts,
                     help="random policy starts besides the warm start")  # fmt: skip

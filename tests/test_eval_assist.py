@@ -1,0 +1,44 @@
+"""`hilo eval assist`: the paper's experiment, cut short so that it runs in seconds."""
+
+from __future__ import annotations
+
+import json
+
+from hilo.evaluation import assist
+from hilo.models.pilco import OptimConfig
+
+
+def _short(**kw) -> assist.AssistEvalConfig:
+    # 6 s of random torque, one learning iteration, a policy search of 15 evaluations
+    return assist.AssistEvalConfig(random_s=6.0, iterations=1, unassisted_episodes=2,
+                                   optim=OptimConfig(max_evals=15, max_iter=15, time_limit_s=0.0),
+                                   **kw)  # fmt: skip
+
+
+def test_a_run_is_reproducible_and_bounded_by_evaluations_alone(shared_data):
+    """Two runs of one seed give the same episode to the last digit: the search stops at its
+    evaluation budget, not at a wall-clock limit that the machine's load would move."""
+    a = assist.run(_short(), seed=3)
+    b = assist.run(_short(), seed=3)
+    assert a["rows"][0]["stop"].endswith("max_evals")
+    keys = ("accumulated_cost", "predicted_cost", "mvc_pct", "final_error_rad", "interaction_s")
+    assert [a["rows"][0][k] for k in keys] == [b["rows"][0][k] for k in keys]
+    assert a["unassisted_cost"] == b["unassisted_cost"] > 0
+    assert a["interaction_s"] == 6.0 + 3.0  # two random episodes of 3 s, one learning episode
+    assert 0.0 < a["unassisted_mvc_pct"] < 100.0
+
+
+def test_default_search_has_no_time_limit():
+    assert assist.AssistEvalConfig().optim.time_limit_s == 0.0
+
+
+def test_cli_prints_the_iterations_and_ends_with_json(shared_data, capsys):
+    assert assist.main(["--seed", "1", "--iterations", "1", "--max-evals", "15", "--json"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    res = json.loads(out[-1])
+    m = res["metrics"]
+    assert len(m["accumulated_cost"]) == 1 and m["unassisted_cost"] > 0
+    assert m["final_to_unassisted_cost_ratio"] == m["accumulated_cost"][0] / m["unassisted_cost"]
+    assert m["interaction_s"] == 15.0 + 3.0  # the paper's 15 s of random torque, one episode of 3 s
+    assert res["run"]["config"]["optim"]["time_limit_s"] == 0.0
+    assert any(line.startswith("iteration") for line in out)
