@@ -300,9 +300,11 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 
 
 #: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
-#: on training walks: now the along-walk weight and the weight on turn-rate changes under the terminal
-#: look-ahead, 3 seeds pooled (`--seeds 3`; a tie, 0.856-0.859: the incumbent 1.0 and 0.01 stay);
-#: before it the look-ahead (cost_lookahead_s, 1.0 of 0, 0.3, 0.6, 1.0, 1.5, seed 0), the extra
+#: on training walks: now the terminal weight under the look-ahead, 3 seeds pooled (`--seeds 3`; run as
+#: (5, 10, 20) and (15, 30), merged in results/mpc_tuning.json: 20 best at 0.829, not deployed, see
+#: deploy/sim/planner.toml); before it, on 3
+#: seeds too, the along-walk weight and the weight on turn-rate changes under the look-ahead (a tie,
+#: 0.856-0.859: the incumbent 1.0 and 0.01 stay); before it the look-ahead (cost_lookahead_s, 1.0 of 0, 0.3, 0.6, 1.0, 1.5, seed 0), the extra
 #: weight on the along-walk error (separation) without it (1.0 of 0, 1.0, 3.0), the weight
 #: on speed changes and the per-sequence exploration in speed (wide exploration lets the samples catch
 #: a user who sets off, at the price of jitter in v), fixed at that grid's best. Fixed from
@@ -313,13 +315,13 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 #: not a tuning choice.
 MPC_GRID = {
     "temperature": (0.03,),
-    "cost_terminal": (5.0,),
+    "cost_terminal": (5.0, 10.0, 15.0, 20.0, 30.0),
     "cost_heading": (1.0,),
     "cost_dv": (0.02,),  # of (0.02, 0.1) with explore_v_offset_std of (0.3, 0.15), the grid before
     "explore_v_offset_std": (0.15,),
-    "cost_along": (1.0, 3.0),
+    "cost_along": (1.0,),
     "cost_lookahead_s": (1.0,),
-    "cost_dw": (0.01, 0.05),
+    "cost_dw": (0.01,),
 }
 
 
