@@ -181,3 +181,28 @@ def test_a_policy_mpc_run_does_not_depend_on_what_ran_before(shared_data):
     second = evaluate(src, ["normal"], ["policy_mpc"], policy, gains, seed=0, max_s=8.0, progress=False)
     a, b = (rmse(r["policy_mpc"]["normal"]) for r in (first, second))
     assert a == b
+
+
+def test_tune_mpc_weighs_walking_and_ethucy_alike(shared_data, monkeypatch):
+    """--tune-mpc's default objective is the mean of the walking runs' ratio and the ETH/UCY runs'
+    ratio (each against its own better baseline), whatever their numbers of runs; "pooled" scores all
+    runs as one set. A 1-trial, 1-track, 2 s search of two settings."""
+    from hilo.planner import eval_following as ef
+    from hilo.planner.train_policy import load_policy
+
+    torch.set_num_threads(1)
+    monkeypatch.setattr(ef, "MPC_GRID", {"cost_terminal": (0.0, 5.0)})
+    kw = dict(n_walking=1, n_ethucy=1, max_s=2.0, max_s_ethucy=2.0, progress=False)
+    policy, base = load_policy(), ef.PlannerConfig(mode="policy_mpc")
+    res = ef.tune_mpc(policy, base, **kw)
+    assert res["objective"] == "per_dataset" and len(res["all"]) == 2
+    for r in res["all"]:
+        per = r["ratio_by_set"]
+        assert set(per) == {"all", "walking", "ethucy"}
+        assert r["objective_ratio"] == pytest.approx((per["walking"] + per["ethucy"]) / 2)
+        assert r["metrics"] == r["metrics_by_set"]["all"]
+    pooled = ef.tune_mpc(policy, base, objective="pooled", **kw)
+    for r in pooled["all"]:
+        assert r["objective_ratio"] == pytest.approx(r["ratio_by_set"]["all"])
+    with pytest.raises(ValueError, match="objective"):
+        ef.tune_mpc(policy, base, objective="mean", **kw)

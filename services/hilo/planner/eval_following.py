@@ -300,9 +300,10 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 
 
 #: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
-#: on training walks: now the terminal weight under the look-ahead, 3 seeds pooled (`--seeds 3`; run as
-#: (5, 10, 20) and (15, 30), merged in results/mpc_tuning.json: 20 best at 0.829, not deployed, see
-#: deploy/sim/planner.toml); before it, on 3
+#: on training walks: now the terminal weight under the look-ahead, 3 seeds, the per-dataset objective
+#: (20 0.883, 5 0.910: results/mpc_tuning.json); before it the same with the pooled objective, run as
+#: (5, 10, 20) and (15, 30) (20 0.829, 30 0.836, 15 0.841, 5 0.858, 10 0.892); 20 is not deployed,
+#: see deploy/sim/planner.toml; before it, on 3
 #: seeds too, the along-walk weight and the weight on turn-rate changes under the look-ahead (a tie,
 #: 0.856-0.859: the incumbent 1.0 and 0.01 stay); before it the look-ahead (cost_lookahead_s, 1.0 of 0, 0.3, 0.6, 1.0, 1.5, seed 0), the extra
 #: weight on the along-walk error (separation) without it (1.0 of 0, 1.0, 3.0), the weight
@@ -315,7 +316,7 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 #: not a tuning choice.
 MPC_GRID = {
     "temperature": (0.03,),
-    "cost_terminal": (5.0, 10.0, 15.0, 20.0, 30.0),
+    "cost_terminal": (5.0, 20.0),
     "cost_heading": (1.0,),
     "cost_dv": (0.02,),  # of (0.02, 0.1) with explore_v_offset_std of (0.3, 0.15), the grid before
     "explore_v_offset_std": (0.15,),
@@ -334,11 +335,16 @@ def tune_mpc(
     max_s_ethucy: float = 30.0,
     progress: bool = True,
     seeds: tuple[int, ...] = (0,),
+    objective: str = "per_dataset",
 ) -> dict:
     """Grid search of MPC_GRID for policy_mpc on a seeded subset of training walks
-    (`training_subset`, never a held-out one). Objective: the mean over the four columns of
-    policy_mpc's RMSE divided by the better of kinematic and imitation in that column on the same
-    walks (below 1: better than both on average). ETH/UCY tracks run as long as Table II runs them
+    (`training_subset`, never a held-out one). The ratio of a set of runs: the mean over the four
+    columns of policy_mpc's RMSE divided by the better of kinematic and imitation in that column on the
+    same runs (below 1: better than both on average). `objective` "per_dataset" (the default): the
+    mean of the walking trials' ratio and the ETH/UCY tracks' ratio, as the target asks both to be
+    beaten; "pooled": the ratio of all runs together, where the 32 walking runs outweigh the 6 tracks.
+    (Neither foresaw that a terminal weight of 20, better than 5 on both training sets, would lose
+    ETH/UCY held out: the 6 training tracks see each profile once or twice.) ETH/UCY tracks run as long as Table II runs them
     (30 s): cut to 12 s they hold no sharp turn, and a setting chosen on them lost the user on the
     held-out tracks' turns. `seeds`: pooled as in Table II (walk j of seed s runs with seed SEED_STRIDE s + j),
     so that a setting does not win on one seed's draws alone."""
@@ -347,36 +353,55 @@ def tune_mpc(
     jobs = training_subset(n_walking, n_ethucy)
     gains = load_kinematic_gains()
 
-    def score(mode: str, cfg: PlannerConfig) -> dict[str, float]:
-        runs = []
+    if objective not in ("per_dataset", "pooled"):
+        raise ValueError(f"objective {objective!r} is not 'per_dataset' or 'pooled'")
+    sets = ("all", "walking", "ethucy")
+
+    def score(mode: str, cfg: PlannerConfig) -> dict[str, dict[str, float]]:
+        runs: dict[str, list] = {"walking": [], "ethucy": []}
         for sd in seeds:
             for j, (s, p) in enumerate(jobs):
                 run_seed = SEED_STRIDE * sd + j
                 torch.manual_seed(run_seed)  # the MC-dropout masks: every setting sees the same draws
                 cut = max_s_ethucy if s.kind == "ethucy" else max_s
                 planner = make_planner(mode, policy, gains, sd, cfg)  # as `evaluate` seeds them
-                runs.append(closed_loop(s.traj, p, planner, seed=run_seed, max_s=cut))
-        return rmse(runs)
+                runs["ethucy" if s.kind == "ethucy" else "walking"].append(
+                    closed_loop(s.traj, p, planner, seed=run_seed, max_s=cut)
+                )
+        out = {"all": rmse(runs["walking"] + runs["ethucy"])}
+        out.update({k: rmse(v) for k, v in runs.items() if v})
+        return out
 
     kin = score("kinematic", base)
     imi = score("imitation", base)
     # per column the better baseline: the target is to beat both
-    best_base = {k: min(kin[k], imi[k]) for k in METRICS}
+    best_base = {g: {k: min(kin[g][k], imi[g][k]) for k in METRICS} for g in sets if g in kin}
+
+    def ratio(m: dict[str, float], g: str) -> float:
+        return float(np.mean([m[k] / max(best_base[g][k], 1e-9) for k in METRICS]))
+
     results = []
     combos = list(itertools.product(*MPC_GRID.values()))
     for c in tqdm(combos, desc="policy_mpc grid", disable=not progress, leave=False):
         cfg = dataclasses.replace(base, **dict(zip(MPC_GRID, c, strict=True)))
         m = score("policy_mpc", cfg)
-        results.append({"objective_ratio": float(np.mean([m[k] / max(best_base[k], 1e-9) for k in METRICS])),
-                        "settings": dict(zip(MPC_GRID, c, strict=True)), "metrics": m})  # fmt: skip
+        per = {g: ratio(m[g], g) for g in m}
+        split = [per[g] for g in ("walking", "ethucy") if g in per]
+        results.append({"objective_ratio": float(np.mean(split)) if objective == "per_dataset" else per["all"],
+                        "ratio_by_set": per, "settings": dict(zip(MPC_GRID, c, strict=True)),
+                        "metrics": m["all"], "metrics_by_set": m})  # fmt: skip
     results.sort(key=lambda r: r["objective_ratio"])
     return {
         "best": results[0],
         "all": results,
-        "kinematic_metrics": kin,
-        "imitation_metrics": imi,
-        "objective_def": "mean over the four RMSEs of policy_mpc / min(kinematic, imitation) on the same "
-        "training walks",
+        "kinematic_metrics": kin["all"],
+        "imitation_metrics": imi["all"],
+        "kinematic_metrics_by_set": kin,
+        "imitation_metrics_by_set": imi,
+        "objective": objective,
+        "objective_def": "per set of runs, the mean over the four RMSEs of policy_mpc / min(kinematic, "
+        "imitation) on the same runs; per_dataset: the mean of the walking and ETH/UCY sets' ratios, "
+        "pooled: the ratio of all runs",
         "training_walks": [f"{s.name}@{p}" for s, p in jobs],
         "max_s_per_walk": max_s,
         "max_s_per_ethucy_track": max_s_ethucy,
@@ -413,6 +438,12 @@ def main(argv: list[str] | None = None) -> int:
         help="grid-search policy_mpc's added settings on training walks, print, exit",
     )
     ap.add_argument(
+        "--tune-objective",
+        default="per_dataset",
+        choices=("per_dataset", "pooled"),
+        help="--tune-mpc: the mean of the walking and ETH/UCY ratios, or the ratio of all runs pooled",
+    )
+    ap.add_argument(
         "--perception",
         default="real",
         choices=("real", "standin"),
@@ -440,12 +471,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.tune_mpc:
         from hilo.planner.train_policy import load_policy
 
-        res = tune_mpc(load_policy(args.weights), base, seeds=tuple(range(args.seed, args.seed + args.seeds)))
+        res = tune_mpc(
+            load_policy(args.weights),
+            base,
+            seeds=tuple(range(args.seed, args.seed + args.seeds)),
+            objective=args.tune_objective,
+        )
         MPC_TUNING_FILE.parent.mkdir(parents=True, exist_ok=True)
         MPC_TUNING_FILE.write_text(json.dumps(res, indent=2) + "\n")
         for r in res["all"]:
             print(
                 f"{r['objective_ratio']:.3f}  {r['settings']}  "
+                + " ".join(f"{g} {v:.3f}" for g, v in r["ratio_by_set"].items())
+                + "  "
                 + " ".join(f"{k} {v:.3f}" for k, v in r["metrics"].items())
             )
         print(
