@@ -206,3 +206,18 @@ def test_tune_mpc_weighs_walking_and_ethucy_alike(shared_data, monkeypatch):
         assert r["objective_ratio"] == pytest.approx(r["ratio_by_set"]["all"])
     with pytest.raises(ValueError, match="objective"):
         ef.tune_mpc(policy, base, objective="mean", **kw)
+
+
+def test_training_subset_can_run_every_track_under_every_profile(shared_data):
+    from hilo.planner.eval_following import PROFILES, training_subset
+
+    one = training_subset(2, 3)
+    every = training_subset(2, 3, ethucy_every_profile=True)
+    walking = [(s.name, p) for s, p in one if s.kind != "ethucy"]
+    assert walking == [(s.name, p) for s, p in every if s.kind != "ethucy"]  # walking unchanged
+    tracks_one = [(s.name, p) for s, p in one if s.kind == "ethucy"]
+    tracks_every = [(s.name, p) for s, p in every if s.kind == "ethucy"]
+    assert len(tracks_one) == 3 and len(tracks_every) == 3 * len(PROFILES)
+    assert set(tracks_one) <= set(tracks_every)  # the same tracks
+    for name in {n for n, _ in tracks_every}:
+        assert sorted(p for n, p in tracks_every if n == name) == sorted(PROFILES)

@@ -246,14 +246,19 @@ def evaluate(
     return out
 
 
-def training_subset(n_walking: int, n_ethucy: int) -> list[tuple[D.WalkSource, str]]:
+def training_subset(
+    n_walking: int, n_ethucy: int, ethucy_every_profile: bool = False
+) -> list[tuple[D.WalkSource, str]]:
     """A seeded subset of training walks for tuning (never a held-out one): `n_walking` walking trials
-    under every profile and `n_ethucy` ETH/UCY tracks, one profile each."""
+    under every profile and `n_ethucy` ETH/UCY tracks, one profile each (`ethucy_every_profile`: each
+    under every profile, as Table II runs the held-out tracks)."""
     rng = np.random.default_rng(0)
     walks = D.walking_sources("train")
     walks = [walks[i] for i in sorted(rng.choice(len(walks), min(n_walking, len(walks)), replace=False))]
     tracks = D.ethucy_sources("train")
     tracks = [tracks[i] for i in sorted(rng.choice(len(tracks), min(n_ethucy, len(tracks)), replace=False))]
+    if ethucy_every_profile:
+        return [(s, p) for s in walks for p in PROFILES] + [(s, p) for s in tracks for p in PROFILES]
     return [(s, p) for s in walks for p in PROFILES] + [
         (s, PROFILES[i % len(PROFILES)]) for i, s in enumerate(tracks)
     ]
@@ -303,7 +308,9 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 #: on training walks: now the terminal weight under the look-ahead, 3 seeds, the per-dataset objective
 #: (20 0.883, 5 0.910: results/mpc_tuning.json); before it the same with the pooled objective, run as
 #: (5, 10, 20) and (15, 30) (20 0.829, 30 0.836, 15 0.841, 5 0.858, 10 0.892); 20 is not deployed,
-#: see deploy/sim/planner.toml; before it, on 3
+#: see deploy/sim/planner.toml (with `--tune-ethucy-every-profile`, seed 0, in
+#: results/mpc_tuning_ethucy_every_profile.json: ETH/UCY's ratio 0.518 for 5 against 0.524 for 20,
+#: walking 1.031 against 1.001); before it, on 3
 #: seeds too, the along-walk weight and the weight on turn-rate changes under the look-ahead (a tie,
 #: 0.856-0.859: the incumbent 1.0 and 0.01 stay); before it the look-ahead (cost_lookahead_s, 1.0 of 0, 0.3, 0.6, 1.0, 1.5, seed 0), the extra
 #: weight on the along-walk error (separation) without it (1.0 of 0, 1.0, 3.0), the weight
@@ -336,6 +343,7 @@ def tune_mpc(
     progress: bool = True,
     seeds: tuple[int, ...] = (0,),
     objective: str = "per_dataset",
+    ethucy_every_profile: bool = False,
 ) -> dict:
     """Grid search of MPC_GRID for policy_mpc on a seeded subset of training walks
     (`training_subset`, never a held-out one). The ratio of a set of runs: the mean over the four
@@ -350,7 +358,7 @@ def tune_mpc(
     so that a setting does not win on one seed's draws alone."""
     from tqdm import tqdm
 
-    jobs = training_subset(n_walking, n_ethucy)
+    jobs = training_subset(n_walking, n_ethucy, ethucy_every_profile)
     gains = load_kinematic_gains()
 
     if objective not in ("per_dataset", "pooled"):
@@ -399,6 +407,7 @@ def tune_mpc(
         "kinematic_metrics_by_set": kin,
         "imitation_metrics_by_set": imi,
         "objective": objective,
+        "ethucy_every_profile": ethucy_every_profile,
         "objective_def": "per set of runs, the mean over the four RMSEs of policy_mpc / min(kinematic, "
         "imitation) on the same runs; per_dataset: the mean of the walking and ETH/UCY sets' ratios, "
         "pooled: the ratio of all runs",
@@ -444,6 +453,11 @@ def main(argv: list[str] | None = None) -> int:
         help="--tune-mpc: the mean of the walking and ETH/UCY ratios, or the ratio of all runs pooled",
     )
     ap.add_argument(
+        "--tune-ethucy-every-profile",
+        action="store_true",
+        help="--tune-mpc: run each ETH/UCY training track under every profile (4x their time), not one",
+    )
+    ap.add_argument(
         "--perception",
         default="real",
         choices=("real", "standin"),
@@ -476,6 +490,7 @@ def main(argv: list[str] | None = None) -> int:
             base,
             seeds=tuple(range(args.seed, args.seed + args.seeds)),
             objective=args.tune_objective,
+            ethucy_every_profile=args.tune_ethucy_every_profile,
         )
         MPC_TUNING_FILE.parent.mkdir(parents=True, exist_ok=True)
         MPC_TUNING_FILE.write_text(json.dumps(res, indent=2) + "\n")
