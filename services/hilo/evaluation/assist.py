@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--time-limit",
         type=float,
-        default=0.0,
+        default=AssistEvalConfig().optim.time_limit_s,
         help="seconds per policy optimisation (0: none, the default: --max-evals bounds it, so the "
         "result does not depend on the machine's load)",
     )

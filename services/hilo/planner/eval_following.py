@@ -257,11 +257,10 @@ def training_subset(
     walks = [walks[i] for i in sorted(rng.choice(len(walks), min(n_walking, len(walks)), replace=False))]
     tracks = D.ethucy_sources("train")
     tracks = [tracks[i] for i in sorted(rng.choice(len(tracks), min(n_ethucy, len(tracks)), replace=False))]
+    walking = [(s, p) for s in walks for p in PROFILES]
     if ethucy_every_profile:
-        return [(s, p) for s in walks for p in PROFILES] + [(s, p) for s in tracks for p in PROFILES]
-    return [(s, p) for s in walks for p in PROFILES] + [
-        (s, PROFILES[i % len(PROFILES)]) for i, s in enumerate(tracks)
-    ]
+        return walking + [(s, p) for s in tracks for p in PROFILES]
+    return walking + [(s, PROFILES[i % len(PROFILES)]) for i, s in enumerate(tracks)]
 
 
 def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, progress: bool = True) -> dict:
@@ -310,11 +309,11 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
 #: (5, 10, 20) and (15, 30) (20 0.829, 30 0.836, 15 0.841, 5 0.858, 10 0.892); 20 is not deployed,
 #: see deploy/sim/planner.toml (with `--tune-ethucy-every-profile`, seed 0, in
 #: results/mpc_tuning_ethucy_every_profile.json: ETH/UCY's ratio 0.518 for 5 against 0.524 for 20,
-#: walking 1.031 against 1.001); before it, on 3
-#: seeds too, the along-walk weight and the weight on turn-rate changes under the look-ahead (a tie,
-#: 0.856-0.859: the incumbent 1.0 and 0.01 stay); before it the look-ahead (cost_lookahead_s, 1.0 of 0, 0.3, 0.6, 1.0, 1.5, seed 0), the extra
-#: weight on the along-walk error (separation) without it (1.0 of 0, 1.0, 3.0), the weight
-#: on speed changes and the per-sequence exploration in speed (wide exploration lets the samples catch
+#: walking 1.031 against 1.001); before it, on 3 seeds too, the along-walk weight and the weight on
+#: turn-rate changes under the look-ahead (a tie, 0.856-0.859: the incumbent 1.0 and 0.01 stay);
+#: before it the look-ahead (cost_lookahead_s, 1.0 of 0, 0.3, 0.6, 1.0, 1.5, seed 0), the extra
+#: weight on the along-walk error (separation) without it (1.0 of 0, 1.0, 3.0), the weight on speed
+#: changes and the per-sequence exploration in speed (wide exploration lets the samples catch
 #: a user who sets off, at the price of jitter in v), fixed at that grid's best. Fixed from
 #: earlier grids on the same walks (git history of results/mpc_tuning.json): the softmin temperature
 #: 0.03 (0.01 and 0, the paper's cheapest sample, lost), the terminal weight 5 (it beat 0 in all six
@@ -352,10 +351,11 @@ def tune_mpc(
     mean of the walking trials' ratio and the ETH/UCY tracks' ratio, as the target asks both to be
     beaten; "pooled": the ratio of all runs together, where the 32 walking runs outweigh the 6 tracks.
     (Neither foresaw that a terminal weight of 20, better than 5 on both training sets, would lose
-    ETH/UCY held out: the 6 training tracks see each profile once or twice.) ETH/UCY tracks run as long as Table II runs them
-    (30 s): cut to 12 s they hold no sharp turn, and a setting chosen on them lost the user on the
-    held-out tracks' turns. `seeds`: pooled as in Table II (walk j of seed s runs with seed SEED_STRIDE s + j),
-    so that a setting does not win on one seed's draws alone."""
+    ETH/UCY held out: the 6 training tracks see each profile once or twice;
+    `ethucy_every_profile` runs each under all four.) ETH/UCY tracks run as long as Table II runs
+    them (30 s): cut to 12 s they hold no sharp turn, and a setting chosen on them lost the user on
+    the held-out tracks' turns. `seeds`: pooled as in Table II (walk j of seed s runs with seed
+    SEED_STRIDE s + j), so that a setting does not win on one seed's draws alone."""
     from tqdm import tqdm
 
     jobs = training_subset(n_walking, n_ethucy, ethucy_every_profile)
@@ -363,7 +363,6 @@ def tune_mpc(
 
     if objective not in ("per_dataset", "pooled"):
         raise ValueError(f"objective {objective!r} is not 'per_dataset' or 'pooled'")
-    sets = ("all", "walking", "ethucy")
 
     def score(mode: str, cfg: PlannerConfig) -> dict[str, dict[str, float]]:
         runs: dict[str, list] = {"walking": [], "ethucy": []}
@@ -383,7 +382,7 @@ def tune_mpc(
     kin = score("kinematic", base)
     imi = score("imitation", base)
     # per column the better baseline: the target is to beat both
-    best_base = {g: {k: min(kin[g][k], imi[g][k]) for k in METRICS} for g in sets if g in kin}
+    best_base = {g: {k: min(kin[g][k], imi[g][k]) for k in METRICS} for g in kin}
 
     def ratio(m: dict[str, float], g: str) -> float:
         return float(np.mean([m[k] / max(best_base[g][k], 1e-9) for k in METRICS]))
@@ -482,13 +481,14 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
     base = deployed_planner_config(Path(args.planner_config)) if args.planner_config else PlannerConfig()
+    seeds = list(range(args.seed, args.seed + max(1, args.seeds)))
     if args.tune_mpc:
         from hilo.planner.train_policy import load_policy
 
         res = tune_mpc(
             load_policy(args.weights),
             base,
-            seeds=tuple(range(args.seed, args.seed + args.seeds)),
+            seeds=tuple(seeds),
             objective=args.tune_objective,
             ethucy_every_profile=args.tune_ethucy_every_profile,
         )
@@ -534,7 +534,6 @@ def main(argv: list[str] | None = None) -> int:
     policy = load_policy(args.weights) if {"policy_mpc", "imitation"} & set(args.modes) else None
     gains = load_kinematic_gains()
     t0 = time.monotonic()
-    seeds = list(range(args.seed, args.seed + max(1, args.seeds)))
     res: dict = {m: {p: [] for p in profiles} for m in args.modes}
     per_seed = {}
     for seed in seeds:

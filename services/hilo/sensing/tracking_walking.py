@@ -245,14 +245,13 @@ def score_run(run: TrialRun, cfg: WalkingEvalConfig | None = None) -> dict:
     use = run.found & (run.t >= run.t[0] + cfg.skip_s)
     d = run.com_est - run.com_true
     err = np.hypot(d[:, 0], d[:, 1])
-    h = np.stack([np.cos(run.heading), np.sin(run.heading)], axis=1)
-    along = np.sum(d * h, axis=1)
-    lat = d[:, 0] * -h[:, 1] + d[:, 1] * h[:, 0]
+    h = np.stack([np.cos(run.heading), np.sin(run.heading)], axis=1)  # walking direction
+    n_left = np.stack([-h[:, 1], h[:, 0]], axis=1)  # and its left
+    along, lat = np.sum(d * h, axis=1), np.sum(d * n_left, axis=1)
     # The legs' mean offset from the pelvis in the walking frame, and the error once it is known.
     o = run.legs_mid_true - run.com_true
-    o_along = float(np.mean(np.sum(o[use] * h[use], axis=1))) if use.any() else math.nan
-    o_lat = float(np.mean(o[use, 0] * -h[use, 1] + o[use, 1] * h[use, 0])) if use.any() else math.nan
-    n_left = np.stack([-h[:, 1], h[:, 0]], axis=1)
+    o_along = float(np.mean(np.sum(o * h, axis=1)[use])) if use.any() else math.nan
+    o_lat = float(np.mean(np.sum(o * n_left, axis=1)[use])) if use.any() else math.nan
     d_cal = d - (o_along * h + o_lat * n_left)
     err_cal = np.hypot(d_cal[:, 0], d_cal[:, 1])
     m = match_strides(run.strides_est, run.strides_true, cfg.match_s, cfg.skip_strides)
