@@ -28,8 +28,12 @@ def test_a_run_is_reproducible_and_bounded_by_evaluations_alone(shared_data):
     assert 0.0 < a["unassisted_mvc_pct"] < 100.0
 
 
-def test_default_search_has_no_time_limit():
-    assert assist.AssistEvalConfig().optim.time_limit_s == 0.0
+def test_default_search_has_no_time_limit_and_is_the_clis():
+    # run()'s default is what `hilo eval assist` runs: no wall-clock limit, and L-BFGS iterations
+    # that never end the search before its evaluations do (60 iterations moved seed 0's result)
+    optim = assist.AssistEvalConfig().optim
+    assert optim.time_limit_s == 0.0
+    assert optim.max_iter >= optim.max_evals
 
 
 def test_cli_prints_the_iterations_and_ends_with_json(shared_data, capsys):
@@ -41,4 +45,5 @@ def test_cli_prints_the_iterations_and_ends_with_json(shared_data, capsys):
     assert m["final_to_unassisted_cost_ratio"] == m["accumulated_cost"][0] / m["unassisted_cost"]
     assert m["interaction_s"] == 15.0 + 3.0  # the paper's 15 s of random torque, one episode of 3 s
     assert res["run"]["config"]["optim"]["time_limit_s"] == 0.0
+    assert res["run"]["config"]["optim"]["max_iter"] == 15
     assert any(line.startswith("iteration") for line in out)

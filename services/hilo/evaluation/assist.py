@@ -19,6 +19,7 @@ report of `--verbose`: predicted against real cost per iteration)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import sys
@@ -51,7 +52,11 @@ class AssistEvalConfig:
     policy_restarts: int = 2
     # bounded by evaluations alone: a wall-clock limit made the result depend on the machine's load
     # (seed 0 with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502; alone: 0.189 / 0.334)
-    optim: OptimConfig = field(default_factory=lambda: OptimConfig(time_limit_s=0.0))
+    # L-BFGS iterations bounded by the evaluations too (as `hilo eval assist` always ran it: max_iter =
+    # max_evals; the library's 60 iterations gave seed 0 a fifth-iteration %MVC of 35.6 against 8.9)
+    optim: OptimConfig = field(
+        default_factory=lambda: OptimConfig(max_iter=OptimConfig.max_evals, time_limit_s=0.0)
+    )
 
 
 def make_task(cfg: AssistEvalConfig, seed: int):
@@ -125,7 +130,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--iterations", type=int, default=5)
     ap.add_argument("--plot", default=None, help="PNG of the accumulated cost per iteration (Fig. 6)")
-    ap.add_argument("--max-evals", type=int, default=OptimConfig.max_evals)
+    ap.add_argument(
+        "--max-evals",
+        type=int,
+        default=AssistEvalConfig().optim.max_evals,
+        help="objective+gradient evaluations per policy search (L-BFGS iterations bounded alike)",
+    )
     ap.add_argument(
         "--time-limit",
         type=float,
@@ -148,8 +158,9 @@ def main(argv: list[str] | None = None) -> int:
         from hilo.models.pilco.moment_matching import enable_compile
 
         enable_compile()
-    cfg = AssistEvalConfig(iterations=a.iterations, policy_restarts=a.restarts, optim=OptimConfig(max_evals=a.max_evals, max_iter=a.max_evals,
-                                                                      time_limit_s=a.time_limit))  # fmt: skip
+    optim = dataclasses.replace(AssistEvalConfig().optim, max_evals=a.max_evals, max_iter=a.max_evals,
+                                time_limit_s=a.time_limit)  # fmt: skip
+    cfg = AssistEvalConfig(iterations=a.iterations, policy_restarts=a.restarts, optim=optim)
     from tqdm import tqdm
 
     from hilo.core.report import emit, format_table, run_info
