@@ -303,24 +303,25 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, p
     }
 
 
-#: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig), searched
-#: on training walks: now the terminal weight under the look-ahead, 3 seeds, the per-dataset objective
-#: (20 0.883, 5 0.910: results/mpc_tuning.json); before it the same with the pooled objective, run as
-#: (5, 10, 20) and (15, 30) (20 0.829, 30 0.836, 15 0.841, 5 0.858, 10 0.892); 20 is not deployed,
-#: see deploy/sim/planner.toml (with `--tune-ethucy-every-profile`, seed 0, in
-#: results/mpc_tuning_ethucy_every_profile.json: ETH/UCY's ratio 0.518 for 5 against 0.524 for 20,
-#: walking 1.031 against 1.001; on 3 seeds, results/mpc_tuning_3seeds_ethucy_every_profile.json:
+#: The settings of policy_mpc that the paper leaves open and hilo added (see PlannerConfig),
+#: searched on training walks: now the terminal weight under the look-ahead, 3 seeds, the
+#: per-dataset objective (20 0.883, 5 0.910: results/mpc_tuning.json); before it the same with the
+#: pooled objective, run as (5, 10, 20) and (15, 30) (20 0.829, 30 0.836, 15 0.841, 5 0.858, 10
+#: 0.892); 20 is not deployed, see deploy/sim/planner.toml (with `--tune-ethucy-every-profile`, seed
+#: 0, in results/mpc_tuning_ethucy_every_profile.json: ETH/UCY's ratio 0.518 for 5 against 0.524 for
+#: 20, walking 1.031 against 1.001; on 3 seeds, results/mpc_tuning_3seeds_ethucy_every_profile.json:
 #: ETH/UCY 0.580 for 5 against 0.584, walking 1.007 against 0.988, objective 0.794 against 0.786);
-#: before it, on 3 seeds too, the along-walk weight and the weight on turn-rate changes under the look-ahead (a tie, 0.856-0.859: the incumbent 1.0 and 0.01 stay);
-#: before it the look-ahead (cost_lookahead_s, 1.0 of 0, 0.3, 0.6, 1.0, 1.5, seed 0), the extra
-#: weight on the along-walk error (separation) without it (1.0 of 0, 1.0, 3.0), the weight on speed
-#: changes and the per-sequence exploration in speed (wide exploration lets the samples catch
-#: a user who sets off, at the price of jitter in v), fixed at that grid's best. Fixed from
-#: earlier grids on the same walks (git history of results/mpc_tuning.json): the softmin temperature
-#: 0.03 (0.01 and 0, the paper's cheapest sample, lost), the terminal weight 5 (it beat 0 in all six
-#: pairs), the heading weight 1.0 (0.3 and 0.05 swing the robot wide in turns under the drive's yaw
-#: limits), include_mean on; the base's acceleration limits in the rollouts are a model of the drive,
-#: not a tuning choice.
+#: before it, on 3 seeds too, the along-walk weight and the weight on turn-rate changes under the
+#: look-ahead (a tie, 0.856-0.859: the incumbent 1.0 and 0.01 stay); before it the look-ahead
+#: (cost_lookahead_s, 1.0 of 0, 0.3, 0.6, 1.0, 1.5, seed 0), the extra weight on the along-walk
+#: error (separation) without it (1.0 of 0, 1.0, 3.0), the weight on speed changes and the
+#: per-sequence exploration in speed (wide exploration lets the samples catch a user who sets off,
+#: at the price of jitter in v), fixed at that grid's best. Fixed from earlier grids on the same
+#: walks (git history of results/mpc_tuning.json): the softmin temperature 0.03 (0.01 and 0, the
+#: paper's cheapest sample, lost), the terminal weight 5 (it beat 0 in all six pairs), the heading
+#: weight 1.0 (0.3 and 0.05 swing the robot wide in turns under the drive's yaw limits),
+#: include_mean on; the base's acceleration limits in the rollouts are a model of the drive, not a
+#: tuning choice.
 MPC_GRID = {
     "temperature": (0.03,),
     "cost_terminal": (5.0, 20.0),
