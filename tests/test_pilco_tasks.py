@@ -41,3 +41,19 @@ def test_cost_with_target_trajectory():
     assert float(c.expected(m, s, t=2)) < 1e-9  # x_2's target is row 1
     assert float(c.expected(m, s, t=1)) > 0.3
     assert np.allclose(c.value_np(np.array([[0.0], [1.0], [2.0]])), 0.0)
+
+
+def test_squat_eval_is_reproducible_and_bounded_by_its_search_budget():
+    """`hilo eval squat`, cut to one short iteration: two runs of one seed agree to the last digit, as
+    a search bounded by iterations and evaluations (no wall-clock limit) must."""
+    from hilo.evaluation import squat
+    from hilo.models.pilco import OptimConfig
+
+    cfg = squat.SquatEvalConfig(iterations=1, horizon_s=1.0, n_basis=10,
+                                optim=OptimConfig(max_evals=8, max_iter=8, time_limit_s=0.0))  # fmt: skip
+    a, b = squat.run(cfg, seed=2), squat.run(cfg, seed=2)
+    keys = ("accumulated_cost", "predicted_cost", "data_count")  # row 0, the exploration, predicts nothing
+    assert a["rows"][0]["accumulated_cost"] == b["rows"][0]["accumulated_cost"]
+    assert [a["rows"][1][k] for k in keys] == [b["rows"][1][k] for k in keys]
+    assert a["rows"][1]["accumulated_cost"] > 0 and a["rows"][1]["data_count"] == 10
+    assert squat.SquatEvalConfig().optim.time_limit_s == 0.0

@@ -27,7 +27,10 @@ class SquatEvalConfig:
     max_exact: int = 200  # E = 5 outputs: exact moment matching costs O(25 n^2) per step
     n_inducing: int = 100
     explore_std: float = 1.0  # random torque spread (N m) of the 4 s exploration
-    optim: OptimConfig = field(default_factory=lambda: OptimConfig(time_limit_s=30.0))
+    # bounded by L-BFGS iterations and evaluations alone (every search of a 20-iteration run stopped at
+    # the 60 iterations, in 11-21 s on a loaded machine): the 30 s wall-clock limit it had would make
+    # the result depend on the machine's load, as it did for `hilo eval assist`
+    optim: OptimConfig = field(default_factory=lambda: OptimConfig(time_limit_s=0.0))
 
 
 def run(cfg: SquatEvalConfig, seed: int = 0, progress=None) -> dict:
