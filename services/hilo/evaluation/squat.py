@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo eval squat", description=__doc__)
     ap.add_argument("--iterations", type=int, default=20, help="fewer than the paper's 20 to save time")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--plot", default="squat_cost.png")
+    ap.add_argument("--plot", default=None, help="PNG of the accumulated cost per iteration (Fig. 3)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
