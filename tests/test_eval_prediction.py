@@ -1,0 +1,26 @@
+"""`hilo eval prediction --walking`, on the held-out mocap trials with the committed weights (the
+tracked and coupling parts skipped to keep it to seconds)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hilo.intention import eval_prediction
+
+
+def test_walking_forecasts_are_scored_on_the_same_windows_beside_the_baselines(shared_data, capsys):
+    walking = shared_data / "walking" / "pelvis_csv"
+    args = ["--walking", str(walking), "--no-tracked", "--no-coupling", "--json"]
+    assert eval_prediction.main(args) == 0
+    overall = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["metrics"]["humim"]["overall"]
+    methods = ("humim", "humim_mocap", "constant_velocity", "hold")
+    counts = {overall[k]["windows_count"] for k in methods}
+    assert len(counts) == 1 and counts.pop() > 100  # every method on the same held-out windows
+    for k in methods:
+        assert 0 < overall[k]["ade_m"] < overall[k]["fde_m"]  # errors grow over the horizon
+    # walking at ~1 m/s, holding the last position is far worse than any forecast of motion
+    assert overall["hold"]["ade_m"] > 3 * max(overall[k]["ade_m"] for k in methods[:3])
+    cv, hm = overall["constant_velocity"]["ade_m"], overall["humim"]["ade_m"]
+    assert overall["humim_vs_constant_velocity"]["ade_gain_pct"] == pytest.approx(100 * (cv - hm) / cv)
