@@ -35,6 +35,7 @@ from hilo.planner import demonstrations as D
 log = logging.getLogger(__name__)
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+RESULTS_DIR = Path(__file__).resolve().parent / "results"  # where the committed Table I lives
 CACHE_DIR = Path("/tmp/hilo-demos")
 
 TABLE1 = (
@@ -257,13 +258,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--tick-budget-ms", type=float, default=8.0, help="p99 tick at N_s=50 (10 ms less headroom)"
     )
-    ap.add_argument("--out", type=Path, default=WEIGHTS_DIR)
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help=f"folder for the policy (default {WEIGHTS_DIR}) or, with --table1, the table (default {RESULTS_DIR})",
+    )
     ap.add_argument("--cache", type=Path, default=CACHE_DIR)
     ap.add_argument("--max-ethucy-train", type=int, default=D.DemoConfig.max_ethucy_train)
     ap.add_argument("--max-test", type=int, default=30000, help="held-out windows scored (random subset)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-save", action="store_true")
     args = ap.parse_args(argv)
+    if args.out is None:
+        args.out = RESULTS_DIR if args.table1 else WEIGHTS_DIR
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     cfg = D.DemoConfig(max_ethucy_train=args.max_ethucy_train, seed=args.seed)
     tr, te = load_demos(cfg, args.cache)
