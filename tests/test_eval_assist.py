@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from hilo.evaluation import assist
 from hilo.models.pilco import OptimConfig
 
@@ -26,6 +28,12 @@ def test_a_run_is_reproducible_and_bounded_by_evaluations_alone(shared_data):
     assert a["unassisted_cost"] == b["unassisted_cost"] > 0
     assert a["interaction_s"] == 6.0 + 3.0  # two random episodes of 3 s, one learning episode
     assert 0.0 < a["unassisted_mvc_pct"] < 100.0
+    # one episode over time per stage for Fig. 7: 30 control steps of 0.1 s
+    assert list(a["traces"]) == ["unassisted", "iteration 1"]
+    for tr in a["traces"].values():
+        assert len(tr["t_s"]) == len(tr["theta_rad"]) == len(tr["mvc_pct"]) == 30
+        assert abs(tr["t_s"][-1] - 3.0) < 1e-9
+    assert sum(a["traces"]["iteration 1"]["mvc_pct"]) / 30 == pytest.approx(a["rows"][0]["mvc_pct"])
 
 
 def test_default_search_has_no_time_limit_and_is_the_clis():
@@ -36,8 +44,11 @@ def test_default_search_has_no_time_limit_and_is_the_clis():
     assert optim.max_iter >= optim.max_evals
 
 
-def test_cli_prints_the_iterations_and_ends_with_json(shared_data, capsys):
-    assert assist.main(["--seed", "1", "--iterations", "1", "--max-evals", "15", "--json"]) == 0
+def test_cli_prints_the_iterations_and_ends_with_json(shared_data, capsys, tmp_path):
+    png = tmp_path / "assist.png"
+    args = ["--seed", "1", "--iterations", "1", "--max-evals", "15", "--json", "--plot", str(png)]
+    assert assist.main(args) == 0
+    assert png.stat().st_size > 10_000  # Figs. 6-7: four panels
     out = capsys.readouterr().out.strip().splitlines()
     res = json.loads(out[-1])
     m = res["metrics"]

@@ -94,7 +94,13 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
         xs = np.array(xs)
         return xs, np.array(us), np.array(mvc), float(cost.value_np(xs[1:]).sum())
 
+    def trace(xs, mvc) -> dict:
+        # one episode over time for the plot (Fig. 7): joint angle, and %MVC averaged over both channels
+        return {"t_s": (dt * np.arange(1, steps + 1)).tolist(), "theta_rad": xs[1:, 0].tolist(),
+                "mvc_pct": mvc.mean(1).tolist()}  # fmt: skip
+
     un = [episode(lambda x: 0.0) for _ in range(cfg.unassisted_episodes)]
+    traces = {"unassisted": trace(un[0][0], un[0][2])}
     un_cost = float(np.mean([e[3] for e in un]))
     un_mvc = float(np.mean([e[2].mean() for e in un]))
     data, interaction = [], 0.0
@@ -111,6 +117,7 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
         s0 = np.cov(x0s.T) + 1e-4 * np.eye(4)  # start spread as observed
         res = agent.optimize_policy(m0, s0)
         xs, us, mvc, c = episode(agent.controller().act)
+        traces[f"iteration {it}"] = trace(xs, mvc)
         data.append((xs[:-1], us, xs[1:]))
         interaction += steps * dt
         rows.append({"iteration": it, "data_count": fit["n"], "sparse": fit["sparse"], "model_fit_s": fit["seconds"],
@@ -122,14 +129,60 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
             progress.update(1)
     src = getattr(env, "emg_texture_source", "")
     return {"rows": rows, "texture": src, "unassisted_cost": un_cost, "unassisted_mvc_pct": un_mvc, "interaction_s": interaction,
+            "traces": traces, "target_rad": math.pi / 2,
             "unassisted_final_error_rad": float(np.mean([abs(e[0][-1, 0] - math.pi / 2) for e in un]))}  # fmt: skip
+
+
+def plot(result: dict, path: str) -> None:
+    """The paper's Figs. 6-7 from a `run` result: accumulated cost and mean %MVC per iteration beside
+    the unassisted level, then the joint angle and %MVC over the episode, unassisted and learnt."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["rows"]
+    its = [x["iteration"] for x in rows]
+    fig, axes = plt.subplots(2, 2, figsize=(9, 6))
+    for ax, key, un, label in ((axes[0, 0], "accumulated_cost", result["unassisted_cost"], "accumulated cost"),
+                               (axes[0, 1], "mvc_pct", result["unassisted_mvc_pct"], "mean %MVC")):  # fmt: skip
+        ax.bar(its, [x[key] for x in rows], color="tab:red", label="PILCO")
+        ax.axhline(un, color="tab:green", label="no assistance (mean of the trials)")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(label)
+        ax.set_xticks(its)
+    axes[0, 0].legend(fontsize=8)
+    axes[0, 1].axhline(0.25 * result["unassisted_mvc_pct"], color="0.5", ls=":", label="target: 25 % of it")
+    axes[0, 1].legend(fontsize=8)
+    traces = result["traces"]
+    shown = ["unassisted"] + [k for k in traces if k != "unassisted"]
+    colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(shown) - 1, 1)))
+    for i, name in enumerate(shown):
+        tr = traces[name]
+        style = (
+            {"color": "tab:green", "lw": 2} if name == "unassisted" else {"color": colours[i - 1], "lw": 1.2}
+        )
+        label = "unassisted (first trial)" if name == "unassisted" else name
+        axes[1, 0].plot(tr["t_s"], tr["theta_rad"], label=label, **style)
+        axes[1, 1].plot(tr["t_s"], tr["mvc_pct"], label=label, **style)
+    axes[1, 0].axhline(result["target_rad"], color="0.5", ls=":", label="target")
+    axes[1, 0].set_ylabel("joint angle (rad)")
+    axes[1, 1].set_ylabel("%MVC (mean of E_r, E_l)")
+    for ax in axes[1]:
+        ax.set_xlabel("time in the episode (s)")
+    axes[1, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo eval assist", description=__doc__)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--iterations", type=int, default=5)
-    ap.add_argument("--plot", default=None, help="PNG of the accumulated cost per iteration (Fig. 6)")
+    ap.add_argument(
+        "--plot", default=None, help="PNG of cost and %%MVC per iteration and over the episodes (Figs. 6-7)"
+    )
     ap.add_argument(
         "--max-evals",
         type=int,
@@ -185,19 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         "wall_s": time.perf_counter() - t0,
     }
     if a.plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(5, 3))
-        ax.bar(range(1, len(costs) + 1), costs, color="tab:red", label="PILCO")
-        ax.axhline(r["unassisted_cost"], color="tab:green", label="no assistance")
-        ax.set_xlabel("iteration")
-        ax.set_ylabel("accumulated cost")
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(a.plot, dpi=120)
+        plot(r, a.plot)
     text = (
         format_table(rows)
         + "\n\n"
