@@ -10,8 +10,9 @@ training windows and on the held-out trials/tracks.
 Table I (`--table1`): every architecture of the paper (1LSTM, 2FC, 1FC+2LSTM, 2FC+1LSTM, 2FC+2LSTM)
 at the paper's sizes and at smaller ones, each with the same wall-time budget and epoch cap on the
 same data, with the planner's time per tick at N_s = 50 (one batched MC-dropout pass over N_s
-sequences of T states, unicycle rollouts and costs; one thread). The default is the lowest test
-loss among the architectures whose p99 tick fits `--tick-budget-ms`.
+sequences of T states, unicycle rollouts and costs; one thread). The policy is the paper's Fig. 5
+architecture (2FC+2LSTM); the default is its size with the lowest test loss among those whose p99
+tick fits `--tick-budget-ms` (`pick_default`); the table names the lowest test loss of all rows too.
 """
 
 from __future__ import annotations
@@ -234,6 +235,40 @@ def _data_meta(cfg: D.DemoConfig, tr: D.DemoSet, te: D.DemoSet) -> dict:
     }
 
 
+#: The policy's architecture is the paper's Fig. 5 (2 FC, 2 LSTM, FC): Table I compares the others, and
+#: the default is the size of this one that the table picks.
+POLICY_ARCH = "2FC+2LSTM"
+
+
+def pick_default(rows: list[dict], tick_budget_ms: float) -> dict:
+    """Mark and return the default among Table I's rows: the policy architecture's size with the lowest
+    test L1 among those whose p99 tick fits the budget (the fastest of them if none fits)."""
+    own = [r for r in rows if r["arch"] == POLICY_ARCH] or rows
+    fits = [r for r in own if r["tick_p99_ms"] <= tick_budget_ms]
+    best = (
+        min(fits, key=lambda r: r["metrics"]["test_l1_cost"])
+        if fits
+        else min(own, key=lambda r: r["tick_p99_ms"])
+    )
+    for r in rows:
+        r["chosen"] = r is best
+    return best
+
+
+def table1_note(rows: list[dict], data_note: str, epochs: int, budget_s, tick_budget_ms: float) -> str:
+    lowest = min(rows, key=lambda r: r["metrics"]["test_l1_cost"])
+    fits = [r for r in rows if r["tick_p99_ms"] <= tick_budget_ms]
+    return (
+        f"Same data for all ({data_note}), same budget each: at most {epochs} epochs and {budget_s} s of wall "
+        "time on this shared 2-core CPU (the paper's sizes get far fewer epochs within it). L1 = mean of |v "
+        "err| (m/s) and |w err| (rad/s). Tick: the planner's policy_mpc time at N_s=50, T=10, one thread. "
+        f"Default: the policy's architecture, the paper's Fig. 5 ({POLICY_ARCH}), at its size with the lowest "
+        f"test L1 whose p99 tick is at most {tick_budget_ms} ms. Of all rows, the lowest test L1 is "
+        f"{lowest['arch']} {lowest['size']} ({lowest['metrics']['test_l1_cost']:.4f}); "
+        f"{len(fits)} of {len(rows)} rows fit the tick budget."
+    )
+
+
 def _markdown(rows: list[dict], note: str) -> str:
     head = "| arch | size | hidden states | params | epochs | train L1 | test L1 | tick p50 (ms) | tick p99 (ms) |\n"
     head += "|---|---|---|---|---|---|---|---|---|\n"
@@ -340,17 +375,12 @@ def main(argv: list[str] | None = None) -> int:
             f"epochs {m['epochs_count']:.1f} tick p50 {row['tick_p50_ms']:.2f} p99 {row['tick_p99_ms']:.2f} ms",
             flush=True,
         )
-    fits = [r for r in rows if r["tick_p99_ms"] <= args.tick_budget_ms]
-    best = min(fits or rows, key=lambda r: r["metrics"]["test_l1_cost"])
-    best["chosen"] = True
-    note = (
-        f"Same data for all ({len(tr.X)} train windows / {len(tr.sources)} walks, {len(te.X)} test windows / "
-        f"{len(te.sources)} held-out walks; input: {D.INPUT_SOURCES[cfg.input]}), same budget each: at most "
-        f"{args.epochs} epochs and {args.budget_s} s of wall time on this shared 2-core CPU (the paper's sizes "
-        "get far fewer epochs within it). L1 = mean of |v err| (m/s) and |w err| (rad/s). Tick: the planner's "
-        "policy_mpc time at N_s=50, T=10, one thread. Default: lowest test L1 with p99 tick <= "
-        f"{args.tick_budget_ms} ms."
+    best = pick_default(rows, args.tick_budget_ms)
+    data_note = (
+        f"{len(tr.X)} train windows / {len(tr.sources)} walks, {len(te.X)} test windows / "
+        f"{len(te.sources)} held-out walks; input: {D.INPUT_SOURCES[cfg.input]}"
     )
+    note = table1_note(rows, data_note, args.epochs, args.budget_s, args.tick_budget_ms)
     print(_markdown(rows, note))
     if not args.no_save:
         args.out.mkdir(parents=True, exist_ok=True)
