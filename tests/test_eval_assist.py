@@ -58,3 +58,26 @@ def test_cli_prints_the_iterations_and_ends_with_json(shared_data, capsys, tmp_p
     assert res["run"]["config"]["optim"]["time_limit_s"] == 0.0
     assert res["run"]["config"]["optim"]["max_iter"] == 15
     assert any(line.startswith("iteration") for line in out)
+
+
+def test_the_live_learner_runs_the_task_that_eval_assist_evaluates():
+    # `hilo learner`'s PILCO settings are the evaluated ones: cost, policy, model and search budget
+    # (the live learner adds a wall-clock bound, a safety limit the offline eval must not have)
+    import dataclasses
+
+    import numpy as np
+
+    from hilo.learner.trainer import AssistTrainer
+
+    live = AssistTrainer().agent
+    _, cost, pc = assist.make_task(assist.AssistEvalConfig(), seed=0)
+    assert np.allclose(live.cost.weight.cpu().numpy(), cost.weight.cpu().numpy())
+    assert live.cost.idx == cost.idx
+
+    def settings(c):
+        d = dataclasses.asdict(c)
+        d["optim"].pop("time_limit_s")
+        return d
+
+    assert settings(live.config) == settings(pc)
+    assert live.config.optim.time_limit_s > 0

@@ -83,14 +83,20 @@ class TrainerConfig:
     mu0: tuple[float, float, float, float] = (0.0, 0.0, 1.5, 1.5)  # paper
     #: S_0: the start's spread (arm at rest, the subject's onset co-contraction varies a little).
     s0_diag: tuple[float, float, float, float] = (1e-4, 1e-4, 0.05, 0.05)
-    #: Cost weight on (E_r, E_l) in the exponent: the paper's T_v = diag(0.0005, 0.0001) over
-    #: sigma_c^2 = 1e-3 (the paper leaves sigma_c open; this puts c ~ 0.4 at the onset E = 1.5,
-    #: where the saturating cost still has a gradient).
-    cost_weight: tuple[float, float] = (0.5, 0.1)
-    max_evals: int = 60  # policy-search evaluations per iteration
-    time_limit_s: float = 30.0  # per policy search: an iteration well inside one 3 s episode x 10
+    # The task's settings are those `hilo eval assist` evaluates (hilo.evaluation.assist.make_task; a
+    # test holds the two together), so that its figures describe what this learner does.
+    #: The paper's T_v on (E_r, E_l), in the exponent over sigma_c^2 = cost_width^2 (see eval assist).
+    t_v: tuple[float, float] = (0.0005, 0.0001)
+    cost_width: float = 0.04
+    max_evals: int = 120  # policy-search evaluations per iteration (L-BFGS iterations bounded alike)
+    #: A live bound besides the evaluations, which the offline eval does without: alone, a search of
+    #: 120 evaluations takes 12-13 s here; on a loaded robot computer this stops it in good time.
+    time_limit_s: float = 30.0
+    policy_restarts: int = 2  # screened random restarts when a start stalls (PilcoConfig)
+    max_exact: int = 100  # FITC above this many transitions, with n_inducing shared inducing inputs
+    n_inducing: int = 50
     gp_restarts: int = 2
-    gp_max_iter: int = 150  # L-BFGS iterations per GP restart (PILCO's default here)
+    gp_max_iter: int = 80  # L-BFGS iterations per GP restart
     #: Torch threads of the learner: it shares the robot's CPU with the control loop.
     torch_threads: int = 1
     seed: int = 0
@@ -113,18 +119,24 @@ class AssistTrainer:
 
         from hilo.models.pilco import OptimConfig, Pilco, PilcoConfig, SaturatingCost, StateSpec
         from hilo.models.pilco.kernels import GPTrainConfig
+        from hilo.models.pilco.sparse import SparseGPConfig
 
         self.cfg = c = cfg or TrainerConfig()
         if c.torch_threads > 0:
             torch.set_num_threads(c.torch_threads)
         spec = StateSpec(state_dim=4)  # theta is not wrapped: a reach within (-pi, pi)
-        cost = SaturatingCost(target=[0.0, 0.0], weight=list(c.cost_weight), idx=(2, 3))
+        weight = np.diag(c.t_v) / c.cost_width**2
+        cost = SaturatingCost(target=[0.0, 0.0], weight=weight, idx=(2, 3))
+        gp = {"restarts": c.gp_restarts, "max_iter": c.gp_max_iter, "seed": c.seed}
         pc = PilcoConfig(
             n_basis=c.n_basis,
             u_max=(c.u_max_nm,),
             horizon=c.horizon,
-            optim=OptimConfig(max_evals=c.max_evals, time_limit_s=c.time_limit_s),
-            gp=GPTrainConfig(restarts=c.gp_restarts, max_iter=c.gp_max_iter, seed=c.seed),
+            optim=OptimConfig(max_evals=c.max_evals, max_iter=c.max_evals, time_limit_s=c.time_limit_s),
+            gp=GPTrainConfig(**gp),
+            sparse=SparseGPConfig(n_inducing=c.n_inducing, **gp),
+            max_exact=c.max_exact,
+            policy_restarts=c.policy_restarts,
             seed=c.seed,
             device=c.device,
         )
