@@ -3,6 +3,7 @@ user's machine without the data, and fails under CI (CI=true), where the data is
 
 from __future__ import annotations
 
+import json
 import os
 
 import pytest
@@ -18,6 +19,17 @@ def shared_data():
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(f"CI must have the shared data: {e}")
         pytest.skip(str(e))
+
+
+@pytest.fixture
+def json_line(capsys):
+    """Reads what a command printed since the last read and returns its final line as JSON: the
+    {metrics, run} document that `--json` ends with (DESIGN.md, "Command-line conventions")."""
+
+    def read() -> dict:
+        return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+    return read
 
 
 @pytest.fixture

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from hilo.evaluation import assist
+from hilo.learner.trainer import AssistTrainer
 from hilo.models.pilco import OptimConfig
 
 
@@ -63,12 +66,6 @@ def test_cli_prints_the_iterations_and_ends_with_json(shared_data, capsys, tmp_p
 def test_the_live_learner_runs_the_task_that_eval_assist_evaluates():
     # `hilo learner`'s PILCO settings are the evaluated ones: cost, policy, model and search budget
     # (the live learner adds a wall-clock bound, a safety limit the offline eval must not have)
-    import dataclasses
-
-    import numpy as np
-
-    from hilo.learner.trainer import AssistTrainer
-
     live = AssistTrainer().agent
     _, cost, pc = assist.make_task(assist.AssistEvalConfig(), seed=0)
     assert np.allclose(live.cost.weight.cpu().numpy(), cost.weight.cpu().numpy())

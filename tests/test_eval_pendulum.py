@@ -3,22 +3,16 @@ and the exit status that says whether the swing-up target was met."""
 
 from __future__ import annotations
 
-import json
-
 import pytest
 
 from hilo.evaluation import bench_pilco, pendulum
 
 
-def _json_line(capsys) -> dict:
-    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-
-
-def test_pendulum_cli_reports_every_iteration_and_fails_when_not_solved(capsys):
+def test_pendulum_cli_reports_every_iteration_and_fails_when_not_solved(json_line):
     # one learning iteration of 4 evaluations cannot swing the pendulum up: the run says so in its
     # metrics and in its exit status, and still reports what the issue asks per iteration
     assert pendulum.main(["--seeds", "1", "--max-iters", "1", "--max-evals", "4", "--json"]) == 1
-    res = _json_line(capsys)
+    res = json_line()
     m = res["metrics"]
     assert m["seeds_count"] == 1 and m["solved_within_54s_count"] == 0
     assert m["solved_interaction_s"] == [None] and m["solved_iteration_count"] == [None]
@@ -41,10 +35,10 @@ def test_pendulum_run_seed_stops_once_solved():
     assert r["solved_interaction_s"] == r["rows"][0]["interaction_s"] == pytest.approx(30.0)
 
 
-def test_bench_pilco_times_each_optimiser_from_the_same_start(capsys):
+def test_bench_pilco_times_each_optimiser_from_the_same_start(json_line):
     args = ["--tasks", "pendulum", "--methods", "lbfgs,adam", "--evals", "3", "--reps", "1", "--json"]
     assert bench_pilco.main(args) == 0
-    m = _json_line(capsys)["metrics"]["pendulum"]
+    m = json_line()["metrics"]["pendulum"]
     assert m["data_count"] == 200  # the GPflow reference point: 5 rollouts of 40
     assert m["objective_grad_s"] > 0 and m["objective_grad_reference_s"] > 0
     for method in ("lbfgs", "adam"):

@@ -3,18 +3,16 @@ tracked and coupling parts skipped to keep it to seconds)."""
 
 from __future__ import annotations
 
-import json
-
 import pytest
 
 from hilo.intention import eval_prediction
 
 
-def test_walking_forecasts_are_scored_on_the_same_windows_beside_the_baselines(shared_data, capsys):
+def test_walking_forecasts_are_scored_on_the_same_windows_beside_the_baselines(shared_data, json_line):
     walking = shared_data / "walking" / "pelvis_csv"
     args = ["--walking", str(walking), "--no-tracked", "--no-coupling", "--json"]
     assert eval_prediction.main(args) == 0
-    overall = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["metrics"]["humim"]["overall"]
+    overall = json_line()["metrics"]["humim"]["overall"]
     methods = ("humim", "humim_mocap", "constant_velocity", "hold")
     counts = {overall[k]["windows_count"] for k in methods}
     assert len(counts) == 1 and counts.pop() > 100  # every method on the same held-out windows

@@ -145,25 +145,23 @@ def test_noisy_truth_tracker_is_not_the_truth():
     assert 0.015 < errs[:, 0].std() < 0.05 and 0.04 < errs[:, 2].std() < 0.12
 
 
-def test_eval_following_pools_seeds_and_lists_each(shared_data, capsys):
+def test_eval_following_pools_seeds_and_lists_each(shared_data, json_line):
     """`hilo eval following --seeds 2`: the table pools both seeds' runs, each seed's own figures are
     in the run record, and the runs of different seeds differ (their draws never coincide)."""
-    import json
-
     from hilo.data.paths import data_path
     from hilo.planner.eval_following import main
 
     walking = data_path("walking", "pelvis_csv")
     args = ["--walking", str(walking), "--profile", "ataxic", "--modes", "kinematic", "--max-seconds", "3"]
     assert main([*args, "--seeds", "2", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    out = json_line()
     per_seed = out["run"]["per_seed"]
     assert out["run"]["seeds"] == [0, 1] and set(per_seed) == {"0", "1"}
     pooled = out["metrics"]["kinematic"]["position_rmse_m"]
     s0, s1 = (per_seed[k]["kinematic"]["position_rmse_m"] for k in ("0", "1"))
     assert s0 != s1 and min(s0, s1) <= pooled <= max(s0, s1)
     assert main([*args, "--json"]) == 0  # one seed: seed 0 alone, as before
-    one = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    one = json_line()
     assert one["metrics"]["kinematic"]["position_rmse_m"] == pytest.approx(s0)
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
@@ -22,7 +20,7 @@ def test_annotation_matching(shared_data):
 
 
 @pytest.mark.slow  # ~6 s of CPU: the whole recording through the tracker and the baseline
-def test_report_split_meets_targets(shared_data, capsys):
+def test_report_split_meets_targets(shared_data, json_line):
     d = shared_data / "legtracker"
     argv = [
         "--scans",
@@ -34,7 +32,7 @@ def test_report_split_meets_targets(shared_data, capsys):
         "--json",
     ]
     assert eval_tracking.main(argv) == 0
-    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["metrics"]
+    m = json_line()["metrics"]
     tr, base = m["tracker"], m["nearest_cluster"]
     assert tr["tracked_frac"] >= 0.97
     assert tr["position_rmse_m"] <= 0.09

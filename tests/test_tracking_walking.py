@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -34,10 +33,10 @@ def _link_trials(shared_data, tmp_path):
     return tmp_path
 
 
-def test_walking_eval_on_two_real_trials_meets_targets(shared_data, tmp_path, capsys):
+def test_walking_eval_on_two_real_trials_meets_targets(shared_data, tmp_path, json_line):
     root = _link_trials(shared_data, tmp_path)
     assert eval_tracking.main(["--walking", str(root), "--json"]) == 0
-    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    out = json_line()
     m = out["metrics"]
     own, model = m["own_markers"], m["gait_model"]
     # C3D trials with leg markers: own legs; the pelvis CSVs: the gait model.

@@ -360,11 +360,10 @@ def tune_mpc(
     SEED_STRIDE s + j), so that a setting does not win on one seed's draws alone."""
     from tqdm import tqdm
 
-    jobs = training_subset(n_walking, n_ethucy, ethucy_every_profile)
-    gains = load_kinematic_gains()
-
     if objective not in ("per_dataset", "pooled"):
         raise ValueError(f"objective {objective!r} is not 'per_dataset' or 'pooled'")
+    jobs = training_subset(n_walking, n_ethucy, ethucy_every_profile)
+    gains = load_kinematic_gains()
 
     def score(mode: str, cfg: PlannerConfig) -> dict[str, dict[str, float]]:
         runs: dict[str, list] = {"walking": [], "ethucy": []}
