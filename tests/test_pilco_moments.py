@@ -135,6 +135,30 @@ def test_expected_saturating_cost_vs_monte_carlo():
     x = _samples(m, s)
     mc = torch.as_tensor(cost.value_np(x.numpy()))
     assert abs(float(ec) - float(mc.mean())) <= 0.01 * float(mc.abs().max())
+    # its variance within 3 % of the MC variance (the block's scale), non-negative
+    vc, vmc = float(cost.variance(m, s)), float(mc.var())
+    assert vc >= 0.0 and abs(vc - vmc) <= 0.03 * vmc, (vc, vmc)
+
+
+def test_saturating_cost_mean_and_variance_1d_against_quadrature():
+    """1-D: E[c] and var[c] of the closed forms against numerical integration over the Gaussian, to 1e-8."""
+    from scipy import integrate
+
+    for mu, var, w, z in ((0.3, 0.2, 2.0, -0.1), (1.5, 0.05, 0.7, 0.0), (0.0, 1.3, 4.0, 0.2)):
+        cost = SaturatingCost([z], [[w]])
+        m, s = torch.tensor([mu], dtype=D64), torch.tensor([[var]], dtype=D64)
+        sd = math.sqrt(var)
+
+        def moment(k, sd=sd, mu=mu, w=w, z=z):
+            def f(x):
+                c = 1.0 - math.exp(-0.5 * w * (x - z) ** 2)
+                return c**k * math.exp(-0.5 * ((x - mu) / sd) ** 2) / (sd * math.sqrt(2 * math.pi))
+
+            return integrate.quad(f, mu - 12 * sd, mu + 12 * sd, epsabs=1e-13, epsrel=1e-12)[0]
+
+        e1, e2 = moment(1), moment(2)
+        assert abs(float(cost.expected(m, s)) - e1) <= 1e-8
+        assert abs(float(cost.variance(m, s)) - (e2 - e1 * e1)) <= 1e-8
 
 
 def test_1d_closed_forms():

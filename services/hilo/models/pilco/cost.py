@@ -1,5 +1,7 @@
 """Saturating cost c(z) = 1 - exp(-0.5 (z - z*)^T W (z - z*)) and its exact expectation under
-z ~ N(m, S): 1 - |I + S W|^-1/2 exp(-0.5 (m - z*)^T W (I + S W)^-1 (m - z*)).
+z ~ N(m, S): 1 - |I + S W|^-1/2 exp(-0.5 (m - z*)^T W (I + S W)^-1 (m - z*)), and its variance:
+with r_k = E[exp(-k/2 d^T W d)] = |I + k S W|^-1/2 exp(-k/2 (m - z*)^T W (I + k S W)^-1 (m - z*)),
+var[c] = r_2 - r_1^2 (c and 1 - c share their variance; W scaled by k is again a saturating cost's).
 
 W is the weight matrix in the exponent: the paper's T / sigma_c^2 (Eq. 6 with T read as a weight, since
 T_s = 0 makes T^-1 undefined)."""
@@ -76,6 +78,20 @@ class SaturatingCost:
             det = torch.linalg.det(eye + si @ w)
             return 1.0 - torch.exp(-0.5 * d @ isw @ d) / torch.sqrt(det)
         return _ExpectedCost.apply(d, si, w)
+
+    def variance(self, m: torch.Tensor, s: torch.Tensor, t: int | None = None) -> torch.Tensor:
+        """var[c(z_t)] for z ~ N(m, s), as `expected` reads its arguments: r_2 - r_1^2 (module docstring)."""
+        mi = m[self.idx]
+        si = s[self.idx][:, self.idx]
+        eye = torch.eye(mi.shape[0], dtype=m.dtype, device=m.device)
+        d = mi - self.target_at(None if t is None else t - 1)
+
+        def r(k: float) -> torch.Tensor:
+            wk = k * self.weight
+            iswk = torch.linalg.solve(eye + wk @ si, wk)
+            return torch.exp(-0.5 * d @ iswk @ d) / torch.sqrt(torch.linalg.det(eye + si @ wk))
+
+        return (r(2.0) - r(1.0) ** 2).clamp_min(0.0)  # >= 0 exactly; the clamp takes rounding below zero
 
     def value_np(self, z: np.ndarray) -> np.ndarray:
         """c(z) for deterministic (augmented) states z (..., Dz); with a trajectory z is (H, Dz), x_1..x_H."""
