@@ -48,9 +48,10 @@ def test_action_is_clipped_and_seeded(shared_data):
     a, b = AssistedArmEnv(cfg, seed=5), AssistedArmEnv(cfg, seed=5)
     a.reset(), b.reset()
     np.testing.assert_array_equal(a.step(100.0), b.step(10.0))
-    c = AssistedArmEnv(cfg, seed=6)
-    c.reset()
-    assert not np.array_equal(c.step(10.0), AssistedArmEnv(cfg, seed=5).reset())
+    # another seed: the same step from the same start gives another state (noise and texture differ)
+    c, d = AssistedArmEnv(cfg, seed=6), AssistedArmEnv(cfg, seed=5)
+    c.reset(), d.reset()
+    assert not np.array_equal(c.step(10.0), d.step(10.0))
 
 
 def test_synthesizer_scaling(shared_data):
