@@ -18,7 +18,7 @@ def _blocks(x, rng):
         i += n
 
 
-@pytest.mark.parametrize("fs", [250.0, 1000.0])
+@pytest.mark.parametrize("fs", [250.0, 1000.0, 1024.0, 300.0])
 def test_blockwise_equals_whole(fs):
     rng = np.random.default_rng(3)
     x = (
@@ -37,7 +37,8 @@ def test_blockwise_equals_whole(fs):
     np.testing.assert_array_equal(ends, whole.envelope_end_index)
     # eq. 25: each E is the sum of 25 consecutive rectified samples
     np.testing.assert_allclose(whole.envelope, envelope_sums(whole.rectified), atol=1e-12)
-    assert len(whole.rectified) == len(x) // int(fs / 250) + (len(x) % int(fs / 250) > 0)
+    # one output per 4 ms: sample k at input index k fs / 250, for every such index the input reached
+    assert len(whole.rectified) == int((len(x) - 1) * 250 // fs) + 1
 
 
 def _gain(f_hz, fs=250.0, mains=50.0):
@@ -45,7 +46,7 @@ def _gain(f_hz, fs=250.0, mains=50.0):
     x = np.sin(2 * np.pi * f_hz * t)[:, None]
     p = EmgProcessor(fs, 1, EmgProcessingConfig(mains_hz=mains))
     y = p.rectify(x)
-    return y[int(4 * fs) :].max()  # steady state, |sin| peak = amplitude
+    return y[4 * 250 :].max()  # steady state (after 4 s of output at 250 Hz), |sin| peak = amplitude
 
 
 def test_notch_and_band():
@@ -62,8 +63,21 @@ def test_resampling_rejects_aliases():
     t = np.arange(int(4 * fs)) / fs
     y = EmgProcessor(fs, 1).rectify(np.sin(2 * np.pi * 400 * t)[:, None])
     assert y[500:].max() < 0.01
-    with pytest.raises(ValueError):
-        EmgProcessor(300.0, 1)
+    with pytest.raises(ValueError, match="below"):
+        EmgProcessor(200.0, 1)
+
+
+def test_non_integer_source_rate():
+    """A 1024 Hz amplifier: the in-band passes as at 250 Hz, 400 Hz (an alias of 100 Hz) is rejected,
+    and the offline (zero-phase) chain resamples it too."""
+    assert 0.85 < _gain(80.0, fs=1024.0) < 1.05
+    assert abs(_gain(80.0, fs=1024.0) - _gain(80.0)) < 0.05
+    fs = 1024.0
+    t = np.arange(int(4 * fs)) / fs
+    y = EmgProcessor(fs, 1).rectify(np.sin(2 * np.pi * 400 * t)[:, None])
+    assert y[500:].max() < 0.01
+    off = filter_offline(np.sin(2 * np.pi * 80 * t), fs)
+    assert len(off) == 1000 and 0.85 < np.abs(off[300:700]).max() < 1.05
 
 
 def test_uci_envelope_is_sane(shared_data):

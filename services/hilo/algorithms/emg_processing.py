@@ -1,4 +1,4 @@
-"""Causal EMG processing: raw blocks (any integer multiple of 250 Hz) -> rectified 250 Hz -> E at 10 Hz.
+"""Causal EMG processing: raw blocks (any rate from 250 Hz up) -> rectified 250 Hz -> E at 10 Hz.
 
 The chain follows the assistive-PILCO paper (papers/assistive-pilco-emg.md, Sec. V-A): EMG sampled
 every 4 ms, full-wave rectified, and summed over 25 samples into E (eq. 25), one value per 0.1 s
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 from scipy import signal
@@ -55,20 +56,33 @@ def _as_2d(block: np.ndarray, n_channels: int) -> np.ndarray:
 
 
 class CausalResampler:
-    """Integer-factor decimation with a causal anti-alias filter whose state spans blocks."""
+    """Causal resampling to fs_out with an anti-alias low-pass whose state spans blocks.
+
+    An integer ratio decimates (every factor-th filtered sample). Any other ratio above 1 (a 1024 Hz
+    amplifier, a 2000 Hz file) interpolates the filtered signal linearly at the output instants
+    k / fs_out: causal, since output k needs only the input samples up to just after it, and exact on
+    the sample grid, so block sizes do not change the result. Linear interpolation between samples at
+    fs_in >= 2 fs_out passes the 110 Hz band edge with a loss of a few per cent at most (sinc^2 of
+    110 / fs_in). Below fs_out the band-pass would lie above the source's Nyquist: refused."""
 
     def __init__(self, fs_in_hz: float, fs_out_hz: float, n_channels: int, cfg: EmgProcessingConfig):
         ratio = fs_in_hz / fs_out_hz
+        if not ratio >= 1.0 - 1e-9:
+            raise ValueError(f"source rate {fs_in_hz} Hz is below the processing rate {fs_out_hz} Hz")
         factor = int(round(ratio))
-        if factor < 1 or abs(ratio - factor) > 1e-9:
-            raise ValueError(
-                f"source rate {fs_in_hz} Hz is not an integer multiple of {fs_out_hz} Hz; "
-                "resample it to a multiple first"
-            )
-        self.factor = factor
         self.n_channels = n_channels
-        self._phase = 0  # input samples consumed modulo factor
-        if factor > 1:
+        self._phase = 0  # input samples consumed modulo factor (integer ratio)
+        if abs(ratio - factor) <= 1e-9:
+            self.factor: int | None = factor
+        else:
+            self.factor = None
+            # output k lies at input index k * num / den, in exact integers: no drift over hours
+            r = Fraction(fs_in_hz).limit_denominator(10**6) / Fraction(fs_out_hz).limit_denominator(10**6)
+            self._num, self._den = r.numerator, r.denominator
+            self._k = 0  # next output sample
+            self._n_in = 0  # input samples consumed
+            self._last: np.ndarray | None = None  # the last filtered input sample (index _n_in - 1)
+        if ratio > 1.0 + 1e-9:
             self._sos = signal.butter(
                 cfg.aa_order, cfg.aa_cutoff_frac * fs_out_hz / 2, btype="low", fs=fs_in_hz, output="sos"
             )
@@ -78,6 +92,8 @@ class CausalResampler:
 
     def reset(self) -> None:
         self._phase = 0
+        if self.factor is None:
+            self._k, self._n_in, self._last = 0, 0, None
         if self._sos is not None:
             self._zi[:] = 0.0
 
@@ -85,10 +101,32 @@ class CausalResampler:
         if self._sos is None or len(x) == 0:
             return x
         y, self._zi = signal.sosfilt(self._sos, x, axis=0, zi=self._zi)
-        # keep input samples whose global index is a multiple of factor
-        start = (-self._phase) % self.factor
-        self._phase = (self._phase + len(x)) % self.factor
-        return y[start :: self.factor]
+        if self.factor is not None:
+            # keep input samples whose global index is a multiple of factor
+            start = (-self._phase) % self.factor
+            self._phase = (self._phase + len(x)) % self.factor
+            return y[start :: self.factor]
+        return self._interpolate(y)
+
+    def _interpolate(self, y: np.ndarray) -> np.ndarray:
+        base = self._n_in if self._last is None else self._n_in - 1  # global index of z[0]
+        z = y if self._last is None else np.vstack([self._last[None], y])
+        end = self._n_in + len(y) - 1  # global index of the newest sample
+        # every output at or before the newest sample: one strictly before it has its right neighbour
+        # here, one exactly on it needs none
+        k_max = (end * self._den) // self._num
+        ks = np.arange(self._k, k_max + 1, dtype=np.int64)
+        pos_num = ks * self._num
+        i0 = pos_num // self._den
+        frac = (pos_num % self._den) / self._den
+        j0 = i0 - base
+        j1 = np.minimum(j0 + 1, len(z) - 1)
+        out = z[j0] * (1.0 - frac)[:, None] + z[j1] * frac[:, None]
+        if len(ks):
+            self._k = int(ks[-1]) + 1
+        self._n_in += len(y)
+        self._last = y[-1].copy()
+        return out
 
 
 class EmgProcessor:
@@ -165,9 +203,9 @@ def filter_offline(x: np.ndarray, fs_in_hz: float, config: EmgProcessingConfig |
     x = np.asarray(x, dtype=float)
     if x.ndim == 1:
         x = x[:, None]
-    factor = int(round(fs_in_hz / cfg.fs_out_hz))
-    if factor > 1:
-        x = signal.resample_poly(x, 1, factor, axis=0)
+    r = Fraction(cfg.fs_out_hz).limit_denominator(10**6) / Fraction(fs_in_hz).limit_denominator(10**6)
+    if r != 1:
+        x = signal.resample_poly(x, r.numerator, r.denominator, axis=0)
     sos = signal.butter(cfg.band_order, cfg.band_hz, btype="bandpass", fs=cfg.fs_out_hz, output="sos")
     y = signal.sosfiltfilt(sos, x, axis=0)
     if cfg.mains_hz is not None and cfg.mains_hz < cfg.fs_out_hz / 2:
