@@ -147,3 +147,52 @@ def test_health_on_real_rest(shared_data):
     for i in range(0, 2000, 10):
         state = mon.update(rec.samples_mv[i : i + 10], i / 1000)
     assert state is EmgHealth.OK
+
+
+@pytest.mark.parametrize("name", ["uci_lowerlimb_3Asen.txt", "biosppy_emg_1.txt"])
+def test_real_recordings_never_read_broken(shared_data, name):
+    """Every half second of both real recordings, rest and bursts, with the rail unknown (as on the bus):
+    never SATURATED or FLAT, the checks that look at the signal's values alone."""
+    rec = load_recording(shared_data / "emg" / name)
+    n = rec.samples_mv.shape[1]
+    mon = EmgHealthMonitor(rec.fs_hz, n)
+    seen = set()
+    for i in range(0, len(rec.samples_mv), 20):
+        seen.add(mon.update(rec.samples_mv[i : i + 20], i / rec.fs_hz))
+    assert seen <= {EmgHealth.OK, EmgHealth.NO_DATA_YET}, seen
+
+
+def test_health_with_the_rail_unknown():
+    """Clipping and a stuck channel that flickers by one step, seen without a rail (a bus source)."""
+    rng = np.random.default_rng(4)
+    fs, t = 250.0, 0.0
+
+    def run(make, n=50):
+        nonlocal t
+        mon = EmgHealthMonitor(fs, 2)
+        for _ in range(n):
+            t += 0.02
+            state = mon.update(make(), t)
+        return state, mon.channel_state
+
+    assert run(lambda: rng.normal(0, 0.3, (5, 2)))[0] is EmgHealth.OK
+    # an amplifier clipping at +-1 mV: a third of the samples on the rails
+    assert run(lambda: np.clip(rng.normal(0, 1.0, (5, 2)), -1, 1))[0] is EmgHealth.SATURATED
+
+    # light clipping on one channel only: ~7 % of its samples on each rail (+-0.45 mV)
+    def light():
+        b = rng.normal(0, 0.3, (5, 2))
+        b[:, 1] = np.clip(b[:, 1], -0.45, 0.45)
+        return b
+
+    state, per_channel = run(light)
+    assert state is EmgHealth.SATURATED and per_channel == [EmgHealth.OK, EmgHealth.SATURATED]
+    # a stuck channel flickering between two 1 uV steps (the serial format's quantum)
+
+    def stuck():
+        b = rng.normal(0, 0.3, (5, 2))
+        b[:, 0] = 0.5 + 0.001 * rng.integers(0, 2, 5)
+        return b
+
+    state, per_channel = run(stuck)
+    assert state is EmgHealth.FLAT and per_channel == [EmgHealth.FLAT, EmgHealth.OK]

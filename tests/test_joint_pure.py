@@ -91,6 +91,20 @@ def test_pipeline_250hz_blocks_give_e_at_10hz_with_health():
     assert p.check(t + 1.0) is EmgHealth.DISCONNECTED
 
 
+def test_pipeline_without_any_data_becomes_disconnected():
+    """A source that never delivers (a device that does not open, blocks that never fit): UNKNOWN at
+    first, DISCONNECTED after the start-up timeout, from the first time it was asked."""
+    p = EmgPipeline(PipelineConfig())
+    assert p.check(10.0) is EmgHealth.NO_DATA_YET
+    assert p.check(10.9) is EmgHealth.NO_DATA_YET
+    assert p.check(11.1) is EmgHealth.DISCONNECTED and not p.health.assist_allowed
+    # blocks that do not fit the configuration (channel 1 of a one-channel source) count as none
+    q = EmgPipeline(PipelineConfig(channels=(0, 1)))
+    with pytest.raises(ValueError):
+        q.feed(np.zeros((5, 1)), 250.0, 0.0, 0)
+    assert q.check(1.5) is EmgHealth.DISCONNECTED
+
+
 def test_pipeline_1khz_one_channel_and_mvc_calibration(tmp_path):
     rng = np.random.default_rng(1)
     f = tmp_path / "mvc.json"

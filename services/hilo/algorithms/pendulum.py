@@ -47,6 +47,7 @@ class Pendulum:
         return self.state.copy()
 
     def gym_reward(self, state: np.ndarray, u: float) -> float:
-        """Pendulum-v1's reward for one simulator step (summed over the substeps by the caller)."""
+        """Pendulum-v1's reward formula for one action, on the state given (`run_episode` passes the
+        state after the action, where gym scores the one before it) and summed over the actions."""
         th = (state[0] + np.pi) % (2 * np.pi) - np.pi
         return -(th**2 + 0.1 * state[1] ** 2 + 0.001 * u**2)

@@ -65,6 +65,7 @@ class EmgPipeline:
         self.fs_in: float | None = None
         self.n_source_channels: int | None = None
         self.health = EmgHealth.NO_DATA_YET
+        self._t_start: float | None = None  # the first time the pipeline was asked or fed
         self.nan_blocks = 0
         self.blocks = 0
         self.calibration = MvcCalibration(np.asarray(self.cfg.mvc.e_max, dtype=float))
@@ -103,6 +104,8 @@ class EmgPipeline:
     def feed(
         self, block: np.ndarray, fs_hz: float, now: float, stamp_ns: int, rail_mv: float | None = None
     ) -> list[Envelope]:
+        if self._t_start is None:
+            self._t_start = now
         x = np.asarray(block, dtype=float)
         if x.ndim == 1:
             x = x[:, None]
@@ -131,9 +134,15 @@ class EmgPipeline:
         return res
 
     def check(self, now: float) -> EmgHealth:
-        """Health without new data (a silent source becomes DISCONNECTED)."""
+        """Health without new data: a source silent for the disconnect timeout, or one that has given
+        nothing for `startup_timeout_s` since the start (never opened, or its blocks unusable), is
+        DISCONNECTED."""
+        if self._t_start is None:
+            self._t_start = now
         if self.monitor is not None:
             self.health = self.monitor.check(now)
+        elif now - self._t_start > self.cfg.health.startup_timeout_s:
+            self.health = EmgHealth.DISCONNECTED
         return self.health
 
     def _calibrate(self, e: np.ndarray, now: float) -> None:

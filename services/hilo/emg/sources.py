@@ -339,8 +339,19 @@ class HealthConfig:
     window_s: float = 0.5  # judge the last half second: 5 control periods
     disconnect_timeout_s: float = 0.3  # 3 control periods without data: assist must stop
     flat_ptp_mv: float = 2e-4  # below a quarter of one UCI/BITalino quantum (~0.8 uV): no signal at all
+    # ... or this few distinct values in the window: a stuck channel flickering by a step or two. The
+    # real recordings at rest hold at least 11 (UCI, 0.7 uV steps) and 42 (BioSPPy) per half second.
+    flat_max_levels: int = 4
     rail_frac: float = 0.999  # a sample this close to the rail counts as clipped
     saturated_frac: float = 0.05  # 5 % clipped samples in the window: the amplifier is saturating
+    # Rail unknown (a bus source, a file without one): clipping shows as saturated_frac of the window
+    # sitting exactly at its maximum or at its minimum, judged on windows of more than clip_min_levels
+    # distinct values (a quiet, coarsely quantised signal can sit on its few extremes by chance, and a
+    # quiet signal is not saturating). The real recordings put at most 2.2 % of a half second on one
+    # extreme.
+    clip_min_levels: int = 16
+    # no data at all this long after start (a device that never opens, a file that never delivers)
+    startup_timeout_s: float = 1.0
 
 
 @dataclass
@@ -383,12 +394,9 @@ class EmgHealthMonitor:
             v = x[:, ch]
             if not np.all(np.isfinite(v)):
                 states.append(EmgHealth.NAN)
-            elif (
-                self.rail_mv is not None
-                and np.mean(np.abs(v) >= cfg.rail_frac * self.rail_mv) >= cfg.saturated_frac
-            ):
+            elif self._saturated(v):
                 states.append(EmgHealth.SATURATED)
-            elif len(x) >= self._win and np.ptp(v) < cfg.flat_ptp_mv:
+            elif len(x) >= self._win and (np.ptp(v) < cfg.flat_ptp_mv or _levels(v) <= cfg.flat_max_levels):
                 states.append(EmgHealth.FLAT)
             elif len(x) < self._win:
                 states.append(EmgHealth.NO_DATA_YET)  # not yet a full window to judge
@@ -399,3 +407,17 @@ class EmgHealthMonitor:
             if s in states:
                 return s
         return EmgHealth.OK
+
+    def _saturated(self, v: np.ndarray) -> bool:
+        cfg = self.config
+        if self.rail_mv is not None:
+            return bool(np.mean(np.abs(v) >= cfg.rail_frac * self.rail_mv) >= cfg.saturated_frac)
+        if len(v) < self._win or _levels(v) <= cfg.clip_min_levels:
+            return False
+        return bool(max(np.mean(v == v.max()), np.mean(v == v.min())) >= cfg.saturated_frac)
+
+
+def _levels(v: np.ndarray) -> int:
+    """Distinct values in the window."""
+    return len(np.unique(v))
+

@@ -1,7 +1,9 @@
 """`hilo bench pilco`: seconds of model training, of one objective+gradient and of a policy optimisation
 on the pendulum task (200 transitions, horizon 40, 30 basis functions: the GPflow PILCO reference point,
 0.86 s per objective+gradient) and the assist task (150 transitions, horizon 30, 20 basis functions);
-optimisers side by side at the same evaluation budget from the same start."""
+optimisers side by side at the same evaluation budget from the same start. By default that budget is
+the task's own (`hilo eval pendulum` / `eval assist`: its evaluations and restarts), so that the
+policy seconds are those of one real iteration; `--evals N` cuts it to N for a quick comparison."""
 
 from __future__ import annotations
 
@@ -76,8 +78,10 @@ def _assist_agent(seed: int):
         np.array([0, 0, 1.5, 1.5]), np.diag([1e-4, 1e-4, 0.05, 0.05]))  # fmt: skip
 
 
-def bench_task(name: str, make, evals: int, reps: int, methods, seed: int = 0) -> dict:
+def bench_task(name: str, make, evals: int | None, reps: int, methods, seed: int = 0) -> dict:
+    """`evals` None: the task's own budget (its PilcoConfig's evaluations)."""
     agent, data, (m0, s0) = make(seed)
+    evals = agent.config.optim.max_evals if evals is None else evals
     t = time.perf_counter()
     info = agent.fit_dynamics(*data)
     fit_s = time.perf_counter() - t
@@ -96,6 +100,7 @@ def bench_task(name: str, make, evals: int, reps: int, methods, seed: int = 0) -
             m0, s0, optim=OptimConfig(method=m, max_evals=evals, max_iter=evals, time_limit_s=1e9)
         )
         out[m] = {
+            "evals_budget_count": evals,
             "policy_opt_s": r.seconds,
             "final_cost": r.value,
             "initial_cost": r.initial,
@@ -106,7 +111,12 @@ def bench_task(name: str, make, evals: int, reps: int, methods, seed: int = 0) -
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo bench pilco", description=__doc__)
-    ap.add_argument("--evals", type=int, default=40, help="objective+gradient evaluations per optimiser")
+    ap.add_argument(
+        "--evals",
+        type=int,
+        default=None,
+        help="objective+gradient evaluations per optimiser (default: the task's own, as one iteration runs)",
+    )
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--tasks", default="pendulum,assist")
     ap.add_argument("--methods", default="lbfgs,scipy,adam")

@@ -29,8 +29,9 @@ class BufferConfig:
     #: several turns (theta is not wrapped); E above 50 (10 x MVC) is no muscle.
     max_abs_state: tuple[float, float, float, float] = (100.0, 50.0, 50.0, 50.0)
     #: Keep the newest this many (10 episodes): the live joint keeps producing 10 transitions a
-    #: second while PILCO trains, and the exact GP (O(n^3), FITC above 400) at 300 keeps one
-    #: iteration near a minute on this CPU (measured: 150 transitions, 53 s on 2 shared cores).
+    #: second while PILCO trains. (Measured when the learner ran the exact GP up to 400 transitions:
+    #: 150 transitions, 53 s per iteration on 2 shared cores; it now switches to FITC above
+    #: TrainerConfig.max_exact.)
     capacity: int = 300
 
 
@@ -82,9 +83,12 @@ class TrainerConfig:
     horizon: int = 30  # paper: 3.0 s at 0.1 s
     mu0: tuple[float, float, float, float] = (0.0, 0.0, 1.5, 1.5)  # paper
     #: S_0: the start's spread (arm at rest, the subject's onset co-contraction varies a little).
+    #: The one setting that differs from `hilo eval assist`, which takes the covariance of its
+    #: episodes' observed starts (+ 1e-4): the live stream does not mark where episodes start. On
+    #: seeds 0 and 1 those starts give about (1e-4, 1e-4, 0.01-0.016, 0.047-0.058).
     s0_diag: tuple[float, float, float, float] = (1e-4, 1e-4, 0.05, 0.05)
-    # The task's settings are those `hilo eval assist` evaluates (hilo.evaluation.assist.make_task; a
-    # test holds the two together), so that its figures describe what this learner does.
+    # The other settings of the task are those `hilo eval assist` evaluates (hilo.evaluation.assist.
+    # make_task; a test holds the two together), so that its figures describe what this learner does.
     #: The paper's T_v on (E_r, E_l), in the exponent over sigma_c^2 = cost_width^2 (see eval assist).
     t_v: tuple[float, float] = (0.0005, 0.0001)
     cost_width: float = 0.04
