@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 import time
 
 from support import spawn, stop, wait_for
@@ -97,3 +98,45 @@ def test_liveliness_shows_killed_process_gone_within_1s(router):
         assert gone_at - t_kill < 1.0
         assert bus.alive_now(keys.alive_all("t3")) == []
     victim.wait()
+
+
+def test_list_shows_types_rates_services_and_liveliness(router):
+    """`hilo list KEYEXPR --json` in another process: the robot's keys with their type, rate and the
+    service whose health names them; its liveliness tokens and health key; nothing of another robot."""
+    cmd_key, other_key = keys.key("t5", keys.CMD), keys.key("t6", keys.CMD)
+    health_key = keys.health("t5", "svc")
+    done = threading.Event()
+    with Bus(robot="t5", service="svc") as bus:
+        bus.declare_alive()
+        cmd, other = bus.publisher(cmd_key), bus.publisher(other_key)
+        health = bus.publisher(health_key)
+
+        def publish() -> None:
+            k = 0
+            while not done.is_set():
+                cmd.put(m.VelocityCommand(v=0.1))
+                other.put(m.VelocityCommand(v=0.2))
+                if k % 20 == 0:  # once a second, as a service's health
+                    h = m.Health(service="svc")
+                    h.rate_out_hz[cmd_key] = 20.0
+                    health.put(h)
+                k += 1
+                time.sleep(0.05)
+
+        t = threading.Thread(target=publish, daemon=True)
+        t.start()
+        try:
+            time.sleep(0.5)  # the routes are in place before `hilo list` starts listening
+            proc = spawn(["list", "hilo/t5/**", "--duration", "2.5", "--json"])
+            out, err = proc.communicate(timeout=30)
+        finally:
+            done.set()
+            t.join(2)
+    assert proc.returncode == 0, err
+    res = json.loads(out.strip().splitlines()[-1])
+    rows = {r["key"]: r for r in res["keys"]}
+    assert set(rows) == {cmd_key, health_key}, rows  # not robot t6's key
+    assert rows[cmd_key]["type"] == "hilo.v1.VelocityCommand"
+    assert 12.0 < rows[cmd_key]["rate_hz"] < 25.0
+    assert rows[cmd_key]["services"] == "svc"
+    assert res["alive"] == [keys.alive("t5", "svc")]

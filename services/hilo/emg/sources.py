@@ -420,4 +420,3 @@ class EmgHealthMonitor:
 def _levels(v: np.ndarray) -> int:
     """Distinct values in the window."""
     return len(np.unique(v))
-

@@ -8,8 +8,8 @@ which stamp, serialise, decode and validate on both hops, and through bare zenoh
 rounds (typed/bare, then bare/typed, ...) so that the drift of a noisy shared machine falls on both
 alike; the ratio typed / bare of the p50s and p99s is the typed layer's cost.
 
-The recorder's sustained rate joins when `hilo.tools.record_bench.measure_recorder_rate` exists (see
-"INTEGRATION POINT" below; `--no-recorder` skips it)."""
+The recorder's sustained rate (`hilo.tools.record_bench.measure_recorder_rate`) joins under
+metrics["recorder"]; `--no-recorder` skips it."""
 
 from __future__ import annotations
 
@@ -272,14 +272,10 @@ def latency_metrics(raw: Mapping[str, Any]) -> dict[str, Any]:
     return metrics
 
 
-# -- INTEGRATION POINT: the recorder's sustained rate ------------------------------------------------
-# `hilo.tools.record.measure_recorder_rate(rate_hz, payload_bytes, seconds)` is written elsewhere; when
-# it is importable its metrics join under metrics["recorder"]. `--no-recorder` skips the section.
-def recorder_metrics(rate_hz: float, payload_bytes: int, seconds: float) -> dict[str, Any] | None:
-    try:
-        from hilo.tools.record_bench import measure_recorder_rate
-    except ImportError:
-        return None
+# -- the recorder's sustained rate --------------------------------------------------------------------
+def recorder_metrics(rate_hz: float, payload_bytes: int, seconds: float) -> dict[str, Any]:
+    from hilo.tools.record_bench import measure_recorder_rate
+
     result = measure_recorder_rate(rate_hz, payload_bytes, seconds)
     if not isinstance(result, Mapping):
         raise TypeError(
@@ -347,9 +343,9 @@ def main(argv: list[str] | None = None) -> int:
     raw = measure_round_trips(cfg)
     metrics = latency_metrics(raw)
     if not args.no_recorder:
-        rec = recorder_metrics(args.recorder_rate_hz, args.recorder_payload_bytes, args.recorder_seconds)
-        if rec is not None:
-            metrics["recorder"] = rec
+        metrics["recorder"] = recorder_metrics(
+            args.recorder_rate_hz, args.recorder_payload_bytes, args.recorder_seconds
+        )
     import hilo.core.bus  # noqa: F401  (loads zenoh, whose version goes into the run block)
 
     config = asdict(cfg) | {"payload_bytes": raw["sizes"], "no_recorder": args.no_recorder}

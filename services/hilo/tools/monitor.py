@@ -18,7 +18,7 @@ from google.protobuf import json_format, text_format
 
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.bus import Bus, BusConfig, RawSample
+from hilo.core.bus import Bus, BusConfig, RawSample, keyexpr_intersects
 from hilo.core.report import format_table
 
 
@@ -242,16 +242,32 @@ def main_list(argv: list[str] | None = None) -> int:
                 for k in h.rate_out_hz:
                     publishers[k].add(h.service)
 
+    # the services of the robots the key expression names (hilo/<robot>/...: its robot chunk)
+    parts = args.keyexpr.split("/")
+    robot_part = parts[1] if len(parts) > 1 and parts[1] != "**" else None
+    alive_expr = keys.alive_all() if robot_part is None else keys.alive_all(robot_part)
+    tokens: set[str] = set()
+
+    def on_alive(key: str, up: bool) -> None:
+        with lock:
+            (tokens.add if up else tokens.discard)(key)
+
     with _open(args, "list") as bus:
         bus.subscribe_raw(args.keyexpr, on_sample)
         # Health is what tells who publishes what; listen to it even if the key expression is narrower.
         if args.keyexpr != f"{keys.PREFIX}/**":
             bus.subscribe_raw(f"{keys.PREFIX}/*/{keys.HEALTH}/*", on_sample)
-        alive = bus.alive_now(keys.alive_all(), timeout_s=1.0)
+        # Liveliness over the whole listening time, and asked once more at its end: a single query
+        # right after the session opens can come back empty before the routes are in place.
+        bus.watch_alive(alive_expr, on_alive, history=True)
         time.sleep(args.duration)
+        last = bus.alive_now(alive_expr, timeout_s=1.0)
+    with lock:
+        alive = sorted(tokens | set(last))
     rows = []
     for r in meter.rows():
-        if "/health/" in r["key"] and args.keyexpr == f"{keys.PREFIX}/**" or "/health/" not in r["key"]:
+        # health keys only where the key expression covers them (they are always listened to)
+        if "/health/" not in r["key"] or keyexpr_intersects(args.keyexpr, r["key"]):
             rows.append(
                 {
                     "key": r["key"],

@@ -18,6 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from hilo.core import keys
 from hilo.core import messages as m
 from hilo.tools.procs import free_port, terminate, wait_port
 
@@ -120,7 +121,7 @@ def measure_recorder_rate(
     tmp = tempfile.TemporaryDirectory(prefix="hilo-recbench-", dir=workdir)
     d = Path(tmp.name)
     out_file = d / "bench.mcap"
-    key = f"hilo/bench{os.getpid()}/emg/raw"
+    key = keys.key(f"bench{os.getpid()}", keys.EMG_RAW)
     procs: list[subprocess.Popen] = []
     router = None
     try:
