@@ -100,6 +100,31 @@ def test_stale_commands_ramp_to_standstill_within_decel_and_hold():
     assert f.stale_count == 1
 
 
+def test_stale_ramp_in_a_turn_keeps_every_wheel_within_the_ramp():
+    """Commands stop mid-turn (0.8 m/s, 1 rad/s): each wheel's rim slows at the ramp's decel at most
+    (v and w slewed apart braked the outer wheel at 1.15 m/s^2), along the same arc, to a hold."""
+    f = VelocityCommandFilter(G, L)
+    dt, t = 0.01, 0.0
+    f.update(t)
+    for k in range(1, 301):  # 3 s of commands: up to speed
+        t = k * dt
+        f.command(0.8, 1.0, t)
+        prev = f.update(t)
+    r = G.wheel_radius_m
+    curvature = prev.w_radps / prev.v_mps
+    assert prev.v_mps > 0.5 and abs(prev.right_radps) != abs(prev.left_radps)
+    for k in range(301, 800):
+        t = k * dt
+        sp = f.update(t)
+        for a, b in ((prev.left_radps, sp.left_radps), (prev.right_radps, sp.right_radps)):
+            assert abs(b) <= abs(a) + EPS  # only slowing
+            assert (abs(a) - abs(b)) * r <= L.stale_decel_mps2 * dt + 1e-9
+        if sp.v_mps > 1e-3:
+            assert sp.w_radps / sp.v_mps == pytest.approx(curvature, rel=1e-9)
+        prev = sp
+    assert sp.holding and sp.left_radps == 0.0 and sp.right_radps == 0.0
+
+
 def test_nan_commands_do_not_refresh_and_backward_stamps_rejected():
     f = VelocityCommandFilter(G, L)
     assert f.command(0.5, 0.0, 1.0)

@@ -165,6 +165,22 @@ class TwistLimiter:
         self.right += lam * dr
         return self.output
 
+    def brake(self, dt: float, decel_mps2: float) -> WheelSetpoint:
+        """One tick of braking to standstill along the current arc: both wheel speeds shrink by one
+        factor, so that the faster wheel's rim decelerates at decel_mps2 and the slower one less, and
+        the curvature is kept (as a pushed rollator rolls to a halt). Slewing v and w separately, as
+        `update` does, would brake the outer wheel of a turn by the turn-rate limit as well: at
+        (0.8 m/s, 1 rad/s) it slowed at 1.15 m/s^2 against a 0.4 m/s^2 ramp."""
+        if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0.0):
+            return self.output
+        dt = min(dt, self.lim.max_dt_s)
+        decel = min(decel_mps2, self.lim.max_decel_mps2)
+        rim = max(abs(self.left), abs(self.right)) * self.g.wheel_radius_m  # the faster wheel, m/s
+        scale = 0.0 if rim <= decel * dt else 1.0 - decel * dt / rim
+        self.left *= scale
+        self.right *= scale
+        return self.output
+
 
 @dataclass(frozen=True, slots=True)
 class DriveSetpoint:
@@ -219,7 +235,7 @@ class VelocityCommandFilter:
             self.stale_count += 1
         self._was_stale = stale
         if stale:
-            out = self.limiter.update(0.0, 0.0, dt, self.limits.stale_decel_mps2)
+            out = self.limiter.brake(dt, self.limits.stale_decel_mps2)
         else:
             out = self.limiter.update(self.target[0], self.target[1], dt)
         holding = stale and out.left_radps == 0.0 and out.right_radps == 0.0
