@@ -30,6 +30,24 @@ def test_split_is_by_trial_and_track(shared_data):
     assert all(t.duration_s >= 8.0 and t.path_length_m >= 5.0 for t in tracks)
 
 
+def test_eval_held_out_tracks_are_unseen_by_the_intention_models_too(shared_data):
+    """The held-out ETH/UCY tracks of `eval following`: held out of the policy (hash split) and their
+    pedestrians absent from raw/train, which HuMIM and the coupling model trained on."""
+    from hilo.data import ethucy
+
+    held = D.ethucy_sources("test")
+    unseen = D.ethucy_sources("test", unseen_by_intention=True)
+    assert 0 < len(unseen) < len(held) and {s.name for s in unseen} <= {s.name for s in held}
+    for s in unseen:
+        train_file = s.file.parent.parent / "train" / f"{s.file.stem}_train.txt"
+        ped = int(s.name.split(":ped")[1].split(":")[0])
+        assert ped not in {t.ped_id for t in ethucy.load_file(train_file, min_steps=1)}
+    # the policy's training tracks do not change
+    assert [s.name for s in D.ethucy_sources("train", unseen_by_intention=True)] == [
+        s.name for s in D.ethucy_sources("train")
+    ]
+
+
 def test_reference_velocities_integrate_back_to_the_reference_path(shared_data):
     d = _demo("sample_09")
     r = d.ref

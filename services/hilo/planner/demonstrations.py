@@ -8,7 +8,11 @@ Sources (`walk_sources`), split by trial / track, never by window:
   `min_path_m` (5 m) long, mean speed within `speed_range_mps` (0.5-1.8 m/s, walking, not
   standing or running); `biwi_eth.txt` is left out because its step is really ~0.667 s, not the
   0.4 s the files assume, so its speeds are wrong. A track is held out when the sha256 of
-  `file:ped_id:first_frame` falls in the first `ethucy_test_frac` (20 %) of the hash range.
+  `file:ped_id:first_frame` falls in the first `ethucy_test_frac` (20 %) of the hash range. The
+  intention models (HuMIM, coupling) train on `raw/train/`, the first 80 % of each file's frames,
+  so most of those tracks' pedestrians are in their training data: `ethucy_sources(...,
+  unseen_by_intention=True)`, which `hilo eval following` uses for its held-out split, keeps only the
+  held-out tracks whose pedestrian `raw/train/` does not hold.
 
 For each source and gait profile (`walker_world.profiles`): the user (`user_from_trajectory`: CoM
 path, legs and heel strikes from the fitted gait model), the reference rollator
@@ -30,6 +34,7 @@ sees (`DemoConfig.input`, named in every artefact as `input_source`):
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 from dataclasses import asdict, dataclass, field
@@ -133,19 +138,40 @@ def walking_sources(split: str | None = None, directory: Path | None = None) -> 
     return out
 
 
+@functools.cache
+def intention_train_peds(all_data_file: Path) -> frozenset[int] | None:
+    """The pedestrian ids of one `raw/all_data` file that the intention models trained on: those of
+    `raw/train/<name>_train.txt` beside it (None: no such file, nothing to check against)."""
+    f = Path(all_data_file).parent.parent / "train" / f"{Path(all_data_file).stem}_train.txt"
+    if not f.exists():
+        return None
+    return frozenset(int(tr.ped_id) for tr in ethucy.load_file(f, min_steps=1))
+
+
 def ethucy_sources(
-    split: str | None = None, cfg: DemoConfig | None = None, directory: Path | None = None
+    split: str | None = None,
+    cfg: DemoConfig | None = None,
+    directory: Path | None = None,
+    unseen_by_intention: bool = False,
 ) -> list[WalkSource]:
+    """Usable tracks of the split. `unseen_by_intention`: held-out tracks only where the intention models
+    never saw their pedestrian (see the module docstring); training tracks are unaffected."""
     cfg = cfg or DemoConfig()
     out = []
     for fname in ETHUCY_FILES:
         path = Path(directory) / fname if directory else ethucy.raw_file(fname)
         if not path.exists():
             continue
+        seen = intention_train_peds(path) if unseen_by_intention else None
+        if unseen_by_intention and seen is None:
+            log.warning("%s: no raw/train file beside it, held-out tracks not checked against the "
+                        "intention models' training data", path)  # fmt: skip
         for tr in ethucy.load_file(path, min_steps=5):
             if not usable_track(tr, cfg):
                 continue
             s = "test" if ethucy_held_out(tr, cfg.ethucy_test_frac) else "train"
+            if s == "test" and seen is not None and int(tr.ped_id) in seen:
+                continue
             if split in (None, s):
                 name = f"{fname.removesuffix('.txt')}:ped{tr.ped_id}:f{int(tr.frames[0])}"
                 out.append(WalkSource(name, "ethucy", s, ethucy.to_walking(tr), path))

@@ -523,7 +523,9 @@ def main(argv: list[str] | None = None) -> int:
         sources += D.walking_sources(split, args.walking)
     if args.ethucy is not None:
         d = args.ethucy / "raw" / "all_data" if (args.ethucy / "raw" / "all_data").is_dir() else args.ethucy
-        tracks = D.ethucy_sources(split, directory=d)
+        # held out of the policy and of the intention models alike (most held-out tracks' pedestrians
+        # are in raw/train, on which HuMIM and the coupling model trained)
+        tracks = D.ethucy_sources(split, directory=d, unseen_by_intention=split == "test")
         rng = np.random.default_rng(args.seed)
         if len(tracks) > args.max_tracks:
             tracks = [tracks[i] for i in sorted(rng.choice(len(tracks), args.max_tracks, replace=False))]
@@ -561,11 +563,18 @@ def main(argv: list[str] | None = None) -> int:
         }
         for m in args.modes
     }
+    held_note = []
+    if args.split == "test" and any(s.kind == "ethucy" for s in sources):
+        held_note.append(
+            "ETH/UCY tracks held out of the policy's demonstrations and of the intention models' training "
+            "data (held-out tracks whose pedestrian is in raw/train/ left out)"
+        )
     lines = [
         f"closed loop in simulation, {len(sources)} walks ({args.split} split) x profiles {profiles} x modes "
         f"{args.modes}, seeds {seeds}; stepped in one process faster than real time: {n_ticks} ticks ({sim_s:.0f} s simulated) "
         f"in {wall:.0f} s ({sim_s / max(wall, 1e-9):.1f}x real time)",
         f"planner input: {'; '.join(flags)}",
+        *held_note,
         f"base and planner speed limit {EVAL_V_MAX_MPS} m/s (the trials' healthy adults walk up to ~1.65 m/s); "
         f"the base's other limits those of `hilo drive` ({DEPLOYED_DRIVE.name})",
         f"kinematic gains: {asdict(gains)}",
