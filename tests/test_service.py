@@ -65,3 +65,15 @@ def test_bad_configuration_is_refused_clearly(router):
     proc.wait(10)
     assert proc.returncode != 0
     assert "unknown key" in proc.stderr.read()
+
+
+def test_service_flags_are_set_overrides():
+    """`hilo sim walker --base can --trajectory ...` (the issue's flags) set the same values as --set,
+    which, given too, wins."""
+    from hilo.core.service import load_service_config
+    from hilo.sim.walker import SimWalker
+
+    c = load_service_config(SimWalker, ["--base", "can", "--trajectory", "walking:vicon_zerowire"])
+    assert (c.base, c.trajectory) == ("can", "walking:vicon_zerowire")
+    assert load_service_config(SimWalker, ["--base", "can", "--set", 'base="reference"']).base == "reference"
+    assert load_service_config(SimWalker, []).base == "reference"

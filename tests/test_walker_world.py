@@ -302,3 +302,18 @@ def test_demo_recording_and_plot(shared_data, tmp_path):
     u = U.user_from_trajectory(tr)
     out = plot_walk(tmp_path / "walk.png", u, R.reference_for_user(u))
     assert out.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("profile", ["normal", "slow", "ataxic", "freezing"])
+def test_sim_walker_plays_a_mocap_trial_under_every_profile(shared_data, profile):
+    """`hilo sim walker --set trajectory="walking:<trial>"`: the C3D stem or the pelvis CSV's name; normal
+    plays the trial's own legs, the other profiles transform its pelvis path (they crashed: the C3D stem
+    was looked up among the CSV names)."""
+    from hilo.algorithms.walker_world.profiles import ProfileConfig
+    from hilo.sim.walker import load_user
+
+    a = load_user("walking:vicon_zerowire", ProfileConfig(name=profile))
+    b = load_user("walking:sample_32__vicon_zerowire", ProfileConfig(name=profile))
+    assert len(a.t) > 50 and np.array_equal(a.com, b.com) and np.all(np.isfinite(a.com))
+    with pytest.raises(ValueError, match="no walking trial"):
+        load_user("walking:no_such_trial", ProfileConfig(name=profile))

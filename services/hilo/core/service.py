@@ -7,6 +7,7 @@ publishers in `start()`, does periodic work in `tick()`, and keeps its algorithm
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
@@ -35,6 +36,9 @@ class ServiceConfig:
 class Service:
     name: ClassVar[str] = "service"
     config_type: ClassVar[type[ServiceConfig]] = ServiceConfig
+    #: Command-line flags for the string settings one reaches for first: {"base": "base"} makes
+    #: `--base reference` the same as `--set base="reference"` (given before any --set, which wins).
+    cli_options: ClassVar[dict[str, str]] = {}
     #: Seconds between tick() calls; None: no periodic work (an instance may set its own).
     tick_period_s: float | None = None
 
@@ -86,11 +90,17 @@ def setup_logging(level: str) -> None:
 
 
 def load_service_config(cls: type[Service], argv: list[str] | None) -> ServiceConfig:
-    args = argument_parser(
-        cls.name, (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
-    ).parse_args(argv)
+    p = argument_parser(cls.name, (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else "")
+    for flag, key in cls.cli_options.items():
+        p.add_argument(f"--{flag}", dest=f"opt_{flag}", metavar="VALUE", help=f'= --set {key}="VALUE"')
+    args = p.parse_args(argv)
+    sets = [
+        f"{key}={json.dumps(getattr(args, f'opt_{flag}'))}"  # a JSON string is a TOML basic string
+        for flag, key in cls.cli_options.items()
+        if getattr(args, f"opt_{flag}") is not None
+    ]
     try:
-        return configlib.load(cls.config_type, args.config, args.sets)
+        return configlib.load(cls.config_type, args.config, sets + args.sets)
     except configlib.ConfigError as e:
         raise SystemExit(f"hilo {cls.name}: bad configuration: {e}") from None
 

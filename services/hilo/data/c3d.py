@@ -191,6 +191,13 @@ def trial_files() -> list[Path]:
     return sorted(data_path(*C3D_DIR).rglob("*.c3d"))
 
 
+def pelvis_csv_name(path: Path | str) -> str:
+    """The name of a C3D trial's pelvis CSV in walking/pelvis_csv/: its path under c3d/, folders joined
+    by "__" and spaces as "_" (c3d/sample_00/Vicon Motion Systems/x y.c3d -> sample_00__Vicon_Motion_Systems__x_y)."""
+    rel = Path(path).resolve().relative_to(data_path(*C3D_DIR).resolve()).with_suffix("")
+    return "__".join(rel.parts).replace(" ", "_")
+
+
 def load_all() -> list[Trial]:
     out = []
     for p in trial_files():

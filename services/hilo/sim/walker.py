@@ -72,19 +72,24 @@ def load_user(spec: str, profile: ProfileConfig, start_ramp_s: float = 0.0) -> U
         )
     kind, _, arg = spec.partition(":")
     if kind == "walking":
-        from hilo.data import c3d
+        from hilo.data import c3d, walking
 
         for path in c3d.trial_files():
-            if path.stem == arg or path.name == arg:
-                trial = c3d.load_trial(path)
-                if profile.name == "normal" and trial.has_legs:
-                    return user_from_leg_trial(c3d.resample_legs(trial))
-                from hilo.data import walking
-
-                pelvis = [p for p in walking.pelvis_files() if walking.trial_name(p) == path.stem]
-                traj = start_from_standstill(walking.load_pelvis(pelvis[0]), start_ramp_s)
-                return user_from_trajectory(traj, profile=profile)
-        raise ValueError(f"no walking trial named {arg!r}")
+            csv_name = c3d.pelvis_csv_name(path)
+            if arg not in (path.stem, path.name, csv_name):
+                continue
+            trial = c3d.load_trial(path)
+            if profile.name == "normal" and trial.has_legs:
+                return user_from_leg_trial(c3d.resample_legs(trial))
+            # a profile transforms the pelvis path, with legs from the gait model (as for ETH/UCY)
+            pelvis = [p for p in walking.pelvis_files() if walking.trial_name(p) == csv_name]
+            if not pelvis:
+                raise ValueError(
+                    f"walking trial {arg!r}: profile {profile.name!r} needs walking/pelvis_csv/{csv_name}.csv"
+                )
+            traj = start_from_standstill(walking.load_pelvis(pelvis[0]), start_ramp_s)
+            return user_from_trajectory(traj, profile=profile)
+        raise ValueError(f"no walking trial named {arg!r} (a C3D stem or a pelvis CSV name)")
     if kind == "csv":
         return user_from_trajectory(
             start_from_standstill(recordings.load_demo_walk(arg), start_ramp_s), profile=profile
@@ -144,6 +149,7 @@ class SimWalker(Service):
 
     name = "sim"
     config_type = SimWalkerConfig
+    cli_options = {"base": "base", "trajectory": "trajectory"}
 
     def start(self) -> None:
         c: SimWalkerConfig = self.config
