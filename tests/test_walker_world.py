@@ -317,3 +317,30 @@ def test_sim_walker_plays_a_mocap_trial_under_every_profile(shared_data, profile
     assert len(a.t) > 50 and np.array_equal(a.com, b.com) and np.all(np.isfinite(a.com))
     with pytest.raises(ValueError, match="no walking trial"):
         load_user("walking:no_such_trial", ProfileConfig(name=profile))
+
+
+def test_demo_refuses_clearly_without_its_weights(tmp_path, monkeypatch, capsys):
+    """`make demo` without the trained weights: it names what is missing and how to make it, and
+    launches nothing (it used to start the walk, whose planner then failed)."""
+    from hilo.tools import demo
+
+    assert demo.missing_weights() == []  # the committed weights
+    planner = tmp_path / "planner.toml"
+    planner.write_text(f'robot = "walker1"\nweights_dir = "{tmp_path / "none"}"\n')
+    bad = demo.missing_weights(planner_config=planner)
+    assert len(bad) == 1 and "policy" in bad[0] and "hilo train policy" in bad[0]
+    altered = tmp_path / "altered"
+    altered.mkdir()
+    src = demo.REPO_ROOT / "services" / "hilo" / "planner" / "weights"
+    (altered / "policy.json").write_text((src / "policy.json").read_text())
+    (altered / "policy.safetensors").write_bytes(b"\x00" + (src / "policy.safetensors").read_bytes()[1:])
+    planner.write_text(f'robot = "walker1"\nweights_dir = "{altered}"\n')
+    assert "sha256" in demo.missing_weights(planner_config=planner)[0]
+
+    def no_launch(*a, **k):
+        raise AssertionError("launched without weights")
+
+    monkeypatch.setattr(demo, "missing_weights", lambda: bad)
+    monkeypatch.setattr(demo.subprocess, "run", no_launch)
+    assert demo.main(["--out", str(tmp_path / "out")]) == 2
+    assert "hilo train policy" in capsys.readouterr().err

@@ -10,6 +10,7 @@ of the paths, the MCAP recording and the summary as JSON into the output folder.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import subprocess
 import sys
@@ -75,6 +76,32 @@ def demo_manifest(out: Path, robot: str, record: bool, hz_period_s: float) -> Pa
     return path
 
 
+def missing_weights(
+    intention_config: Path = REPO_ROOT / "deploy" / "sim" / "intention.toml",
+    planner_config: Path = REPO_ROOT / "deploy" / "sim" / "planner.toml",
+) -> list[str]:
+    """The trained weights that the walker's intention and planner load at start (from their deployed
+    configs), each that is absent or fails its checks, with the command that makes it."""
+    from hilo.core import config
+    from hilo.intention.service import IntentionConfig
+    from hilo.models import weights
+    from hilo.planner.service import PlannerServiceConfig
+
+    ic = config.load(IntentionConfig, intention_config)
+    pc = config.load(PlannerServiceConfig, planner_config)
+    need = [(ic.weights_dir, ic.humim, "hilo train humim"), (ic.weights_dir, ic.coupling, "hilo train coupling"),
+            (pc.weights_dir, "policy", "hilo train policy")]  # fmt: skip
+    bad = []
+    for directory, name, how in need:
+        try:
+            pkg = weights.load(directory, name)
+            if hashlib.sha256(pkg.safetensors).hexdigest() != pkg.sha256:
+                raise ValueError("its safetensors do not match the sha256 in its metadata")
+        except (OSError, ValueError, KeyError) as e:  # absent, unreadable metadata, or altered
+            bad.append(f"{Path(directory) / name}: {e} (made by `{how}`)")
+    return bad
+
+
 def load_run(path: Path):
     from hilo.evaluation.walk_summary import WalkRun
     from hilo.tools.mcap_io import iter_messages
@@ -96,6 +123,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hz-period", type=float, default=5.0, help="seconds between live tables")
     p.add_argument("--json", action="store_true", help="end with the summary as one JSON line")
     args = p.parse_args(argv)
+    bad = missing_weights()
+    if bad:
+        print(
+            "hilo demo: the walker needs its trained weights, and these are missing or broken:",
+            file=sys.stderr,
+        )
+        for b in bad:
+            print(f"  {b}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     manifest = demo_manifest(out, args.robot, record=True, hz_period_s=args.hz_period)
@@ -124,5 +160,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     (out / "demo_summary.json").write_text(json.dumps(metrics, indent=2) + "\n")
     emit(metrics, run_info({"manifest": str(manifest)}), as_json=args.json, text=text)
-    ok = metrics["tracking"]["estimates_count"] > 0
-    return 0 if ok else 1
+    # the walk ran end to end: the user was tracked and the planner drove the robot
+    problems = [what for what, bad in (("no tracking estimate", metrics["tracking"]["estimates_count"] == 0),
+                                       ("no command from the planner", metrics["following"]["commands_count"] == 0))
+                if bad]  # fmt: skip
+    for what in problems:
+        print(f"hilo demo: failed: {what} in the recording", file=sys.stderr)
+    return 1 if problems else 0
