@@ -91,3 +91,27 @@ def test_planner_refuses_to_run_without_weights(router, tmp_path):
     assert p.returncode != 0
     assert "no weights" in p.stderr.read()
     torch.manual_seed(0)
+
+
+def test_kinematic_mode_takes_the_tuned_gains(router, tmp_path):
+    """In kinematic mode the service drives with the gains `--tune-kinematic` wrote (the evaluated
+    ones), not the dataclass defaults; without the file, the configured ones."""
+    import json
+
+    from hilo.core import config
+    from hilo.planner.service import PlannerService, PlannerServiceConfig
+
+    f = tmp_path / "gains.json"
+    f.write_text(json.dumps({"gains": {"k_separation": 0.7, "k_heading": 1.1, "k_bearing": 0.2}}))
+    for path, want in ((f, (0.7, 1.1, 0.2)), (tmp_path / "absent.json", None)):
+        cfg = config.load(
+            PlannerServiceConfig, None, ['planner.mode="kinematic"', f'kinematic_gains_file="{path}"']
+        )
+        default = cfg.planner.kinematic
+        with Bus(robot=R, service="planner") as bus:
+            svc = PlannerService(cfg, bus)
+            svc.start()
+            g = svc.planner.config.kinematic
+            svc.stop()
+        got = (g.k_separation, g.k_heading, g.k_bearing)
+        assert got == want if want else g == default

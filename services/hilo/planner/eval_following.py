@@ -16,7 +16,8 @@ over every tick of every walk and profile (as the paper pools its 2000 frames).
 `--tune-kinematic`: the kinematic baseline's gains by grid search on training walks only (walking
 training trials under every profile, plus a few ETH/UCY training tracks), minimising the sum of
 the four RMSEs each divided by its value at the current defaults; written to
-`weights/kinematic_gains.json`, which this evaluation and the planner service load.
+`weights/kinematic_gains.json`, which this evaluation and the planner service (in kinematic mode,
+`kinematic_gains_file`) load.
 """
 
 from __future__ import annotations
@@ -531,7 +532,11 @@ def main(argv: list[str] | None = None) -> int:
             tracks = [tracks[i] for i in sorted(rng.choice(len(tracks), args.max_tracks, replace=False))]
         sources += tracks
     if not sources:
-        ap.error("no walks found")
+        ap.error(
+            f"no walks of the {args.split} split found: the held-out walking trials are the project's split "
+            "(hilo.data.splits.FOLLOWING_TEST, by name), the held-out ETH/UCY tracks its hash split of the "
+            "known files; `--split all` runs every trial and track in the folders given"
+        )
     from hilo.planner.train_policy import load_policy
 
     policy = load_policy(args.weights) if {"policy_mpc", "imitation"} & set(args.modes) else None

@@ -49,6 +49,9 @@ class PlannerServiceConfig(ServiceConfig):
     stop_w_decay_per_s: float = 3.0
     #: Public keys (hex) of trusted signers; empty: signatures are not required yet.
     trusted_keys: dict = field(default_factory=dict)
+    #: The kinematic mode's gains, as `hilo eval following --tune-kinematic` wrote them (tuned on training
+    #: walks; the evaluation loads the same file); "" or an absent file: [planner.kinematic] as configured.
+    kinematic_gains_file: str = str(DEFAULT_WEIGHTS / "kinematic_gains.json")
     #: Torch threads: one. The tick is a few small batched ops; more threads only contend with Zenoh's
     #: and the other services' (measured: a tick of ~8 ms took ~250 ms with torch's default threads).
     torch_threads: int = 1
@@ -90,6 +93,11 @@ class PlannerService(Service):
             )
             self.policy_version = str(pkg.version)
             log.info("policy v%s loaded (%s)", pkg.version, json.dumps(pkg.architecture))
+        if c.planner.mode == "kinematic" and c.kinematic_gains_file and Path(c.kinematic_gains_file).exists():
+            from hilo.planner.eval_following import load_kinematic_gains
+
+            c.planner.kinematic = load_kinematic_gains(Path(c.kinematic_gains_file))
+            log.info("kinematic gains from %s: %s", c.kinematic_gains_file, c.planner.kinematic)
         self.planner = Planner(c.planner, policy)
         self.cmd_pub = self.bus.publisher(self.key(keys.CMD), frame_id="base")
         self.rollout_pub = self.bus.publisher(self.key(keys.ROLLOUTS), frame_id="odom")

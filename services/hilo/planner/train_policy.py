@@ -302,13 +302,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=CACHE_DIR)
     ap.add_argument("--max-ethucy-train", type=int, default=D.DemoConfig.max_ethucy_train)
     ap.add_argument("--max-test", type=int, default=30000, help="held-out windows scored (random subset)")
+    ap.add_argument(
+        "--input",
+        choices=tuple(D.INPUT_SOURCES),
+        default=D.DemoConfig.input,
+        help="what the policy sees in its demonstrations: "
+        + "; ".join(f"{k}: {v}" for k, v in D.INPUT_SOURCES.items()),
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-save", action="store_true")
     args = ap.parse_args(argv)
+    if args.table1 and args.layers:
+        ap.error("--layers trains one policy; --table1 trains the table's own architectures")
     if args.out is None:
         args.out = RESULTS_DIR if args.table1 else WEIGHTS_DIR
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = D.DemoConfig(max_ethucy_train=args.max_ethucy_train, seed=args.seed)
+    cfg = D.DemoConfig(max_ethucy_train=args.max_ethucy_train, seed=args.seed, input=args.input)
     tr, te = load_demos(cfg, args.cache)
     print(
         f"demonstrations: {len(tr.X)} train windows from {len(tr.sources)} walks, {len(te.X)} test windows "
