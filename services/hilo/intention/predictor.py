@@ -22,6 +22,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from hilo.algorithms.walker_world.reference import ideal_separation
 from hilo.models import coupling as cm
 from hilo.models import humim as hm
 from hilo.models import weights
@@ -175,14 +176,6 @@ class IntentionPredictor:
         return list(self._tracks)
 
 
-def ideal_separation(
-    stride_m: float, offset_m: float = 0.15, lo_m: float = 0.45, hi_m: float = 0.90
-) -> float:
-    """Where a pushed rollator settles: step length (half the stride) + 0.15 m, clipped (the
-    reference rollator's rule, `walker_world.reference`)."""
-    return min(max(0.5 * stride_m + offset_m, lo_m), hi_m)
-
-
 class DesiredCoupling:
     """The coupling forecaster's input, kept as its own state: the desired separation and bearing
     now, advanced by the forecaster's first step. It was trained on where a pushed rollator is; fed a
@@ -204,7 +197,8 @@ class DesiredCoupling:
             heading_rad = self._heading + (heading_rad - self._heading + np.pi) % (2 * np.pi) - np.pi
         self._heading = heading_rad
         if self.value is None:
-            self.value = (ideal_separation(stride), 0.0)
+            # the reference rollator's rule, its constants in its one config
+            self.value = (float(ideal_separation(0.5 * stride)), 0.0)
         return [*self.value, stride, heading_rad]
 
     def advance(self, coupling_forecast: np.ndarray) -> None:

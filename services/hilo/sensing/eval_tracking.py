@@ -46,7 +46,6 @@ from hilo.sensing.tracking_walking import WalkingEvalConfig
 log = logging.getLogger(__name__)
 
 GATE_M = 0.3  # the issue's definition of "tracked"
-BASELINE_GATE_M = 0.5  # the baseline keeps its estimate when no cluster lies this near
 
 
 @dataclass
@@ -77,8 +76,10 @@ def run_tracker(rec: LaserRecording, cfg: TrackerConfig | None = None, progress:
 
 
 def run_nearest_cluster(rec: LaserRecording, ann: Annotations) -> Trace:
-    """Baseline: from the first annotation on, the centroid of the jump-distance cluster nearest to the
-    last estimate, when one lies within BASELINE_GATE_M; otherwise hold (and report lost)."""
+    """Baseline, as the issue defines it: from the first annotation on, the centroid of the
+    jump-distance cluster nearest to the last estimate, however far (no gate: it follows whatever is
+    nearest, and does not recover once that is someone or something else); it holds its estimate,
+    reported lost, only on a scan without any cluster."""
     geom = geometry_of(rec)
     proj, scfg = ScanProjector(geom), SegmentationConfig()
     n = rec.ranges.shape[0]
@@ -89,10 +90,8 @@ def run_nearest_cluster(rec: LaserRecording, ann: Annotations) -> Trace:
         seg = segment_scan(*proj.project(rec.ranges[k]), geom.angle_increment, scfg)
         if len(seg):
             d = np.hypot(*(seg.centroid - est).T)
-            i = int(np.argmin(d))
-            if d[i] < BASELINE_GATE_M:
-                est = seg.centroid[i].copy()
-                found[k] = True
+            est = seg.centroid[int(np.argmin(d))].copy()
+            found[k] = True
         xy[k] = est
     return Trace(xy, found)
 

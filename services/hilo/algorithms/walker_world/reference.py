@@ -41,6 +41,14 @@ class ReferencePath:
     v_lateral: np.ndarray  # (N,) m/s sideways (a unicycle cannot do this; should stay small)
 
 
+def ideal_separation(step_length_m, cfg: ReferenceConfig | None = None):
+    """Where a pushed rollator settles ahead of the CoM: the step length (half the stride) plus the
+    offset, clipped (scalar or array). The one rule: the simulator's reference and the intention
+    service's desired coupling both use it."""
+    cfg = cfg or ReferenceConfig()
+    return np.clip(np.asarray(step_length_m, dtype=float) + cfg.offset_m, cfg.min_sep_m, cfg.max_sep_m)
+
+
 def reference_rollator(
     t: np.ndarray,
     com: np.ndarray,
@@ -52,7 +60,7 @@ def reference_rollator(
     n = len(t)
     walk = heading_from_velocity(com_v, min_speed=cfg.min_speed_mps)
     step = np.broadcast_to(np.asarray(step_length, dtype=float), (n,))
-    ideal = np.clip(step + cfg.offset_m, cfg.min_sep_m, cfg.max_sep_m)
+    ideal = ideal_separation(step, cfg)
     sep = np.empty(n)
     psi = np.empty(n)  # world angle of the rollator as seen from the CoM
     sep[0], psi[0] = ideal[0], walk[0]
