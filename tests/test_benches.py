@@ -26,7 +26,7 @@ def test_bench_intention_times_forecasts(json_line):
 def test_bench_sensing_times_every_scan_of_the_recording(shared_data, json_line):
     assert bench_sensing.main(["--json"]) == 0
     m = json_line()["metrics"]
-    for part in ("real_245_beams", "synthetic_667_beams"):
+    for part in ("real_245_beams", "rollator_682_beams"):
         s = m[part]
         assert s["scans_count"] > 100
         assert 0 < s["scan_p50_ms"] <= s["scan_p99_ms"] <= s["scan_max_ms"]

@@ -147,3 +147,35 @@ def test_drive_sigterm_ramps_to_standstill_while_a_planner_still_commands(router
     assert decel.max() < 0.5 * 1.15, "decelerated faster than the limit (0.5 m/s^2)"
     assert vv[-3:].max() < 0.05, "drive exited before standstill"
     assert 2.3 < t_exit - t_term < 3.4 + 0.5  # 1 m/s at the stale ramp's 0.4 m/s^2: 2.5 s
+
+
+def test_sensing_geometry_comes_from_its_configuration(router):
+    """A first scan with a wrong beam count does not become the norm: it is dropped, and so is one with
+    other angles; the good scans around them are tracked (published)."""
+    from hilo.core import config
+    from hilo.sensing.service import Sensing, SensingConfig
+
+    cfg = config.load(SensingConfig, None, ['robot="geo1"'])
+    g = cfg.laser.geometry()
+    with Bus(robot="geo1", service="sensing") as bus:
+        svc = Sensing(cfg, bus)
+        svc.start()
+        sent = []
+        svc.pub.put = lambda msg, source_stamp_ns=None: sent.append(source_stamp_ns)
+
+        def scan(n=g.n_beams, angle_min=g.angle_min):
+            s = m.LaserScan(
+                angle_min=angle_min, angle_increment=g.angle_increment, range_min=0.02, range_max=4.0
+            )
+            s.ranges.extend([3.0] * n)
+            s.header.source_stamp_ns = m.now_ns()
+            return s
+
+        svc.on_scan(scan(n=100), "k")
+        svc.on_scan(scan(), "k")
+        svc.on_scan(scan(angle_min=g.angle_min + 0.1), "k")
+        svc.on_scan(scan(), "k")
+        svc.stop()
+    assert len(sent) == 2
+    d = svc.counters.dropped
+    assert d["bad_scan_beam_count"] == 1 and d["bad_scan_geometry"] == 1

@@ -54,7 +54,6 @@ class Drive(Service):
         self.tick_period_s = 1.0 / config.tick_hz
         self._lock = threading.Lock()  # commands arrive on Zenoh's thread, ticks on the main thread
         self._stopping = False
-        self._last_source_ns = 0
         self.status = None
 
     def start(self) -> None:
@@ -83,7 +82,6 @@ class Drive(Service):
                 return
             if not self.controller.command(msg.v, msg.w, time.monotonic()):
                 self.counters.drop("rejected_command", f"v={msg.v} w={msg.w}", key)
-            self._last_source_ns = msg.header.source_stamp_ns
 
     def on_torque(self, msg: m.TorqueCommand, key: str) -> None:
         with self._lock:
@@ -91,7 +89,6 @@ class Drive(Service):
                 return
             if not self.controller.command(msg.torque, time.monotonic()):
                 self.counters.drop("rejected_command", f"torque={msg.torque}", key)
-            self._last_source_ns = msg.header.source_stamp_ns
 
     def tick(self, now: float) -> None:
         with self._lock:

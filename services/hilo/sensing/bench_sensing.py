@@ -3,8 +3,9 @@
     hilo bench sensing [--scans FILE.npz] [--repeat N] [--json]
 
 Replays the real outdoor recording (245 beams) through PersonTracker.update and reports p50/p99/max;
-also a synthetic walk in the rollator's Hokuyo UBG-04LX geometry (667 beams, 35.7 Hz). Pins the
-process to one CPU while timing (torch is not involved).
+also a synthetic walk in the rollator's Hokuyo UBG-04LX geometry (682 beams, 35.7 Hz) through the
+tracker's rollator preset, what `hilo sensing` runs. Pins the process to one CPU while timing (torch
+is not involved).
 """
 
 from __future__ import annotations
@@ -90,13 +91,14 @@ def main(argv: list[str] | None = None) -> int:
             real.append(_time_updates(PersonTracker(geom, TrackerConfig()), rec.ranges, rec.stamp_s))
         real_ms = np.concatenate(real, axis=0)
         sgeom, sr, st, so = synthetic_walk()
-        cfg = TrackerConfig()
-        cfg.gait.heading_prior_rad = math.pi
-        syn_ms = _time_updates(PersonTracker(sgeom, cfg), sr, st, so)
+        syn_ms = _time_updates(PersonTracker(sgeom, TrackerConfig.rollator()), sr, st, so)
     finally:
         if cpu is not None:
             os.sched_setaffinity(0, old)
-    metrics = {"real_245_beams": _stats(real_ms), "synthetic_667_beams": _stats(syn_ms)}
+    metrics = {
+        f"real_{geom.n_beams}_beams": _stats(real_ms),
+        f"rollator_{sgeom.n_beams}_beams": _stats(syn_ms),
+    }
     rows = [{"scans": k, **v} for k, v in metrics.items()]
     ok = all(v["scan_p99_ms"] <= TARGET_P99_MS for v in metrics.values())
     ok_cpu = all(v["scan_cpu_p99_ms"] <= TARGET_P99_MS for v in metrics.values())

@@ -35,8 +35,29 @@ class LaserMount:
     yaw_rad: float = math.pi  # the laser faces the user, behind the rollator
 
 
+_UBG = ScanGeometry.hokuyo_ubg04lx()
+
+
+@dataclass
+class LaserGeometry:
+    """The beams every scan must carry (default: the rollator's Hokuyo UBG-04LX-F01, as simulated). A
+    scan with another beam count or other angles is dropped and counted; the tracker stays as it was."""
+
+    n_beams: int = _UBG.n_beams
+    angle_min_rad: float = _UBG.angle_min
+    angle_increment_rad: float = _UBG.angle_increment
+    range_min_m: float = _UBG.range_min
+    range_max_m: float = _UBG.range_max
+
+    def geometry(self) -> ScanGeometry:
+        return ScanGeometry(
+            self.angle_min_rad, self.angle_increment_rad, self.n_beams, self.range_min_m, self.range_max_m
+        )
+
+
 @dataclass
 class SensingConfig(ServiceConfig):
+    laser: LaserGeometry = field(default_factory=LaserGeometry)
     mount: LaserMount = field(default_factory=LaserMount)
     tracker: TrackerConfig = field(default_factory=TrackerConfig.rollator)  # tuned for this geometry
     #: Odometry older than this at a scan is not used to carry the tracker (the tracker coasts).
@@ -60,6 +81,18 @@ class Sensing(Service):
         self.tick_ms: list[float] = []
 
     def start(self) -> None:
+        c: SensingConfig = self.config
+        # the geometry comes from the configuration, not from whichever scan arrives first: a first scan
+        # with a wrong beam count would otherwise make every good one after it "wrong"
+        self.geometry = c.laser.geometry()
+        mount = (c.mount.x_m, c.mount.y_m, c.mount.yaw_rad)
+        self.tracker = OdomFrameTracker(self.geometry, c.tracker, mount, clock=time.time)
+        log.info(
+            "tracking on a %d-beam laser (%.4f deg steps from %.2f deg)",
+            self.geometry.n_beams,
+            math.degrees(self.geometry.angle_increment),
+            math.degrees(self.geometry.angle_min),
+        )
         self.pub = self.bus.publisher(self.key(keys.HUMAN), frame_id="odom")
         self.bus.subscribe(self.key(keys.ODOM), self.on_odom)
         self.bus.subscribe(self.key(keys.SCAN), self.on_scan)
@@ -69,27 +102,24 @@ class Sensing(Service):
             self._odom_pose = np.array([msg.x, msg.y, msg.theta])
             self._odom_t = time.monotonic()
 
-    def _geometry_of(self, scan: m.LaserScan) -> ScanGeometry:
-        return ScanGeometry(
-            angle_min=scan.angle_min,
-            angle_increment=scan.angle_increment,
-            n_beams=len(scan.ranges),
-            range_min=scan.range_min,
-            range_max=scan.range_max,
-        )
-
     def on_scan(self, scan: m.LaserScan, key: str) -> None:
         t0 = time.perf_counter()
         c: SensingConfig = self.config
-        if self.tracker is None:
-            self.geometry = self._geometry_of(scan)
-            mount = (c.mount.x_m, c.mount.y_m, c.mount.yaw_rad)
-            self.tracker = OdomFrameTracker(self.geometry, c.tracker, mount, clock=time.time)
-            log.info(
-                "tracking on a %d-beam laser (%.2f deg steps)",
-                self.geometry.n_beams,
-                math.degrees(scan.angle_increment),
+        g = self.geometry
+        # angles off by more than a hundredth of a step: another laser, or another configuration of it
+        # (a wrong beam count is the tracker's own check, below)
+        tol = 0.01 * g.angle_increment
+        if (
+            abs(scan.angle_min - g.angle_min) > tol
+            or abs(scan.angle_increment - g.angle_increment) > 1e-3 * tol
+        ):
+            self.counters.drop(
+                "bad_scan_geometry",
+                f"angle_min {scan.angle_min:.5f} inc {scan.angle_increment:.6f}, configured "
+                f"{g.angle_min:.5f} / {g.angle_increment:.6f}",
+                key,
             )
+            return
         with self._odom_lock:
             base = self._odom_pose.copy()
             fresh = time.monotonic() - self._odom_t <= c.odom_timeout_s

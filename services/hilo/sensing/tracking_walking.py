@@ -53,8 +53,8 @@ class WalkingEvalConfig:
     # A tracker strike is matched to a mocap strike within a quarter of a typical stride period
     # (~1.1 s): the shin separation peaks within ~0.1 s of the heel strike.
     match_s: float = 0.25
-    # The tracker's first stride of each trial is left out: its first step starts mid-swing at the
-    # acquisition, so the sum of the first two steps may miss one.
+    # Tracker strides left out at the start of each trial (none: the first stride is scored too; its
+    # first step may start mid-swing at the acquisition, so that stride can come out short).
     skip_strides: int = 0
     # Trial folders (first path component under DIR's c3d/ or the CSV's sample prefix) used to tune
     # the tracker's rollator preset; the report split is the rest. Three labs/subjects of the 10:

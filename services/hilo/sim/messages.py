@@ -21,7 +21,8 @@ def truth_message(tick, world, trajectory: str, profile: str, standing: bool = F
     tr = tick.truth
     truth = m.SimTruth(trajectory=trajectory, profile=profile)
     k = min(tick.k, len(world.user.t) - 1)
-    truth.stride_length = float(world.user.current_step_length(0.35)[k] * 2)
+    # before the first stride: the reference rollator's own assumption (ReferenceConfig.default_step_m)
+    truth.stride_length = float(world.user.current_step_length(world.cfg.reference.default_step_m)[k] * 2)
     truth.user_com.x, truth.user_com.y = map(float, tr.user_com)
     truth.user_com.vx, truth.user_com.vy = (0.0, 0.0) if standing else tuple(map(float, tr.user_v))
     truth.left_leg.x, truth.left_leg.y = map(float, tr.legs[0])

@@ -15,6 +15,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+# The Hokuyo UBG-04LX-F01 (SCIP 2.0 sensor parameters, URG-04LX / UBG-04LX family): 1024 slit divisions
+# per turn ("0.36 deg"), measurement steps 44..725 with the front at step 384: 682 beams over 239.4 deg.
+# The one definition: the simulator's laser (walker_world.laser) and the sensing service take it from here.
+UBG04LX_SLIT_DIVISION = 1024
+UBG04LX_STEPS = (44, 384, 725)  # first, front, last
+UBG04LX_RANGE_M = (0.02, 4.0)  # minimum; the family's guaranteed detection range (it reports up to 5.6 m)
+
 
 @dataclass(frozen=True)
 class ScanGeometry:
@@ -28,11 +35,15 @@ class ScanGeometry:
 
     @classmethod
     def hokuyo_ubg04lx(cls) -> ScanGeometry:
-        """Hokuyo UBG-04LX-F01 on the rollator: 240 deg field of view, 0.36 deg steps, 28 ms."""
-        inc = math.radians(0.36)
-        n = int(round(240.0 / 0.36))  # 667 beams, symmetric about the x axis
+        """Hokuyo UBG-04LX-F01 on the rollator: 240 deg field of view, "0.36 deg" (360/1024) steps, 28 ms."""
+        first, front, last = UBG04LX_STEPS
+        inc = 2 * math.pi / UBG04LX_SLIT_DIVISION
         return cls(
-            angle_min=-0.5 * (n - 1) * inc, angle_increment=inc, n_beams=n, range_min=0.02, range_max=5.6
+            angle_min=(first - front) * inc,
+            angle_increment=inc,
+            n_beams=last - first + 1,
+            range_min=UBG04LX_RANGE_M[0],
+            range_max=UBG04LX_RANGE_M[1],
         )
 
     @property

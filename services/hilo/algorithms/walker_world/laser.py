@@ -21,8 +21,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-SLIT_DIVISION = 1024
-STEP_FIRST, STEP_FRONT, STEP_LAST = 44, 384, 725
+from hilo.algorithms.legtracking.scan import UBG04LX_RANGE_M, UBG04LX_SLIT_DIVISION, UBG04LX_STEPS
+
+SLIT_DIVISION = UBG04LX_SLIT_DIVISION
+STEP_FIRST, STEP_FRONT, STEP_LAST = UBG04LX_STEPS
 
 
 @dataclass
@@ -30,8 +32,8 @@ class LaserConfig:
     angle_increment: float = 2 * np.pi / SLIT_DIVISION
     angle_min: float = (STEP_FIRST - STEP_FRONT) * 2 * np.pi / SLIT_DIVISION
     n_beams: int = STEP_LAST - STEP_FIRST + 1  # 682
-    range_min: float = 0.02
-    range_max: float = 4.0
+    range_min: float = UBG04LX_RANGE_M[0]
+    range_max: float = UBG04LX_RANGE_M[1]
     scan_time_s: float = 0.028
     noise_sd_m: float = 0.01  # up to `noise_rel_from_m`
     noise_rel: float = 0.01  # beyond: sd = noise_rel * range
