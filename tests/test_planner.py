@@ -125,6 +125,27 @@ def test_softmin_weights_favour_cheap_samples_and_zero_temperature_is_argmin():
     assert r0.weights[r0.chosen] == 1.0 and r0.v == r0.sequences[r0.chosen, 0, 0]
 
 
+def test_the_executed_plan_has_its_own_rollout_and_cost():
+    """With the softmin the command is a blend that no sample is: its rollout and cost are computed and
+    reported (the published 'chosen' was the cheapest sample's); without it they are the cheapest's."""
+    states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))
+    # identical samples from a noise-free start: the blend is each of them, so is its rollout and cost
+    same = Planner(_quiet_config(temperature=0.05), _policy(dropout=0.0)).plan(np.zeros(3), states, coupling)
+    assert np.allclose(same.executed_trajectory, same.trajectories[0], atol=1e-6)
+    assert same.executed_cost == pytest.approx(float(same.costs[0]), rel=1e-5)
+    # spread samples: the blend's rollout starts with the command, and its cost is its own
+    r = Planner(PlannerConfig(mode="policy_mpc", temperature=0.05), _policy()).plan(
+        np.zeros(3), states, coupling
+    )
+    assert r.executed_trajectory.shape == (10, 3) and np.isfinite(r.executed_cost)
+    assert not np.any(np.all(np.isclose(r.trajectories, r.executed_trajectory[None], atol=1e-6), axis=(1, 2)))
+    r0 = Planner(PlannerConfig(mode="policy_mpc", temperature=0.0), _policy()).plan(
+        np.zeros(3), states, coupling
+    )
+    assert np.array_equal(r0.executed_trajectory, r0.trajectories[r0.chosen])
+    assert r0.executed_cost == float(r0.costs[r0.chosen])
+
+
 def test_mean_action_is_among_the_candidates():
     policy = _policy()
     states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))

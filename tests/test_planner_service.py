@@ -59,6 +59,7 @@ def test_planner_service(router, tmp_path):
             assert sum(c.mode == "policy_mpc" for c in cmds) >= 45  # a loaded machine may stall a tick
             assert cmds[-1].v > 0.2  # follows the walking user forward
             assert rollouts[-1].n_samples == 50 and len(rollouts[-1].sampled_xy) == 50 * 10 * 2
+            assert len(rollouts[-1].executed_xy) == 10 * 2  # what runs, beside the samples
             assert len(transitions[-1].human_forecast) == 40 and len(transitions[-1].action) == 2
             # Weights: a corrupted package is rejected, a good one swapped in live.
             net = policy_model.FollowPolicy()

@@ -44,7 +44,7 @@ class Odometry(_message.Message):
     def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., x: _Optional[float] = ..., y: _Optional[float] = ..., theta: _Optional[float] = ..., v: _Optional[float] = ..., w: _Optional[float] = ..., left_wheel_velocity: _Optional[float] = ..., right_wheel_velocity: _Optional[float] = ..., armed: _Optional[bool] = ..., stale_command: _Optional[bool] = ...) -> None: ...
 
 class Rollouts(_message.Message):
-    __slots__ = ("header", "n_samples", "horizon", "sampled_xy", "costs", "chosen_index", "goal_xy", "tick_ms")
+    __slots__ = ("header", "n_samples", "horizon", "sampled_xy", "costs", "chosen_index", "goal_xy", "tick_ms", "executed_xy", "executed_cost")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     N_SAMPLES_FIELD_NUMBER: _ClassVar[int]
     HORIZON_FIELD_NUMBER: _ClassVar[int]
@@ -53,6 +53,8 @@ class Rollouts(_message.Message):
     CHOSEN_INDEX_FIELD_NUMBER: _ClassVar[int]
     GOAL_XY_FIELD_NUMBER: _ClassVar[int]
     TICK_MS_FIELD_NUMBER: _ClassVar[int]
+    EXECUTED_XY_FIELD_NUMBER: _ClassVar[int]
+    EXECUTED_COST_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     n_samples: int
     horizon: int
@@ -61,7 +63,9 @@ class Rollouts(_message.Message):
     chosen_index: int
     goal_xy: _containers.RepeatedScalarFieldContainer[float]
     tick_ms: float
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., n_samples: _Optional[int] = ..., horizon: _Optional[int] = ..., sampled_xy: _Optional[_Iterable[float]] = ..., costs: _Optional[_Iterable[float]] = ..., chosen_index: _Optional[int] = ..., goal_xy: _Optional[_Iterable[float]] = ..., tick_ms: _Optional[float] = ...) -> None: ...
+    executed_xy: _containers.RepeatedScalarFieldContainer[float]
+    executed_cost: float
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., n_samples: _Optional[int] = ..., horizon: _Optional[int] = ..., sampled_xy: _Optional[_Iterable[float]] = ..., costs: _Optional[_Iterable[float]] = ..., chosen_index: _Optional[int] = ..., goal_xy: _Optional[_Iterable[float]] = ..., tick_ms: _Optional[float] = ..., executed_xy: _Optional[_Iterable[float]] = ..., executed_cost: _Optional[float] = ...) -> None: ...
 
 class Transition(_message.Message):
     __slots__ = ("header", "robot", "robot_state", "human_forecast", "action", "next_state", "cost", "policy_version")

@@ -128,6 +128,8 @@ class PlanResult:
     costs: np.ndarray | None = None  # (N,)
     chosen: int = 0  # the cheapest sample
     weights: np.ndarray | None = None  # (N,) the samples' weights in the action (softmin), sum 1
+    executed_trajectory: np.ndarray | None = None  # (T, 3) the rollout of the plan that runs
+    executed_cost: float | None = None  # its cost (the cheapest sample's without the softmin)
     tick_ms: float = 0.0
 
 
@@ -230,6 +232,33 @@ class Planner:
             out.append(cur)
         return torch.stack(out, dim=1)
 
+    def _costs(self, traj, u, goal, walk, coupling, states) -> torch.Tensor:
+        """Eq. (1) with hilo's added terms (see PlannerConfig) for rollouts traj (N, T, 3) of u (N, T, 2)."""
+        c = self.config
+        T = traj.shape[1]
+        n = traj.shape[0]
+        err = traj[..., :2] - torch.as_tensor(goal, dtype=torch.float32)
+        costs = 0.5 * (err.square() * self._c).sum(dim=(1, 2))
+        if c.cost_along > 0:
+            along = torch.as_tensor(np.stack([np.cos(walk), np.sin(walk)], axis=-1), dtype=torch.float32)
+            costs = costs + 0.5 * c.cost_along * (err * along).sum(dim=-1).square().sum(dim=1)
+        if c.cost_terminal > 0:
+            end = err[:, -1]
+            if c.cost_lookahead_s > 0 and T >= 2:
+                v_robot = (traj[:, -1, :2] - traj[:, -2, :2]) / c.dt_s
+                v_user = torch.as_tensor(states[-1, 2:4], dtype=torch.float32)
+                end = end + c.cost_lookahead_s * (v_robot - v_user)
+            costs = costs + 0.5 * c.cost_terminal * (end.square() * self._c).sum(dim=1)
+        if c.cost_heading > 0:
+            want = torch.as_tensor(walk + coupling[:, 1], dtype=torch.float32)
+            dth = torch.remainder(traj[..., 2] - want + math.pi, 2 * math.pi) - math.pi
+            costs = costs + 0.5 * c.cost_heading * dth.square().sum(dim=1)
+        if c.cost_dv > 0 or c.cost_dw > 0:
+            prev = torch.as_tensor(self.last_action, dtype=torch.float32).expand(n, 1, 2)
+            du = torch.diff(torch.cat([prev, u], dim=1), dim=1)
+            costs = costs + 0.5 * (du.square() * torch.tensor([c.cost_dv, c.cost_dw])).sum(dim=(1, 2))
+        return costs
+
     def plan(
         self,
         pose: np.ndarray,
@@ -290,35 +319,23 @@ class Planner:
         p0 = torch.as_tensor(pose, dtype=torch.float32).expand(n, 3).clone()
         p0[:, :2] += torch.randn(n, 2, generator=self.gen) * c.state_noise_xy_std
         p0[:, 2] += torch.randn(n, generator=self.gen) * c.state_noise_theta_std
-        traj = rollout(p0, self._realised(u, self.last_action if vw is None else np.asarray(vw)), c.dt_s)
-        err = traj[..., :2] - torch.as_tensor(goal, dtype=torch.float32)
-        costs = 0.5 * (err.square() * self._c).sum(dim=(1, 2))
-        if c.cost_along > 0:
-            along = torch.as_tensor(np.stack([np.cos(walk), np.sin(walk)], axis=-1), dtype=torch.float32)
-            costs = costs + 0.5 * c.cost_along * (err * along).sum(dim=-1).square().sum(dim=1)
-        if c.cost_terminal > 0:
-            end = err[:, -1]
-            if c.cost_lookahead_s > 0 and T >= 2:
-                v_robot = (traj[:, -1, :2] - traj[:, -2, :2]) / c.dt_s
-                v_user = torch.as_tensor(states[-1, 2:4], dtype=torch.float32)
-                end = end + c.cost_lookahead_s * (v_robot - v_user)
-            costs = costs + 0.5 * c.cost_terminal * (end.square() * self._c).sum(dim=1)
-        if c.cost_heading > 0:
-            want = torch.as_tensor(walk + coupling[:, 1], dtype=torch.float32)
-            dth = torch.remainder(traj[..., 2] - want + math.pi, 2 * math.pi) - math.pi
-            costs = costs + 0.5 * c.cost_heading * dth.square().sum(dim=1)
-        if c.cost_dv > 0 or c.cost_dw > 0:
-            prev = torch.as_tensor(self.last_action, dtype=torch.float32).expand(n, 1, 2)
-            du = torch.diff(torch.cat([prev, u], dim=1), dim=1)
-            costs = costs + 0.5 * (du.square() * torch.tensor([c.cost_dv, c.cost_dw])).sum(dim=(1, 2))
+        start_vw = self.last_action if vw is None else np.asarray(vw)
+        traj = rollout(p0, self._realised(u, start_vw), c.dt_s)
+        costs = self._costs(traj, u, goal, walk, coupling, states)
         best = int(torch.argmin(costs))
         if c.temperature > 0:
             weights = torch.softmax(-(costs - costs[best]) / c.temperature, dim=0)
             plan = (weights[:, None, None] * u).sum(dim=0)
+            # what runs is the blend, which no sample is: its own rollout (from the estimated pose) and cost
+            p_plan = torch.as_tensor(pose, dtype=torch.float32)[None]
+            exec_traj = rollout(p_plan, self._realised(plan[None], start_vw), c.dt_s)
+            exec_cost = float(self._costs(exec_traj, plan[None], goal, walk, coupling, states)[0])
+            exec_traj = exec_traj[0]
         else:
             weights = torch.zeros(n)
             weights[best] = 1.0
             plan = u[best]
+            exec_traj, exec_cost = traj[best], float(costs[best])
         self._prev_plan = plan
         v, w = float(plan[0, 0]), float(plan[0, 1])
         if c.cmd_filter_tau_s > 0:
@@ -336,5 +353,7 @@ class Planner:
             costs=costs.numpy(),
             chosen=best,
             weights=weights.numpy(),
+            executed_trajectory=exec_traj.numpy(),
+            executed_cost=exec_cost,
             tick_ms=(time.perf_counter() - t0) * 1e3,
         )

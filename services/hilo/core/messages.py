@@ -339,6 +339,7 @@ def _check_emg_raw(m: EmgRawBlock, _payload: bytes | None) -> None:
 
 def _check_rollouts(m: Rollouts, _payload: bytes | None) -> None:
     _range(len(m.sampled_xy) == 2 * m.n_samples * m.horizon, "rollouts shape")
+    _range(len(m.executed_xy) in (0, 2 * m.horizon), "executed rollout shape")
 
 
 def _check_weights(m: ModelWeights, _payload: bytes | None) -> None:

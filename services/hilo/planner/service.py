@@ -146,9 +146,8 @@ class PlannerService(Service):
         self._last_source_ns = src
         self.last_cmd = np.array([res.v, res.w])
         self.cmd_pub.put(m.VelocityCommand(v=res.v, w=res.w, mode=res.mode), source_stamp_ns=src)
-        tr = m.Transition(
-            robot=self.config.robot, cost=float(res.costs[res.chosen]) if res.costs is not None else 0.0
-        )
+        # the cost of the plan that runs (with the softmin, the blend's, not the cheapest sample's)
+        tr = m.Transition(robot=self.config.robot, cost=res.executed_cost or 0.0)
         tr.robot_state.extend(pose.tolist())
         tr.human_forecast.extend(states.ravel().tolist())
         tr.action.extend([res.v, res.w])
@@ -164,6 +163,8 @@ class PlannerService(Service):
             ro.sampled_xy.extend(res.trajectories[..., :2].ravel().tolist())
             ro.costs.extend(res.costs.tolist())
             ro.goal_xy.extend(res.goal.ravel().tolist())
+            ro.executed_xy.extend(res.executed_trajectory[:, :2].ravel().tolist())
+            ro.executed_cost = res.executed_cost
             self.rollout_pub.put(ro, source_stamp_ns=src)
         self.tick_ms.append((time.perf_counter() - t0) * 1e3)
         del self.tick_ms[:-2000]
