@@ -242,16 +242,18 @@ def test_training_subset_can_run_every_track_under_every_profile(shared_data):
 def test_table1_default_is_the_policy_architectures_best_size_within_the_tick_budget():
     from hilo.planner.train_policy import POLICY_ARCH, pick_default, table1_note
 
-    def row(arch, size, l1, p99):
-        return {"arch": arch, "size": size, "metrics": {"test_l1_cost": l1}, "tick_p99_ms": p99}
+    def row(arch, size, l1, p99, test_l1=None):
+        metrics = {"train_l1_cost": l1, "test_l1_cost": l1 if test_l1 is None else test_l1}
+        return {"arch": arch, "size": size, "metrics": metrics, "tick_p99_ms": p99}
 
+    # tiny has the lower test L1, small the lower train L1: the choice goes by train L1
     rows = [row("1LSTM", "small", 0.100, 2.0), row(POLICY_ARCH, "paper", 0.105, 170.0),
-            row(POLICY_ARCH, "small", 0.110, 5.0), row(POLICY_ARCH, "tiny", 0.120, 3.0)]  # fmt: skip
+            row(POLICY_ARCH, "small", 0.110, 5.0), row(POLICY_ARCH, "tiny", 0.120, 3.0, test_l1=0.105)]  # fmt: skip
     best = pick_default(rows, 8.0)
     # the lowest L1 of all (1LSTM) is not the policy's architecture, the paper size misses the budget
     assert (best["arch"], best["size"]) == (POLICY_ARCH, "small")
     assert [r["chosen"] for r in rows] == [False, False, True, False]
     note = table1_note(rows, "test data", 30, 120.0, 8.0)
-    assert "1LSTM small (0.1000)" in note and "3 of 4 rows fit" in note
+    assert "1LSTM small (0.1000)" in note and "3 of 4 rows fit" in note and "train L1" in note
     # none fits: the fastest of the policy's sizes
     assert pick_default(rows, 1.0)["size"] == "tiny"

@@ -242,11 +242,12 @@ POLICY_ARCH = "2FC+2LSTM"
 
 def pick_default(rows: list[dict], tick_budget_ms: float) -> dict:
     """Mark and return the default among Table I's rows: the policy architecture's size with the lowest
-    test L1 among those whose p99 tick fits the budget (the fastest of them if none fits)."""
+    train L1 among those whose p99 tick fits the budget (the fastest of them if none fits). The choice
+    never looks at the held-out walks: they are Table II's too."""
     own = [r for r in rows if r["arch"] == POLICY_ARCH] or rows
     fits = [r for r in own if r["tick_p99_ms"] <= tick_budget_ms]
     best = (
-        min(fits, key=lambda r: r["metrics"]["test_l1_cost"])
+        min(fits, key=lambda r: r["metrics"]["train_l1_cost"])
         if fits
         else min(own, key=lambda r: r["tick_p99_ms"])
     )
@@ -263,7 +264,8 @@ def table1_note(rows: list[dict], data_note: str, epochs: int, budget_s, tick_bu
         "time on this shared 2-core CPU (the paper's sizes get far fewer epochs within it). L1 = mean of |v "
         "err| (m/s) and |w err| (rad/s). Tick: the planner's policy_mpc time at N_s=50, T=10, one thread. "
         f"Default: the policy's architecture, the paper's Fig. 5 ({POLICY_ARCH}), at its size with the lowest "
-        f"test L1 whose p99 tick is at most {tick_budget_ms} ms. Of all rows, the lowest test L1 is "
+        f"train L1 whose p99 tick is at most {tick_budget_ms} ms (chosen without the held-out walks, which are "
+        "Table II's too). Of all rows, the lowest test L1 is "
         f"{lowest['arch']} {lowest['size']} ({lowest['metrics']['test_l1_cost']:.4f}); "
         f"{len(fits)} of {len(rows)} rows fit the tick budget."
     )
