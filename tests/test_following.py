@@ -119,6 +119,8 @@ def test_tiny_training_lowers_l1(shared_data):
     model, info = train(layers, sets[0], sets[1], epochs=8, batch=64, progress=False)
     assert info["metrics"]["test_l1_cost"] < 0.7 * before
     assert info["loss_history"][-1] < info["loss_history"][0]
+    # the paper's recipe: Adam at 1e-3, divided by 10 at half the epochs
+    assert info["lr_history"] == pytest.approx([1e-3] * 4 + [1e-4] * 4)
     assert cfg.horizon == 10
 
 

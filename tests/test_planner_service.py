@@ -81,7 +81,18 @@ def test_planner_service(router, tmp_path):
             vs = [c.v for c in stops]
             assert all(b <= a + 1e-9 for a, b in zip(vs, vs[1:], strict=False))
             assert all((a - b) / 0.028 < 0.3 * 1.5 for a, b in zip(vs, vs[1:], strict=False))
-            assert time.monotonic() - t0 < 30
+            # Forecasts resume, then stop coming (intention died): after stale_after_s, the same smooth stop.
+            for i in range(40):
+                fpub.put(_forecast(i * 0.028), source_stamp_ns=m.now_ns())
+                time.sleep(0.028)
+            assert wait_for(lambda: cmds[-1].mode == "policy_mpc" and cmds[-1].v > 0.2, 5)
+            n, t_last = len(cmds), time.monotonic()
+            assert wait_for(lambda: sum(c.mode == "stop" for c in cmds[n:]) > 10, 5)
+            stale = [c for c in cmds[n:] if c.mode == "stop"]
+            vs = [c.v for c in stale]
+            assert vs[0] > 0.0 and all(b <= a + 1e-9 for a, b in zip(vs, vs[1:], strict=False))
+            assert time.monotonic() - t_last < 5
+            assert time.monotonic() - t0 < 40
     finally:
         assert stop(planner) == 0
 

@@ -128,7 +128,7 @@ def train(
     steps_per_epoch = math.ceil(n / batch)
     t0 = time.monotonic()
     dropped, done_epochs, steps = False, 0, 0
-    history = []
+    history, lr_history = [], []  # mean loss and the learning rate each epoch ended with
     total = epochs * steps_per_epoch
     bar = tqdm(total=total, desc=desc, disable=not progress, file=sys.stderr, leave=False)
     for ep in range(epochs):
@@ -156,6 +156,7 @@ def train(
                 out_of_time = True
                 break
         history.append(run / (i + 1))
+        lr_history.append(opt.param_groups[0]["lr"])
         done_epochs = ep + (1 if not out_of_time else (i + 1) / steps_per_epoch)
         bar.set_postfix(loss=f"{history[-1]:.4f}")
         if out_of_time:
@@ -178,7 +179,12 @@ def train(
         "train_wall_s": wall,
         "params_count": float(sum(p.numel() for p in model.parameters())),
     }
-    return model, {"metrics": metrics, "loss_history": history, "lr_dropped": dropped}
+    return model, {
+        "metrics": metrics,
+        "loss_history": history,
+        "lr_history": lr_history,
+        "lr_dropped": dropped,
+    }
 
 
 def tick_times_ms(model: FollowPolicy, n_samples: int = 50, horizon: int = 10, reps: int = 50) -> np.ndarray:
