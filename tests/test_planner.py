@@ -237,3 +237,25 @@ def test_lookahead_projects_the_terminal_error_at_the_last_velocities():
     assert not np.allclose(end, err, atol=1e-3)
     _, rc = _same_draws_with_and_without(states, cost_terminal=4.0, cost_lookahead_s=0.0)
     assert np.allclose(rc.costs - ra.costs, 0.5 * 4.0 * (err**2).sum(axis=1), atol=1e-4)
+
+
+def test_state_noise_reaches_the_policy_when_asked():
+    """state_noise_to_policy: each sample's policy input is the user seen from its own noisy pose (the
+    batched transform equals the one-pose one); off, every sample sees the estimated pose."""
+    from hilo.algorithms.planner import _robot_frame_batch
+
+    rng = np.random.default_rng(0)
+    st, poses = rng.normal(size=(10, 4)), rng.normal(size=(5, 3))
+    batch = _robot_frame_batch(
+        torch.as_tensor(st, dtype=torch.float32), torch.as_tensor(poses, dtype=torch.float32)
+    )
+    for k in range(5):
+        np.testing.assert_allclose(batch[k].numpy(), to_robot_frame(st, poses[k]), atol=1e-5)
+    states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))
+    cfg = _quiet_config()
+    cfg.state_noise_xy_std, cfg.state_noise_theta_std = 0.2, 0.3
+    off = Planner(cfg, _policy(dropout=0.0)).plan(np.zeros(3), states, coupling)
+    assert np.allclose(off.sequences, off.sequences[:1])  # one input for all: identical samples
+    cfg.state_noise_to_policy = True
+    on = Planner(cfg, _policy(dropout=0.0)).plan(np.zeros(3), states, coupling)
+    assert not np.allclose(on.sequences, on.sequences[:1])  # no dropout, no exploration: the poses differ

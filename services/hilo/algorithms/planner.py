@@ -62,6 +62,10 @@ class PlannerConfig:
     #: White noise on the estimated robot state (the paper: localisation errors, drift).
     state_noise_xy_std: float = 0.01  # m
     state_noise_theta_std: float = 0.02  # rad
+    #: The policy samples from the noisy states too (the paper's Algorithm 1: u ~ f(x^R_t, x^H) with the
+    #: noise on x^R_t), each sample seeing the user from its own noisy pose; off: the noise moves only
+    #: the rollouts' starts, the policy sees the estimated pose.
+    state_noise_to_policy: bool = False
     #: Random shooting of the `mpc` mode: per-step random-walk increments around the last action.
     shooting_v_std: float = 0.08  # m/s per step
     shooting_w_std: float = 0.2  # rad/s per step
@@ -160,6 +164,14 @@ def to_robot_frame(states: np.ndarray, pose: np.ndarray) -> np.ndarray:
     return out
 
 
+def _robot_frame_batch(states: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """`to_robot_frame` for N poses at once: states (T, 4), poses (N, 3) -> (N, T, 4)."""
+    c, s = torch.cos(poses[:, 2])[:, None], torch.sin(poses[:, 2])[:, None]
+    dx, dy = states[None, :, 0] - poses[:, 0:1], states[None, :, 1] - poses[:, 1:2]
+    vx, vy = states[None, :, 2], states[None, :, 3]
+    return torch.stack([c * dx + s * dy, -s * dx + c * dy, c * vx + s * vy, -s * vx + c * vy], dim=-1)
+
+
 def wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
@@ -232,6 +244,14 @@ class Planner:
             out.append(cur)
         return torch.stack(out, dim=1)
 
+    def _noisy_starts(self, pose: np.ndarray, n: int) -> torch.Tensor:
+        """n copies of the estimated robot pose with the paper's white noise (localisation errors)."""
+        c = self.config
+        p0 = torch.as_tensor(pose, dtype=torch.float32).expand(n, 3).clone()
+        p0[:, :2] += torch.randn(n, 2, generator=self.gen) * c.state_noise_xy_std
+        p0[:, 2] += torch.randn(n, generator=self.gen) * c.state_noise_theta_std
+        return p0
+
     def _costs(self, traj, u, goal, walk, coupling, states) -> torch.Tensor:
         """Eq. (1) with hilo's added terms (see PlannerConfig) for rollouts traj (N, T, 3) of u (N, T, 2)."""
         c = self.config
@@ -293,9 +313,17 @@ class Planner:
                 v, w, c.mode, goal, sequences=u.unsqueeze(0).numpy(), tick_ms=(time.perf_counter() - t0) * 1e3
             )
         n = c.n_samples
-        if c.mode == "policy_mpc":
+        p0 = None
+        if c.mode == "policy_mpc" and c.state_noise_to_policy:
+            # each sample from its own noisy robot state: the policy sees the user from it too
+            p0 = self._noisy_starts(pose, n)
+            x = _robot_frame_batch(torch.as_tensor(states, dtype=torch.float32), p0)
+            with torch.inference_mode():  # as FollowPolicy.sample
+                u = self.policy.forward(x, mc_dropout=True, keep_first=c.include_mean)
+        elif c.mode == "policy_mpc":
             x = torch.as_tensor(to_robot_frame(states, pose), dtype=torch.float32)
             u = self.policy.sample(x, n, include_mean=c.include_mean)
+        if c.mode == "policy_mpc":
             noise = torch.randn(n, T, 2, generator=self.gen) * torch.tensor(
                 [c.explore_v_std, c.explore_w_std]
             )
@@ -316,9 +344,8 @@ class Planner:
             u = torch.as_tensor(self.last_action, dtype=torch.float32) + steps.cumsum(dim=1)
             u[0] = torch.as_tensor(self.last_action, dtype=torch.float32)  # keep the incumbent
         u = self._clamp(u)
-        p0 = torch.as_tensor(pose, dtype=torch.float32).expand(n, 3).clone()
-        p0[:, :2] += torch.randn(n, 2, generator=self.gen) * c.state_noise_xy_std
-        p0[:, 2] += torch.randn(n, generator=self.gen) * c.state_noise_theta_std
+        if p0 is None:
+            p0 = self._noisy_starts(pose, n)
         start_vw = self.last_action if vw is None else np.asarray(vw)
         traj = rollout(p0, self._realised(u, start_vw), c.dt_s)
         costs = self._costs(traj, u, goal, walk, coupling, states)
