@@ -64,7 +64,9 @@ class PlannerConfig:
     state_noise_theta_std: float = 0.02  # rad
     #: The policy samples from the noisy states too (the paper's Algorithm 1: u ~ f(x^R_t, x^H) with the
     #: noise on x^R_t), each sample seeing the user from its own noisy pose; off: the noise moves only
-    #: the rollouts' starts, the policy sees the estimated pose.
+    #: the rollouts' starts, the policy sees the estimated pose. Measured on tune_mpc's training walks
+    #: (every profile, seed 0): mean ratio to the better baseline 0.833 on, 0.837 off, 12 of 32 cells
+    #: lost either way: a tie, so off stays (the deployed behaviour).
     state_noise_to_policy: bool = False
     #: Random shooting of the `mpc` mode: per-step random-walk increments around the last action.
     shooting_v_std: float = 0.08  # m/s per step
