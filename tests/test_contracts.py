@@ -116,3 +116,23 @@ class _WithNested:
 def test_config_override_of_a_nested_key_keeps_its_siblings():
     cfg = configlib.load(_WithNested, None, ["inner.names=['y']"])
     assert cfg.inner == _Inner(gain=3.0, names=["y"])
+
+
+def test_cli_groups_list_their_commands_and_tools_show_the_command_typed(capsys):
+    """`hilo bench --help` lists the bench commands (it was 'unknown command'); a tool's usage names the
+    command as typed (`hilo sim walker`, not `hilo sim` or `hilo`)."""
+    import pytest
+
+    from hilo import cli
+
+    assert cli.main(["bench", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "bench bus" in out and "bench pilco" in out and "eval assist" not in out
+    assert cli.main(["eval"]) == 2 and "eval following" in capsys.readouterr().err
+    assert cli.main(["nope"]) == 2
+    with pytest.raises(SystemExit):
+        cli.main(["sim", "walker", "--help"])
+    assert capsys.readouterr().out.startswith("usage: hilo sim walker ")
+    with pytest.raises(SystemExit):
+        cli.main(["eval", "tracking", "--help"])
+    assert capsys.readouterr().out.startswith("usage: hilo eval tracking ")

@@ -75,6 +75,13 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+def _group_usage(group: str) -> str:
+    names = {n: h for n, (_, h) in COMMANDS.items() if n.split()[0] == group and " " in n}
+    width = max(len(n) for n in names)
+    return "\n".join([f"usage: hilo {group} COMMAND [ARGS...]", "", "commands:"]
+                     + [f"  {n.ljust(width)}  {h}" for n, h in sorted(names.items())])  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
@@ -86,7 +93,15 @@ def main(argv: list[str] | None = None) -> int:
             target, _ = COMMANDS[name]
             entry, *fixed = target.split()  # "module:function [leading args...]"
             module, func = entry.split(":")
+            sys.argv[0] = f"hilo {name}"  # the program name argparse shows where a tool sets none
             return int(getattr(importlib.import_module(module), func)(fixed + argv[n_words:]) or 0)
+    # a group of two-word commands (`hilo bench`, `hilo eval --help`): its commands
+    if any(n.startswith(argv[0] + " ") for n in COMMANDS):
+        asked = len(argv) > 1 and argv[1] in ("-h", "--help", "help")
+        if len(argv) > 1 and not asked:
+            print(f"hilo: unknown command {' '.join(argv[:2])!r}", file=sys.stderr)
+        print(_group_usage(argv[0]), file=sys.stdout if asked else sys.stderr)
+        return 0 if asked else 2
     print(f"hilo: unknown command {' '.join(argv[:2])!r}\n\n{_usage()}", file=sys.stderr)
     return 2
 

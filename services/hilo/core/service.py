@@ -68,7 +68,9 @@ class Service:
 
 
 def argument_parser(name: str, description: str = "") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=f"hilo {name}", description=description)
+    # the command as typed (`hilo sim walker`, set by hilo.cli), else the service's name
+    prog = sys.argv[0] if sys.argv and sys.argv[0].startswith("hilo ") else f"hilo {name}"
+    p = argparse.ArgumentParser(prog=prog, description=description)
     p.add_argument("--config", help="TOML configuration file")
     p.add_argument(
         "--set",

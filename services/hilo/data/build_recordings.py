@@ -79,7 +79,9 @@ def build_emg(path: Path = EMG, robot: str = "arm1", block: int = 40) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="hilo data build-recordings", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="hilo data build-recordings", description=__doc__.split("\n\n")[0].replace("\n", " ")
+    )
     p.add_argument("--seconds", type=float, default=15.0, help="length of the walker recording")
     args = p.parse_args(argv)
     n = build_walker(seconds=args.seconds)

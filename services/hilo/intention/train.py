@@ -420,7 +420,7 @@ def cmd_ethucy(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="hilo train", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])  # prog: the command as typed
     ap.add_argument("model", choices=["humim", "coupling"])
     ap.add_argument("--optimizer", choices=["adam", "sgd", "both"], default="both")
     ap.add_argument("--epochs", type=int, default=None)
