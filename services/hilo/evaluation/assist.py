@@ -47,7 +47,11 @@ class AssistEvalConfig:
     cost_width: float = 0.04  # sigma_c, see module docstring
     unassisted_episodes: int = 5  # paper: five trials without assistance
     max_exact: int = 100  # FITC above 100 transitions: E = 4 outputs make exact moment matching O(16 n^2)
-    n_inducing: int = 50
+    # FITC inducing inputs shared by the 4 outputs. 100 against 50 (final %MVC ratio, full experiment,
+    # seeds 0-4): 0.264 / 0.484 / 0.367 / 0.635 / 0.665 against 0.334 / 0.573 / 0.431 / 0.900 / 0.508,
+    # better on 4 of 5 (chosen on seeds 0-2; of the two checked after, one better, one worse). 150 on
+    # seed 0: 0.469; the exact GP was worse on seeds 0-2 (0.566 / 1.58 / 1.28).
+    n_inducing: int = 100
     # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts)
     policy_restarts: int = 2
     # bounded by evaluations alone: a wall-clock limit made the result depend on the machine's load

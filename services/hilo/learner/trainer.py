@@ -98,7 +98,7 @@ class TrainerConfig:
     time_limit_s: float = 30.0
     policy_restarts: int = 2  # screened random restarts when a start stalls (PilcoConfig)
     max_exact: int = 100  # FITC above this many transitions, with n_inducing shared inducing inputs
-    n_inducing: int = 50
+    n_inducing: int = 100
     gp_restarts: int = 2
     gp_max_iter: int = 80  # L-BFGS iterations per GP restart
     #: Torch threads of the learner: it shares the robot's CPU with the control loop.
