@@ -67,12 +67,12 @@ class Drive(Service):
             right = self.net.axis(c.right_node, gear_ratio=c.gear_ratio, direction=c.right_direction)
             self.controller = DriveController(left, right, c.wheels)
             self.out = self.bus.publisher(self.key(keys.ODOM), frame_id="odom")
-            self.bus.subscribe(self.key(keys.CMD), self.on_cmd)
+            self._cmd_sub = self.bus.subscribe(self.key(keys.CMD), self.on_cmd)
         else:
             axis = self.net.axis(c.joint_node, gear_ratio=c.gear_ratio)
             self.controller = JointDriveController(axis, c.joint)
             self.out = self.bus.publisher(self.key(keys.JOINT), frame_id="joint")
-            self.bus.subscribe(self.key(keys.TORQUE), self.on_torque)
+            self._cmd_sub = self.bus.subscribe(self.key(keys.TORQUE), self.on_torque)
         self.net.start_reader()
         self.controller.start(time.monotonic())
 
@@ -130,6 +130,16 @@ class Drive(Service):
     def stop(self) -> None:
         with self._lock:
             self._stopping = True  # from now on commands are ignored: they go stale and the ramp runs
+        # ... and no longer received, so that a planner still talking does not keep Zenoh's callback
+        # thread busy into the session's close at exit. A mitigation, not a proven fix: once (1 of 2
+        # fresh-clone suites, 0 of 28 reruns) drive did not exit within 9 s of SIGTERM while commands
+        # kept coming, cause not found; zenoh-python has had such close-time deadlocks (#434)
+        sub = getattr(self, "_cmd_sub", None)
+        if sub is not None:
+            try:
+                sub.undeclare()
+            except Exception:  # already gone with its session
+                pass
         ctl = getattr(self, "controller", None)
         if ctl is not None:
             # Keep ticking (and feeding the watchdog) until standstill, then disarm.
