@@ -139,4 +139,5 @@ def test_list_shows_types_rates_services_and_liveliness(router):
     assert rows[cmd_key]["type"] == "hilo.v1.VelocityCommand"
     assert 12.0 < rows[cmd_key]["rate_hz"] < 25.0
     assert rows[cmd_key]["services"] == "svc"
+    assert rows[health_key]["rate_hz"] < 1.7  # 1 Hz, counted once though two subscriptions see it
     assert res["alive"] == [keys.alive("t5", "svc")]

@@ -196,3 +196,14 @@ def test_health_with_the_rail_unknown():
 
     state, per_channel = run(stuck)
     assert state is EmgHealth.FLAT and per_channel == [EmgHealth.FLAT, EmgHealth.OK]
+
+
+def test_mains_hum_on_a_quiet_channel_is_not_saturation():
+    """A sine dwells near its peaks as clipping does; 20 s of 50 Hz hum (+-20 uV steps, half a step of
+    noise) at 1000 Hz, judged as a bus source (rail unknown), never reads SATURATED."""
+    fs, rng = 1000.0, np.random.default_rng(0)
+    t = np.arange(int(20 * fs)) / fs
+    x = np.round(20 * np.sin(2 * np.pi * 50 * t) + 0.5 * rng.standard_normal(t.size)) * 0.001
+    mon = EmgHealthMonitor(fs, 1)
+    seen = {mon.update(x[i : i + 20, None], i / fs) for i in range(0, t.size, 20)}
+    assert EmgHealth.SATURATED not in seen and EmgHealth.OK in seen

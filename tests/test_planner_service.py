@@ -115,15 +115,15 @@ def test_kinematic_mode_takes_the_tuned_gains(router, tmp_path):
 
     f = tmp_path / "gains.json"
     f.write_text(json.dumps({"gains": {"k_separation": 0.7, "k_heading": 1.1, "k_bearing": 0.2}}))
-    for path, want in ((f, (0.7, 1.1, 0.2)), (tmp_path / "absent.json", None)):
-        cfg = config.load(
-            PlannerServiceConfig, None, ['planner.mode="kinematic"', f'kinematic_gains_file="{path}"']
-        )
-        default = cfg.planner.kinematic
+    # configured gains unlike both the defaults and the committed file's: kept when there is no file
+    configured = ["planner.kinematic.k_separation=0.9", "planner.kinematic.k_heading=0.8"]
+    for path, want in ((f, (0.7, 1.1, 0.2)), (tmp_path / "absent.json", (0.9, 0.8, 0.0))):
+        sets = ['planner.mode="kinematic"', f'kinematic_gains_file="{path}"', *configured]
+        cfg = config.load(PlannerServiceConfig, None, sets)
         with Bus(robot=R, service="planner") as bus:
             svc = PlannerService(cfg, bus)
             svc.start()
             g = svc.planner.config.kinematic
             svc.stop()
         got = (g.k_separation, g.k_heading, g.k_bearing)
-        assert got == want if want else g == default
+        assert got == want

@@ -171,7 +171,10 @@ def test_sensing_geometry_comes_from_its_configuration(router):
             s.header.source_stamp_ns = m.now_ns()
             return s
 
+        assert svc.health_state() == (m.health_pb2.SERVICE_STATE_STARTING, "no scan yet")
         svc.on_scan(scan(n=100), "k")
+        state, detail = svc.health_state()  # not "lost": nothing has been tracked at all
+        assert state == m.health_pb2.SERVICE_STATE_DEGRADED and "every scan dropped" in detail
         svc.on_scan(scan(), "k")
         svc.on_scan(scan(angle_min=g.angle_min + 0.1), "k")
         svc.on_scan(scan(), "k")

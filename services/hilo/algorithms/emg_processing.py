@@ -203,7 +203,9 @@ def filter_offline(x: np.ndarray, fs_in_hz: float, config: EmgProcessingConfig |
     x = np.asarray(x, dtype=float)
     if x.ndim == 1:
         x = x[:, None]
-    r = Fraction(cfg.fs_out_hz).limit_denominator(10**6) / Fraction(fs_in_hz).limit_denominator(10**6)
+    # a small fraction: resample_poly's filter grows with up and down (1024 Hz: 125/512; a rate just off
+    # a round one, 1000.000001 Hz, is taken as 1000 Hz rather than as 250000000/1000000001)
+    r = (Fraction(cfg.fs_out_hz) / Fraction(fs_in_hz)).limit_denominator(1000)
     if r != 1:
         x = signal.resample_poly(x, r.numerator, r.denominator, axis=0)
     sos = signal.butter(cfg.band_order, cfg.band_hz, btype="bandpass", fs=cfg.fs_out_hz, output="sos")

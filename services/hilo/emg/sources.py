@@ -345,11 +345,12 @@ class HealthConfig:
     rail_frac: float = 0.999  # a sample this close to the rail counts as clipped
     saturated_frac: float = 0.05  # 5 % clipped samples in the window: the amplifier is saturating
     # Rail unknown (a bus source, a file without one): clipping shows as saturated_frac of the window
-    # sitting exactly at its maximum or at its minimum, judged on windows of more than clip_min_levels
-    # distinct values (a quiet, coarsely quantised signal can sit on its few extremes by chance, and a
-    # quiet signal is not saturating). The real recordings put at most 2.2 % of a half second on one
-    # extreme.
+    # sitting exactly at its maximum or at its minimum, clip_spike times as many samples as on the next
+    # value in (see `_saturated`), judged on windows of more than clip_min_levels distinct values (a
+    # quiet, coarsely quantised signal can sit on its few extremes by chance, and a quiet signal is not
+    # saturating). The real recordings put at most 2.2 % of a half second on one extreme.
     clip_min_levels: int = 16
+    clip_spike: float = 5.0
     # no data at all this long after start (a device that never opens, a file that never delivers)
     startup_timeout_s: float = 1.0
 
@@ -414,7 +415,21 @@ class EmgHealthMonitor:
             return bool(np.mean(np.abs(v) >= cfg.rail_frac * self.rail_mv) >= cfg.saturated_frac)
         if len(v) < self._win or _levels(v) <= cfg.clip_min_levels:
             return False
-        return bool(max(np.mean(v == v.max()), np.mean(v == v.min())) >= cfg.saturated_frac)
+        # clipping piles the tail onto one value: it holds saturated_frac of the window and at least
+        # clip_spike times the next value in. A sine (mains hum) dwells near its peaks too, but spreads
+        # over its top levels: a quiet channel of hum alone, +-20 steps with 0.3-2 steps of noise at
+        # 250-2000 Hz (15 minutes in all), read SATURATED on 3 of 44,640 updates, all at 250 Hz, where
+        # the hum's 5 sample phases repeat; with clip_spike 3 it was 5 of 2,976 in one minute.
+        for top in (True, False):
+            edge = v.max() if top else v.min()
+            at = int(np.count_nonzero(v == edge))
+            if at < cfg.saturated_frac * len(v):
+                continue
+            rest = v[v < edge] if top else v[v > edge]
+            nxt = rest.max() if top else rest.min()
+            if at >= cfg.clip_spike * int(np.count_nonzero(v == nxt)):
+                return True
+        return False
 
 
 def _levels(v: np.ndarray) -> int:

@@ -159,7 +159,13 @@ class Sensing(Service):
         return msg
 
     def health_state(self) -> tuple[int, str]:
-        if self.tracker is None:
+        if not self.tick_ms:  # no scan tracked yet: none arrived, or every one was dropped
+            dropped = sum(v for k, v in self.counters.dropped.items() if k.startswith("bad_scan"))
+            if dropped:
+                return (
+                    m.health_pb2.SERVICE_STATE_DEGRADED,
+                    f"every scan dropped so far ({dropped}): see dropped",
+                )
             return m.health_pb2.SERVICE_STATE_STARTING, "no scan yet"
         p99 = float(np.percentile(self.tick_ms, 99)) if self.tick_ms else float("nan")
         detail = f"{'lost' if self.lost else 'tracking'}; per scan p99 {p99:.2f} ms"

@@ -230,8 +230,8 @@ def main_list(argv: list[str] | None = None) -> int:
     publishers: dict[str, set[str]] = defaultdict(set)
     lock = threading.Lock()
 
-    def on_sample(s: RawSample) -> None:
-        meter.on_sample(s)
+    def on_health(s: RawSample) -> None:
+        """Who publishes what, from the services' health messages."""
         if "/health/" in s.key:
             try:
                 h = m.decode(s.payload, s.encoding, m.Health)
@@ -242,9 +242,13 @@ def main_list(argv: list[str] | None = None) -> int:
                 for k in h.rate_out_hz:
                     publishers[k].add(h.service)
 
+    def on_sample(s: RawSample) -> None:
+        meter.on_sample(s)
+        on_health(s)
+
     # the services of the robots the key expression names (hilo/<robot>/...: its robot chunk)
     parts = args.keyexpr.split("/")
-    robot_part = parts[1] if len(parts) > 1 and parts[1] != "**" else None
+    robot_part = parts[1] if len(parts) > 1 and parts[0] == keys.PREFIX and parts[1] != "**" else None
     alive_expr = keys.alive_all() if robot_part is None else keys.alive_all(robot_part)
     tokens: set[str] = set()
 
@@ -255,8 +259,10 @@ def main_list(argv: list[str] | None = None) -> int:
     with _open(args, "list") as bus:
         bus.subscribe_raw(args.keyexpr, on_sample)
         # Health is what tells who publishes what; listen to it even if the key expression is narrower.
+        # (to the table of services only: where the key expression covers health keys too, their rows
+        # and rates come from the main subscription, counted once)
         if args.keyexpr != f"{keys.PREFIX}/**":
-            bus.subscribe_raw(f"{keys.PREFIX}/*/{keys.HEALTH}/*", on_sample)
+            bus.subscribe_raw(f"{keys.PREFIX}/*/{keys.HEALTH}/*", on_health)
         # Liveliness over the whole listening time, and asked once more at its end: a single query
         # right after the session opens can come back empty before the routes are in place.
         bus.watch_alive(alive_expr, on_alive, history=True)
