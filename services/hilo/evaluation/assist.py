@@ -55,7 +55,8 @@ class AssistEvalConfig:
     # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts)
     policy_restarts: int = 2
     # bounded by evaluations alone: a wall-clock limit made the result depend on the machine's load
-    # (seed 0 with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502; alone: 0.189 / 0.334)
+    # (seed 0, 50 inducing inputs, with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502;
+    # alone: 0.189 / 0.334)
     # L-BFGS iterations bounded by the evaluations too (as `hilo eval assist` always ran it: max_iter =
     # max_evals; the library's 60 iterations gave seed 0 a fifth-iteration %MVC of 35.6 against 8.9)
     optim: OptimConfig = field(
