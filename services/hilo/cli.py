@@ -68,18 +68,19 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def _table(names: dict[str, str]) -> list[str]:
+    width = max(len(n) for n in names)
+    return [f"  {n.ljust(width)}  {h}" for n, h in sorted(names.items())]
+
+
 def _usage() -> str:
-    width = max(len(n) for n in COMMANDS)
     lines = ["usage: hilo COMMAND [ARGS...]", "", "commands:"]
-    lines += [f"  {n.ljust(width)}  {h}" for n, (_, h) in sorted(COMMANDS.items())]
-    return "\n".join(lines)
+    return "\n".join(lines + _table({n: h for n, (_, h) in COMMANDS.items()}))
 
 
 def _group_usage(group: str) -> str:
-    names = {n: h for n, (_, h) in COMMANDS.items() if n.split()[0] == group and " " in n}
-    width = max(len(n) for n in names)
-    return "\n".join([f"usage: hilo {group} COMMAND [ARGS...]", "", "commands:"]
-                     + [f"  {n.ljust(width)}  {h}" for n, h in sorted(names.items())])  # fmt: skip
+    names = {n: h for n, (_, h) in COMMANDS.items() if n.startswith(group + " ")}
+    return "\n".join([f"usage: hilo {group} COMMAND [ARGS...]", "", "commands:", *_table(names)])
 
 
 def main(argv: list[str] | None = None) -> int:

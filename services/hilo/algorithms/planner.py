@@ -254,6 +254,19 @@ class Planner:
         p0[:, 2] += torch.randn(n, generator=self.gen) * c.state_noise_theta_std
         return p0
 
+    def _policy_samples(self, states: np.ndarray, pose: np.ndarray, n: int):
+        """(u (n, T, 2) MC-dropout samples of the policy, their noisy start poses or None). With
+        state_noise_to_policy each sample sees the user from its own noisy robot state, which its
+        rollout then starts from; otherwise all see the estimated pose and the starts come later."""
+        c = self.config
+        if not c.state_noise_to_policy:
+            x = torch.as_tensor(to_robot_frame(states, pose), dtype=torch.float32)
+            return self.policy.sample(x, n, include_mean=c.include_mean), None
+        p0 = self._noisy_starts(pose, n)
+        x = _robot_frame_batch(torch.as_tensor(states, dtype=torch.float32), p0)
+        with torch.inference_mode():  # as FollowPolicy.sample
+            return self.policy.forward(x, mc_dropout=True, keep_first=c.include_mean), p0
+
     def _costs(self, traj, u, goal, walk, coupling, states) -> torch.Tensor:
         """Eq. (1) with hilo's added terms (see PlannerConfig) for rollouts traj (N, T, 3) of u (N, T, 2)."""
         c = self.config
@@ -316,16 +329,8 @@ class Planner:
             )
         n = c.n_samples
         p0 = None
-        if c.mode == "policy_mpc" and c.state_noise_to_policy:
-            # each sample from its own noisy robot state: the policy sees the user from it too
-            p0 = self._noisy_starts(pose, n)
-            x = _robot_frame_batch(torch.as_tensor(states, dtype=torch.float32), p0)
-            with torch.inference_mode():  # as FollowPolicy.sample
-                u = self.policy.forward(x, mc_dropout=True, keep_first=c.include_mean)
-        elif c.mode == "policy_mpc":
-            x = torch.as_tensor(to_robot_frame(states, pose), dtype=torch.float32)
-            u = self.policy.sample(x, n, include_mean=c.include_mean)
         if c.mode == "policy_mpc":
+            u, p0 = self._policy_samples(states, pose, n)
             noise = torch.randn(n, T, 2, generator=self.gen) * torch.tensor(
                 [c.explore_v_std, c.explore_w_std]
             )

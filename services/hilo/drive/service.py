@@ -132,7 +132,7 @@ class Drive(Service):
             self._stopping = True  # from now on commands are ignored: they go stale and the ramp runs
         # ... and no longer received, so that a planner still talking does not keep Zenoh's callback
         # thread busy into the session's close at exit. A mitigation, not a proven fix: once (1 of 2
-        # fresh-clone suites, 0 of 28 reruns) drive did not exit within 9 s of SIGTERM while commands
+        # fresh-clone suites, 0 of 42 reruns) drive did not exit within 9 s of SIGTERM while commands
         # kept coming, cause not found; zenoh-python has had such close-time deadlocks (#434)
         sub = getattr(self, "_cmd_sub", None)
         if sub is not None:

@@ -395,9 +395,11 @@ class EmgHealthMonitor:
             v = x[:, ch]
             if not np.all(np.isfinite(v)):
                 states.append(EmgHealth.NAN)
-            elif self._saturated(v):
+                continue
+            levels = len(np.unique(v))  # distinct values in the window
+            if self._saturated(v, levels):
                 states.append(EmgHealth.SATURATED)
-            elif len(x) >= self._win and (np.ptp(v) < cfg.flat_ptp_mv or _levels(v) <= cfg.flat_max_levels):
+            elif len(x) >= self._win and (np.ptp(v) < cfg.flat_ptp_mv or levels <= cfg.flat_max_levels):
                 states.append(EmgHealth.FLAT)
             elif len(x) < self._win:
                 states.append(EmgHealth.NO_DATA_YET)  # not yet a full window to judge
@@ -409,11 +411,11 @@ class EmgHealthMonitor:
                 return s
         return EmgHealth.OK
 
-    def _saturated(self, v: np.ndarray) -> bool:
+    def _saturated(self, v: np.ndarray, levels: int) -> bool:
         cfg = self.config
         if self.rail_mv is not None:
             return bool(np.mean(np.abs(v) >= cfg.rail_frac * self.rail_mv) >= cfg.saturated_frac)
-        if len(v) < self._win or _levels(v) <= cfg.clip_min_levels:
+        if len(v) < self._win or levels <= cfg.clip_min_levels:
             return False
         # clipping piles the tail onto one value: it holds saturated_frac of the window and at least
         # clip_spike times the next value in. A sine (mains hum) dwells near its peaks too, but spreads
@@ -430,8 +432,3 @@ class EmgHealthMonitor:
             if at >= cfg.clip_spike * int(np.count_nonzero(v == nxt)):
                 return True
         return False
-
-
-def _levels(v: np.ndarray) -> int:
-    """Distinct values in the window."""
-    return len(np.unique(v))

@@ -107,6 +107,13 @@ def _check_signature(pkg: WeightsPackage, trusted: Mapping[str, bytes]) -> None:
 
 
 # -- checking ------------------------------------------------------------------------------------
+def check_sha256(pkg: WeightsPackage) -> None:
+    """The package's bytes hash to the sha256 its header names, or WeightsRejected."""
+    digest = hashlib.sha256(pkg.safetensors).hexdigest()
+    if digest != pkg.sha256:
+        raise WeightsRejected("sha256", f"bytes hash to {digest[:12]}..., header says {pkg.sha256[:12]}...")
+
+
 def verify(
     pkg: WeightsPackage,
     build: Callable[[Mapping[str, Any]], torch.nn.Module],
@@ -120,9 +127,7 @@ def verify(
     mapping: the package must be signed by one of its keys."""
     if pkg.model != expected_model:
         raise WeightsRejected("model", f"got {pkg.model!r}, expected {expected_model!r}")
-    digest = hashlib.sha256(pkg.safetensors).hexdigest()
-    if digest != pkg.sha256:
-        raise WeightsRejected("sha256", f"bytes hash to {digest[:12]}..., header says {pkg.sha256[:12]}...")
+    check_sha256(pkg)
     if trusted_keys is not None:
         _check_signature(pkg, trusted_keys)
     try:

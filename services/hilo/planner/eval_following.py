@@ -41,6 +41,7 @@ from hilo.algorithms.walker_world.profiles import PROFILES, ProfileConfig
 from hilo.algorithms.walker_world.user import user_from_trajectory
 from hilo.algorithms.walker_world.world import WalkerWorld, WorldConfig
 from hilo.planner import demonstrations as D
+from hilo.planner.gains import KINEMATIC_FILE, load_kinematic_gains
 from hilo.planner.standins import FLAG_FORECAST, FLAG_TRACKER, NoisyTruthTracker, cv_forecast, stride_coupling
 from hilo.planner.stop import smooth_stop_step
 
@@ -53,16 +54,7 @@ DEPLOYED_PLANNER = Path(__file__).resolve().parents[3] / "deploy" / "sim" / "pla
 #: ... and its base moves under the limits `hilo drive` enforces there (a stepped base that turns
 #: faster than the live one hid the live chain's weaving: see `deployed_base_config`).
 DEPLOYED_DRIVE = DEPLOYED_PLANNER.with_name("drive.toml")
-KINEMATIC_FILE = WEIGHTS_DIR / "kinematic_gains.json"
 METRICS = ("position_rmse_m", "linear_velocity_rmse_mps", "angular_velocity_rmse_radps", "separation_rmse_m")
-
-
-def load_kinematic_gains(path: Path = KINEMATIC_FILE) -> KinematicGains:
-    """The tuned gains when `--tune-kinematic` has written them, else the dataclass defaults."""
-    if path.exists():
-        d = json.loads(path.read_text())["gains"]
-        return KinematicGains(**d)
-    return KinematicGains()
 
 
 @dataclass

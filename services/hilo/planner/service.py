@@ -28,6 +28,7 @@ from hilo.models import policy as policy_model
 from hilo.models import weights
 from hilo.models.threads import use_torch_threads
 from hilo.models.weights_msg import from_message
+from hilo.planner.gains import KINEMATIC_FILE, load_kinematic_gains
 from hilo.planner.stop import smooth_stop_step
 
 log = logging.getLogger(__name__)
@@ -51,7 +52,7 @@ class PlannerServiceConfig(ServiceConfig):
     trusted_keys: dict = field(default_factory=dict)
     #: The kinematic mode's gains, as `hilo eval following --tune-kinematic` wrote them (tuned on training
     #: walks; the evaluation loads the same file); "" or an absent file: [planner.kinematic] as configured.
-    kinematic_gains_file: str = str(DEFAULT_WEIGHTS / "kinematic_gains.json")
+    kinematic_gains_file: str = str(KINEMATIC_FILE)
     #: Torch threads: one. The tick is a few small batched ops; more threads only contend with Zenoh's
     #: and the other services' (measured: a tick of ~8 ms took ~250 ms with torch's default threads).
     torch_threads: int = 1
@@ -94,8 +95,6 @@ class PlannerService(Service):
             self.policy_version = str(pkg.version)
             log.info("policy v%s loaded (%s)", pkg.version, json.dumps(pkg.architecture))
         if c.planner.mode == "kinematic" and c.kinematic_gains_file and Path(c.kinematic_gains_file).exists():
-            from hilo.planner.eval_following import load_kinematic_gains
-
             c.planner.kinematic = load_kinematic_gains(Path(c.kinematic_gains_file))
             log.info("kinematic gains from %s: %s", c.kinematic_gains_file, c.planner.kinematic)
         self.planner = Planner(c.planner, policy)

@@ -11,8 +11,9 @@ Table I (`--table1`): every architecture of the paper (1LSTM, 2FC, 1FC+2LSTM, 2F
 at the paper's sizes and at smaller ones, each with the same wall-time budget and epoch cap on the
 same data, with the planner's time per tick at N_s = 50 (one batched MC-dropout pass over N_s
 sequences of T states, unicycle rollouts and costs; one thread). The policy is the paper's Fig. 5
-architecture (2FC+2LSTM); the default is its size with the lowest test loss among those whose p99
-tick fits `--tick-budget-ms` (`pick_default`); the table names the lowest test loss of all rows too.
+architecture (2FC+2LSTM); the default is its size with the lowest train loss among those whose p99
+tick fits `--tick-budget-ms` (`pick_default`: never chosen on the held-out walks, which are Table
+II's too); the table names the lowest test loss of all rows too.
 """
 
 from __future__ import annotations

@@ -73,6 +73,7 @@ def load_user(spec: str, profile: ProfileConfig, start_ramp_s: float = 0.0) -> U
     kind, _, arg = spec.partition(":")
     if kind == "walking":
         from hilo.data import c3d, walking
+        from hilo.data.paths import data_path
 
         for path in c3d.trial_files():
             csv_name = c3d.pelvis_csv_name(path)
@@ -82,12 +83,10 @@ def load_user(spec: str, profile: ProfileConfig, start_ramp_s: float = 0.0) -> U
             if profile.name == "normal" and trial.has_legs:
                 return user_from_leg_trial(c3d.resample_legs(trial))
             # a profile transforms the pelvis path, with legs from the gait model (as for ETH/UCY)
-            pelvis = [p for p in walking.pelvis_files() if walking.trial_name(p) == csv_name]
-            if not pelvis:
-                raise ValueError(
-                    f"walking trial {arg!r}: profile {profile.name!r} needs walking/pelvis_csv/{csv_name}.csv"
-                )
-            traj = start_from_standstill(walking.load_pelvis(pelvis[0]), start_ramp_s)
+            pelvis = data_path(*walking.PELVIS_DIR, f"{csv_name}.csv")
+            if not pelvis.exists():
+                raise ValueError(f"walking trial {arg!r}: profile {profile.name!r} needs {pelvis}")
+            traj = start_from_standstill(walking.load_pelvis(pelvis), start_ramp_s)
             return user_from_trajectory(traj, profile=profile)
         raise ValueError(f"no walking trial named {arg!r} (a C3D stem or a pelvis CSV name)")
     if kind == "csv":

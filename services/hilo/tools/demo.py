@@ -10,7 +10,6 @@ of the paths, the MCAP recording and the summary as JSON into the output folder.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import subprocess
 import sys
@@ -94,9 +93,7 @@ def missing_weights(
     bad = []
     for directory, name, how in need:
         try:
-            pkg = weights.load(directory, name)
-            if hashlib.sha256(pkg.safetensors).hexdigest() != pkg.sha256:
-                raise ValueError("its safetensors do not match the sha256 in its metadata")
+            weights.check_sha256(weights.load(directory, name))
         except (OSError, ValueError, KeyError) as e:  # absent, unreadable metadata, or altered
             bad.append(f"{Path(directory) / name}: {e} (made by `{how}`)")
     return bad

@@ -18,7 +18,7 @@ from google.protobuf import json_format, text_format
 
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.bus import Bus, BusConfig, RawSample, keyexpr_intersects
+from hilo.core.bus import Bus, BusConfig, RawSample
 from hilo.core.report import format_table
 
 
@@ -270,18 +270,17 @@ def main_list(argv: list[str] | None = None) -> int:
         last = bus.alive_now(alive_expr, timeout_s=1.0)
     with lock:
         alive = sorted(tokens | set(last))
-    rows = []
-    for r in meter.rows():
-        # health keys only where the key expression covers them (they are always listened to)
-        if "/health/" not in r["key"] or keyexpr_intersects(args.keyexpr, r["key"]):
-            rows.append(
-                {
-                    "key": r["key"],
-                    "type": r["type"],
-                    "rate_hz": r["rate_hz"],
-                    "services": ",".join(sorted(publishers.get(r["key"], ()))) or "-",
-                }
-            )
+    # the meter saw the key expression's own samples only (the extra health subscription feeds the
+    # services column)
+    rows = [
+        {
+            "key": r["key"],
+            "type": r["type"],
+            "rate_hz": r["rate_hz"],
+            "services": ",".join(sorted(publishers.get(r["key"], ()))) or "-",
+        }
+        for r in meter.rows()
+    ]
     if args.json:
         print(json.dumps({"keys": rows, "alive": alive}))
     else:

@@ -15,6 +15,13 @@ from . import moment_matching as _mm
 from .kernels import DTYPE
 
 
+def _gauss_exp(d: torch.Tensor, s: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """E[exp(-0.5 (z - z*)^T W (z - z*))] for z - z* ~ N(d, s): |I + S W|^-1/2 exp(-0.5 d^T W (I + S W)^-1 d)."""
+    eye = torch.eye(d.shape[0], dtype=d.dtype, device=d.device)
+    isw = torch.linalg.solve(eye + w @ s, w)  # W (I + S W)^-1 = (I + W S)^-1 W, symmetric
+    return torch.exp(-0.5 * d @ isw @ d) / torch.sqrt(torch.linalg.det(eye + s @ w))
+
+
 class _ExpectedCost(torch.autograd.Function):
     """1 - |I + S W|^-1/2 exp(-0.5 d^T isw d), isw = W (I + S W)^-1, with its gradient written out
     (one node per step instead of a dozen): with E = 1 - c and b = isw d,
@@ -64,34 +71,22 @@ class SaturatingCost:
             return self.target
         return self.trajectory[min(t, self.trajectory.shape[0] - 1)]
 
+    def _offset(self, m: torch.Tensor, s: torch.Tensor, t: int | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean of z - z*, covariance of z) on idx, from the full (augmented) state; t = 1..H."""
+        return m[self.idx] - self.target_at(None if t is None else t - 1), s[self.idx][:, self.idx]
+
     def expected(self, m: torch.Tensor, s: torch.Tensor, t: int | None = None) -> torch.Tensor:
         """E[c(z_t)] for z ~ N(m, s) given on the full (augmented) state; selects idx; t = 1..H."""
-        mi = m[self.idx]
-        si = s[self.idx][:, self.idx]
-        p = mi.shape[0]
-        eye = torch.eye(p, dtype=m.dtype, device=m.device)
-        w = self.weight
-        d = mi - self.target_at(None if t is None else t - 1)
-        if w.requires_grad or _mm._REFERENCE:
-            # W (I + S W)^-1 = (I + W S)^-1 W, symmetric
-            isw = torch.linalg.solve(eye + w @ si, w)
-            det = torch.linalg.det(eye + si @ w)
-            return 1.0 - torch.exp(-0.5 * d @ isw @ d) / torch.sqrt(det)
-        return _ExpectedCost.apply(d, si, w)
+        d, si = self._offset(m, s, t)
+        if self.weight.requires_grad or _mm._REFERENCE:
+            return 1.0 - _gauss_exp(d, si, self.weight)
+        return _ExpectedCost.apply(d, si, self.weight)
 
     def variance(self, m: torch.Tensor, s: torch.Tensor, t: int | None = None) -> torch.Tensor:
         """var[c(z_t)] for z ~ N(m, s), as `expected` reads its arguments: r_2 - r_1^2 (module docstring)."""
-        mi = m[self.idx]
-        si = s[self.idx][:, self.idx]
-        eye = torch.eye(mi.shape[0], dtype=m.dtype, device=m.device)
-        d = mi - self.target_at(None if t is None else t - 1)
-
-        def r(k: float) -> torch.Tensor:
-            wk = k * self.weight
-            iswk = torch.linalg.solve(eye + wk @ si, wk)
-            return torch.exp(-0.5 * d @ iswk @ d) / torch.sqrt(torch.linalg.det(eye + si @ wk))
-
-        return (r(2.0) - r(1.0) ** 2).clamp_min(0.0)  # >= 0 exactly; the clamp takes rounding below zero
+        d, si = self._offset(m, s, t)
+        r1, r2 = _gauss_exp(d, si, self.weight), _gauss_exp(d, si, 2.0 * self.weight)
+        return (r2 - r1**2).clamp_min(0.0)  # >= 0 exactly; the clamp takes rounding below zero
 
     def value_np(self, z: np.ndarray) -> np.ndarray:
         """c(z) for deterministic (augmented) states z (..., Dz); with a trajectory z is (H, Dz), x_1..x_H."""
