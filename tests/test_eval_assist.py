@@ -78,3 +78,31 @@ def test_the_live_learner_runs_the_task_that_eval_assist_evaluates():
 
     assert settings(live.config) == settings(pc)
     assert live.config.optim.time_limit_s > 0
+
+
+def test_several_seeds_in_parallel_report_their_means_and_each_seed(shared_data, capsys, tmp_path):
+    png = tmp_path / "assist.png"
+    common = ["--iterations", "1", "--max-evals", "8", "--json"]
+    assert assist.main(["--seed", "2", *common]) == 0
+    alone = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["metrics"]
+    assert assist.main(["--seed", "1", "--seeds", "2", "--jobs", "2", "--plot", str(png), *common]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    m = res["metrics"]
+    assert res["run"]["seeds"] == [1, 2] and m["seeds_count"] == 2
+    per = m["per_seed"]
+    assert list(per) == ["seed1", "seed2"]
+    # a seed run in a worker process gives what it gives alone, to the last digit
+    for k in ("accumulated_cost", "mvc_pct", "unassisted_cost", "final_error_m"):
+        assert per["seed2"][k] == alone[k]
+    r = [p["final_to_unassisted_mvc_ratio"] for p in per.values()]
+    assert m["final_to_unassisted_mvc_ratio"] == pytest.approx(np.mean(r))
+    assert m["final_to_unassisted_mvc_worst_ratio"] == max(r)
+    assert m["accumulated_cost"] == pytest.approx([np.mean([p["accumulated_cost"][0] for p in per.values()])])
+    assert m["mvc_target_met_count"] == sum(x <= 0.25 for x in r)
+    assert png.stat().st_size > 10_000
+
+
+def test_seeds_and_jobs_must_be_positive(capsys):
+    with pytest.raises(SystemExit):
+        assist.main(["--seeds", "0"])
+    assert "at least 1" in capsys.readouterr().err

@@ -14,7 +14,16 @@ sigma_c = 0.04: a = 0 gives cost 11.56 / 26.9 %MVC, a = 0.75 2.28 / 9.0, a = 0.9
 0.90 / 5.6. The %MVC target (ratio 0.25, ~6.7 %MVC) thus needs a cost ratio of ~0.11, far below the
 cost target's 0.5: the floor (onset pre-tension in step 1, rest noise 2.4 %MVC) leaves the ideal
 assist at ratio 0.21. What limits the learner is the model and the optimiser's budget (see the
-report of `--verbose`: predicted against real cost per iteration)."""
+report of `--verbose`: predicted against real cost per iteration).
+
+What one seed's outcome turns on (measured, seed 0, AMD EPYC): the model extrapolates confidently into
+torques the random data hardly tried (u ~ N(5, 3^2) is below 0 one time in twenty), and the policy
+search finds such a blind spot. Iteration 3 pushed with u = -0.4 to -3 N m; the model predicted the
+arm at 1.03 rad (sd 0.06) and E_r at 1.7 (sd 0.7) after 1 s, the subject pushed E_r to 4.5-5.9 and
+the arm still fell back to -1.1 rad (-3.8 by the end): real cost 29.2 against a predicted 13.6.
+The next iteration's data then hold that region, and iterations 4-5 cost 2.9 and 2.8. Which seeds
+stumble into such a region, and when, decides the fifth iteration's figure; over several seeds
+(`--seeds`) the mean falls steadily. The paper reports the same way: seven sessions, their mean."""
 
 from __future__ import annotations
 
@@ -50,9 +59,16 @@ class AssistEvalConfig:
     # FITC inducing inputs shared by the 4 outputs. 100 against 50 (final %MVC ratio, full experiment,
     # seeds 0-4): 0.264 / 0.484 / 0.367 / 0.635 / 0.665 against 0.334 / 0.573 / 0.431 / 0.900 / 0.508,
     # better on 4 of 5 (chosen on seeds 0-2; of the two checked after, one better, one worse). 150 on
-    # seed 0: 0.469; the exact GP was worse on seeds 0-2 (0.566 / 1.58 / 1.28).
+    # seed 0: 0.469; the exact GP was worse on seeds 0-2 (0.566 / 1.58 / 1.28). Those runs were on an
+    # earlier machine: the outcome follows floating-point details (see the module docstring), and on an
+    # AMD EPYC the same code gives 0.407 / 0.802 / 0.761 / 0.365 / 0.977 for seeds 0-4 (mean of seeds
+    # 0-9 0.685, cost ratio 0.357; `--seeds 10`).
     n_inducing: int = 100
-    # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts)
+    # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts).
+    # Tried on the AMD EPYC, seeds 0-4, final %MVC ratio: probing the warm start and both random ones for
+    # 20 evaluations each, the best going on, 0.534 / 1.237 / 0.390 / 0.513 / 0.774 (mean 0.690 against
+    # 0.662 as it stands); probes of 30 within 180 evaluations in all, 0.537 / 0.800 / 0.625 / 1.132 /
+    # 0.250 (0.669). Neither is better; not kept.
     policy_restarts: int = 2
     # bounded by evaluations alone: a wall-clock limit made the result depend on the machine's load
     # (seed 0, 50 inducing inputs, with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502;
@@ -133,32 +149,46 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
         if progress is not None:
             progress.update(1)
     src = getattr(env, "emg_texture_source", "")
-    return {"rows": rows, "texture": src, "unassisted_cost": un_cost, "unassisted_mvc_pct": un_mvc, "interaction_s": interaction,
+    return {"seed": seed, "rows": rows, "texture": src, "unassisted_cost": un_cost, "unassisted_mvc_pct": un_mvc, "interaction_s": interaction,
             "traces": traces, "target_rad": math.pi / 2,
             "unassisted_final_error_rad": float(np.mean([abs(e[0][-1, 0] - math.pi / 2) for e in un]))}  # fmt: skip
 
 
-def plot(result: dict, path: str) -> None:
-    """The paper's Figs. 6-7 from a `run` result: accumulated cost and mean %MVC per iteration beside
-    the unassisted level, then the joint angle and %MVC over the episode, unassisted and learnt."""
+def plot(results: dict | list[dict], path: str) -> None:
+    """The paper's Figs. 6-7 from `run` results (one seed, or several): accumulated cost and mean %MVC
+    per iteration beside the unassisted level (over several seeds: their means as bars, each seed as a
+    dot), then the joint angle and %MVC over the episode, unassisted and learnt (the first seed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = result["rows"]
-    its = [x["iteration"] for x in rows]
+    results = [results] if isinstance(results, dict) else list(results)
+    result = results[0]
+    its = [x["iteration"] for x in result["rows"]]
     fig, axes = plt.subplots(2, 2, figsize=(9, 6))
-    for ax, key, un, label in ((axes[0, 0], "accumulated_cost", result["unassisted_cost"], "accumulated cost"),
-                               (axes[0, 1], "mvc_pct", result["unassisted_mvc_pct"], "mean %MVC")):  # fmt: skip
-        ax.bar(its, [x[key] for x in rows], color="tab:red", label="PILCO")
+    many = len(results) > 1
+    for ax, key, un_key, label in ((axes[0, 0], "accumulated_cost", "unassisted_cost", "accumulated cost"),
+                                   (axes[0, 1], "mvc_pct", "unassisted_mvc_pct", "mean %MVC")):  # fmt: skip
+        per = np.array([[x[key] for x in r["rows"]] for r in results])
+        ax.bar(
+            its,
+            per.mean(0),
+            color="tab:red",
+            label=f"PILCO (mean of {len(results)} seeds)" if many else "PILCO",
+        )
+        if many:
+            for row in per:
+                ax.plot(its, row, ".", color="k", ms=4)
+        un = float(np.mean([r[un_key] for r in results]))
         ax.axhline(un, color="tab:green", label="no assistance (mean of the trials)")
         ax.set_xlabel("iteration")
         ax.set_ylabel(label)
         ax.set_xticks(its)
-    axes[0, 0].legend(fontsize=8)
-    axes[0, 1].axhline(0.25 * result["unassisted_mvc_pct"], color="0.5", ls=":", label="target: 25 % of it")
-    axes[0, 1].legend(fontsize=8)
+        ax.set_ylim(0.0, 1.35 * max(float(per.max()), un))  # room for the legend above the bars and dots
+        if key == "mvc_pct":
+            ax.axhline(0.25 * un, color="0.5", ls=":", label="target: 25 % of it")
+        ax.legend(fontsize=8)
     traces = result["traces"]
     shown = ["unassisted"] + [k for k in traces if k != "unassisted"]
     colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(shown) - 1, 1)))
@@ -172,6 +202,9 @@ def plot(result: dict, path: str) -> None:
         axes[1, 1].plot(tr["t_s"], tr["mvc_pct"], label=label, **style)
     axes[1, 0].axhline(result["target_rad"], color="0.5", ls=":", label="target")
     axes[1, 0].set_ylabel("joint angle (rad)")
+    if many:
+        for ax in axes[1]:
+            ax.set_title(f"seed {result['seed']}", fontsize=9)
     axes[1, 1].set_ylabel("%MVC (mean of E_r, E_l)")
     for ax in axes[1]:
         ax.set_xlabel("time in the episode (s)")
@@ -181,9 +214,72 @@ def plot(result: dict, path: str) -> None:
     plt.close(fig)
 
 
+def seed_metrics(r: dict) -> dict:
+    """One seed's figures from a `run` result (metric names end in their units)."""
+    rows = r["rows"]
+    costs = [x["accumulated_cost"] for x in rows]
+    return {
+        "accumulated_cost": costs,
+        "unassisted_cost": r["unassisted_cost"],
+        "final_to_unassisted_cost_ratio": costs[-1] / r["unassisted_cost"],
+        "mvc_pct": [x["mvc_pct"] for x in rows],
+        "unassisted_mvc_pct": r["unassisted_mvc_pct"],
+        "final_to_unassisted_mvc_ratio": rows[-1]["mvc_pct"] / r["unassisted_mvc_pct"],
+        "final_error_m": rows[-1]["final_error_rad"],
+        "unassisted_final_error_m": r["unassisted_final_error_rad"],
+        "interaction_s": r["interaction_s"],
+        "policy_opt_max_s": max(x["policy_opt_s"] for x in rows),
+        "model_fit_max_s": max(x["model_fit_s"] for x in rows),
+    }
+
+
+def pooled_metrics(per_seed: list[dict]) -> dict:
+    """Several seeds (the paper's seven sessions): means of each figure over the seeds (per iteration
+    for the series, as the paper's Fig. 6 shows them), the spread of the final ratios, and on how many
+    seeds each target holds. The outcome of one seed turns on small differences (a policy search that
+    lands in another basin), so one seed's figure says little on its own."""
+    out: dict = {"seeds_count": len(per_seed)}
+    for k, v in per_seed[0].items():
+        vals = [p[k] for p in per_seed]
+        if k.endswith("_max_s"):
+            out[k] = float(np.max(vals))
+        elif isinstance(v, list):
+            out[k] = np.mean(vals, axis=0).tolist()
+        else:
+            out[k] = float(np.mean(vals))
+    for k in ("final_to_unassisted_cost_ratio", "final_to_unassisted_mvc_ratio"):
+        vals = [p[k] for p in per_seed]
+        out[k.replace("_ratio", "_median_ratio")] = float(np.median(vals))
+        out[k.replace("_ratio", "_worst_ratio")] = float(np.max(vals))
+    out["cost_target_met_count"] = sum(p["final_to_unassisted_cost_ratio"] <= 0.5 for p in per_seed)
+    out["mvc_target_met_count"] = sum(p["final_to_unassisted_mvc_ratio"] <= 0.25 for p in per_seed)
+    out["final_error_target_met_count"] = sum(p["final_error_m"] <= 0.1 for p in per_seed)
+    return out
+
+
+def _set_up_logging(verbose: bool) -> None:
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    if verbose:
+        for name in ("hilo", __name__):
+            logging.getLogger(name).setLevel(logging.INFO)
+
+
+def _run_in_worker(cfg: AssistEvalConfig, seed: int, compile_gp: bool, verbose: bool) -> dict:
+    _set_up_logging(verbose)  # a spawned process starts with Python's defaults
+    torch.set_num_threads(1)
+    if compile_gp:
+        from hilo.models.pilco.moment_matching import enable_compile
+
+        enable_compile()
+    return run(cfg, seed)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo eval assist", description=__doc__)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="the (first) seed")
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="run this many seeds from --seed on and report their means (the paper: 7 sessions)")  # fmt: skip
+    ap.add_argument("--jobs", type=int, default=1, help="seeds run at once, one process and one thread each")
     ap.add_argument("--iterations", type=int, default=5)
     ap.add_argument(
         "--plot", default=None, help="PNG of cost and %%MVC per iteration and over the episodes (Figs. 6-7)"
@@ -207,10 +303,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("-v", "--verbose", action="store_true", help="log each policy start")
     a = ap.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
-    if a.verbose:
-        for name in ("hilo", __name__):
-            logging.getLogger(name).setLevel(logging.INFO)
+    if a.seeds < 1 or a.jobs < 1:
+        ap.error("--seeds and --jobs must be at least 1")
+    _set_up_logging(a.verbose)
     torch.set_num_threads(1)
     if a.compile:
         from hilo.models.pilco.moment_matching import enable_compile
@@ -223,39 +318,45 @@ def main(argv: list[str] | None = None) -> int:
 
     from hilo.core.report import emit, format_table, run_info
 
+    seeds = list(range(a.seed, a.seed + a.seeds))
     t0 = time.perf_counter()
-    with tqdm(total=cfg.iterations, file=sys.stderr, desc="assist") as bar:
-        r = run(cfg, a.seed, progress=bar)
-    rows = r["rows"]
-    costs = [x["accumulated_cost"] for x in rows]
-    metrics = {
-        "accumulated_cost": costs,
-        "unassisted_cost": r["unassisted_cost"],
-        "final_to_unassisted_cost_ratio": costs[-1] / r["unassisted_cost"],
-        "mvc_pct": [x["mvc_pct"] for x in rows],
-        "unassisted_mvc_pct": r["unassisted_mvc_pct"],
-        "final_to_unassisted_mvc_ratio": rows[-1]["mvc_pct"] / r["unassisted_mvc_pct"],
-        "final_error_m": rows[-1]["final_error_rad"],
-        "unassisted_final_error_m": r["unassisted_final_error_rad"],
-        "interaction_s": r["interaction_s"],
-        "policy_opt_max_s": max(x["policy_opt_s"] for x in rows),
-        "model_fit_max_s": max(x["model_fit_s"] for x in rows),
-        "wall_s": time.perf_counter() - t0,
-    }
+    with tqdm(total=len(seeds) * cfg.iterations, file=sys.stderr, desc="assist") as bar:
+        if a.jobs == 1 or len(seeds) == 1:
+            results = [run(cfg, s, progress=bar) for s in seeds]
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            # spawn: a forked child would inherit this process's torch and logging state
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(min(a.jobs, len(seeds)), mp_context=ctx) as ex:
+                futures = [ex.submit(_run_in_worker, cfg, s, a.compile, a.verbose) for s in seeds]
+                results = []
+                for f in futures:  # in seed order; the bar moves a seed at a time
+                    results.append(f.result())
+                    bar.update(cfg.iterations)
+    per_seed = [seed_metrics(r) for r in results]
+    if len(seeds) == 1:
+        metrics = per_seed[0]
+    else:
+        metrics = pooled_metrics(per_seed)
+        metrics["per_seed"] = {f"seed{s}": p for s, p in zip(seeds, per_seed, strict=True)}
+    metrics["wall_s"] = time.perf_counter() - t0
     if a.plot:
-        plot(r, a.plot)
-    text = (
-        format_table(rows)
-        + "\n\n"
-        + format_table([{k: v for k, v in metrics.items() if not isinstance(v, list)}])
-    )
-    tex = r.get("texture", "")
+        plot(results, a.plot)
+    text = []
+    for s, r in zip(seeds, results, strict=True):
+        if len(seeds) > 1:
+            text.append(f"seed {s}")
+        text.append(format_table(r["rows"]))
+    text.append(format_table([{k: v for k, v in metrics.items() if not isinstance(v, (list, dict))}]))
+    tex = results[0].get("texture", "")
     files = [tex.split(":", 1)[1]] if tex.startswith("uci:") else []
     emit(
         metrics,
-        run_info(asdict(cfg), files=files, seeds=[a.seed], emg_texture=tex),
+        run_info(asdict(cfg), files=files, seeds=seeds, emg_texture=tex),
         as_json=a.json,
-        text=text,
+        text="\n\n".join(text),
     )
     return 0
 
