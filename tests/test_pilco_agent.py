@@ -98,7 +98,8 @@ def test_optimiser_keeps_best_finite_parameters():
     for method in ("lbfgs", "scipy", "adam"):
         p.data.fill_(2.0)
         r = minimize([p], obj, OptimConfig(method=method, max_evals=60, adam_lr=0.2))
-        assert torch.isfinite(p).all() and r.value <= 1.0 + 1e-12 and abs(float(p) - 1.0) < 0.2, (method, p)
+        assert torch.isfinite(p).all() and r.value <= 1.0 + 1e-12, (method, p)
+        assert abs(float(p.detach()) - 1.0) < 0.2, (method, p)
 
 
 def test_initial_rbf_policy_spread_and_length_scale_floors():
