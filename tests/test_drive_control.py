@@ -13,6 +13,7 @@ from hilo.algorithms.drive_control import (
     DriveLimits,
     TorqueCommandFilter,
     TorqueLimits,
+    TorqueSetpoint,
     TwistLimiter,
     VelocityCommandFilter,
     twist_to_wheels,
@@ -184,3 +185,46 @@ def test_odometry_straight_and_circle():
     assert st.w_radps == pytest.approx(0.5)
     # bad samples are skipped
     assert odo.update(math.nan, 0, 0, 0, T + 1) == st and odo.skipped_count == 1
+
+
+def test_end_stops_cut_outward_torque_only():
+    lim = TorqueLimits(min_angle_rad=-0.5, max_angle_rad=2.0, end_zone_rad=0.1)
+    f = TorqueCommandFilter(lim)
+
+    def at(tau, angle):
+        f.command(tau, 1.0)
+        return f.update(1.01, angle)
+
+    assert at(4.0, 1.0) == TorqueSetpoint(4.0, False, False)  # inside the range: untouched
+    assert at(4.0, 1.95).torque_nm == pytest.approx(2.0) and at(4.0, 1.95).end_stop  # halfway into the zone
+    assert at(4.0, 2.3) == TorqueSetpoint(0.0, False, True)  # beyond the stop: no torque outward
+    assert at(-4.0, 2.3) == TorqueSetpoint(-4.0, False, False)  # back into the range: never cut
+    assert at(-4.0, -0.475).torque_nm == pytest.approx(-1.0)  # the lower stop alike
+    assert at(-4.0, -0.9).torque_nm == 0.0 and at(4.0, -0.9).torque_nm == 4.0
+    # no joint angle (none yet, stale, NaN): no torque at all
+    assert at(4.0, None) == TorqueSetpoint(0.0, False, True) and at(-4.0, math.nan).torque_nm == 0.0
+    assert at(25.0, 1.0).torque_nm == 10.0  # the torque limit still holds
+    hard = TorqueCommandFilter(TorqueLimits(max_angle_rad=2.0, end_zone_rad=0.0))
+    hard.command(3.0, 1.0)
+    assert hard.update(1.01, 1.999).torque_nm == 3.0 and hard.update(1.01, 2.0).torque_nm == 0.0
+    assert hard.update(1.01, -50.0).torque_nm == 3.0  # no lower stop configured
+
+
+def test_without_end_stops_the_angle_is_not_needed():
+    f = TorqueCommandFilter(TorqueLimits())
+    f.command(3.0, 1.0)
+    assert f.update(1.01, None) == TorqueSetpoint(3.0, False, False)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"min_angle_rad": 1.0, "max_angle_rad": 1.0},
+        {"max_angle_rad": math.nan},
+        {"end_zone_rad": -0.1},
+        {"min_angle_rad": "0"},
+    ],  # fmt: skip
+)
+def test_bad_end_stops_are_refused(kw):
+    with pytest.raises(ValueError):
+        TorqueCommandFilter(TorqueLimits(**kw))

@@ -10,7 +10,7 @@ import random
 import can
 import pytest
 
-from hilo.algorithms.drive_control import DriveLimits, wheels_to_twist
+from hilo.algorithms.drive_control import DriveLimits, TorqueLimits, wheels_to_twist
 from hilo.canbus import cansimple as cs
 from hilo.canbus.actuator import CanSimpleNetwork
 from hilo.canbus.odrive_emulator import ODriveAxisConfig, ODriveEmulator
@@ -23,7 +23,7 @@ _chan = itertools.count()
 class SimRig:
     """drive on one virtual bus endpoint, the emulator on another, a sniffer on a third."""
 
-    def __init__(self, nodes=(0, 1), axis_cfg=None, drive_cfg=None, joint=False):
+    def __init__(self, nodes=(0, 1), axis_cfg=None, drive_cfg=None, joint=False, joint_cfg=None):
         ch = f"t_drive_can_{next(_chan)}"
         self.t = 0.0
         self.drive_bus = can.Bus(interface="virtual", channel=ch)
@@ -33,7 +33,7 @@ class SimRig:
         axis_cfg = axis_cfg or {}
         self.emu = ODriveEmulator([ODriveAxisConfig(node_id=n, **axis_cfg) for n in nodes])
         if joint:
-            self.ctl = JointDriveController(self.net.axis(nodes[0]), JointDriveConfig())
+            self.ctl = JointDriveController(self.net.axis(nodes[0]), joint_cfg or JointDriveConfig())
         else:
             left, right = self.net.axis(nodes[0]), self.net.axis(nodes[1], direction=-1)
             self.ctl = DriveController(left, right, drive_cfg or DriveConfig())
@@ -219,3 +219,34 @@ def test_joint_torque_mode_limit_and_stale_zero():
         assert (4 << 5) | cs.Cmd.SET_INPUT_TORQUE in ids
     finally:
         r.close()
+
+
+def test_joint_end_stop_over_can_keeps_the_torque_from_driving_the_joint_out_of_range():
+    """A constant outward command (a policy pushing where it should not) on the emulator's own load:
+    without end stops the joint runs far past 0.5 rad; with a stop there, the torque on CAN fades to
+    zero before it and stays zero past it, so the joint coasts to a halt on its own damping (a stop
+    cuts the push, it does not brake), and torque back into the range passes in full."""
+    reached = {}
+    for stops in (False, True):
+        limits = TorqueLimits(max_angle_rad=0.5, end_zone_rad=0.1) if stops else TorqueLimits()
+        # damping 2 N m s/rad on 0.16 kg m^2: 1.5 rad/s under 3 N m, 0.08 s to coast down
+        r = SimRig(nodes=(4,), joint=True, axis_cfg={"viscous_nm_per_radps": 2.0},
+                   joint_cfg=JointDriveConfig(limits=limits))  # fmt: skip
+        try:
+            r.advance(0.1)
+            r.ctl.start(r.t)
+            st = r.advance(3.0, on_tick=lambda t, r=r: r.ctl.command(3.0, t))
+            reached[stops] = max(s.pos_rad for s in st if s.pos_rad is not None)
+            ax = r.emu.axis(4)
+            if stops:
+                past = [s for s in st if s.pos_rad is not None and s.pos_rad >= 0.5]
+                assert past and all(s.setpoint.torque_nm == 0.0 for s in past)
+                assert st[-1].setpoint.end_stop and st[-1].setpoint.torque_nm < 0.3
+                assert ax.input_torque_nm == pytest.approx(st[-1].setpoint.torque_nm)
+                st = r.advance(3.2, on_tick=lambda t, r=r: r.ctl.command(-3.0, t))
+                assert st[-1].setpoint.torque_nm == -3.0 and not st[-1].setpoint.end_stop
+                assert ax.input_torque_nm == pytest.approx(-3.0) and st[-1].armed
+        finally:
+            r.close()
+    assert reached[False] > 3.0
+    assert reached[True] < 0.5 + 1.5 * 0.08 + 0.02  # the stop, plus what the speed at it coasts

@@ -246,21 +246,51 @@ class VelocityCommandFilter:
 class TorqueLimits:
     max_torque_nm: float = 10.0  # issue 3: the assisted joint's torque limit, +-10 N m
     stale_after_s: float = 0.1  # as for the wheels
+    # Software end stops of the joint's range of motion (rad, the encoder's joint angle). A learnt policy
+    # can push where its model never saw data (`hilo eval assist`'s docstring: a policy drove the arm
+    # backwards to -3.8 rad against the subject); a real joint must never drive its user out of range.
+    # Torque outward fades linearly to zero over `end_zone_rad` before a stop and is zero beyond it;
+    # torque back into the range is never cut. With a stop set and no joint angle known, no torque.
+    # None: no stop (the range is the user's and the device's: set it per deployment).
+    min_angle_rad: float | None = None
+    max_angle_rad: float | None = None
+    end_zone_rad: float = 0.1
+    # An encoder estimate older than this is no joint angle (the ODrive sends one every 10 ms)
+    angle_stale_s: float = 0.05
 
 
 @dataclass(frozen=True, slots=True)
 class TorqueSetpoint:
     torque_nm: float
     stale: bool
+    end_stop: bool = False  # an end stop cut the torque (or no joint angle was known to check it)
 
 
 class TorqueCommandFilter:
-    """The joint's variant: torque clamped to +-max, zero as soon as commands are stale."""
+    """The joint's variant: torque clamped to +-max, zero as soon as commands are stale, outward torque
+    cut at the range-of-motion end stops."""
 
     def __init__(self, limits: TorqueLimits | None = None) -> None:
-        self.limits = limits or TorqueLimits()
-        if not (math.isfinite(self.limits.max_torque_nm) and self.limits.max_torque_nm > 0):
+        self.limits = lim = limits or TorqueLimits()
+        if not (math.isfinite(lim.max_torque_nm) and lim.max_torque_nm > 0):
             raise ValueError("max_torque_nm must be positive")
+        for name in ("min_angle_rad", "max_angle_rad"):
+            v = getattr(lim, name)
+            if v is not None and not (isinstance(v, int | float) and math.isfinite(v)):
+                raise ValueError(f"{name} must be a finite angle or None, got {v!r}")
+        if (
+            lim.min_angle_rad is not None
+            and lim.max_angle_rad is not None
+            and lim.min_angle_rad >= lim.max_angle_rad
+        ):
+            raise ValueError(
+                f"min_angle_rad {lim.min_angle_rad} must be below max_angle_rad {lim.max_angle_rad}"
+            )
+        if not (math.isfinite(lim.end_zone_rad) and lim.end_zone_rad >= 0):
+            raise ValueError("end_zone_rad must be >= 0")
+        if not (math.isfinite(lim.angle_stale_s) and lim.angle_stale_s > 0):
+            raise ValueError("angle_stale_s must be positive")
+        self.end_stops = lim.min_angle_rad is not None or lim.max_angle_rad is not None
         self.target = 0.0
         self.t_command: float | None = None
         self.rejected_count = 0
@@ -274,11 +304,30 @@ class TorqueCommandFilter:
         self.t_command = float(t)
         return True
 
-    def update(self, t: float) -> TorqueSetpoint:
+    def update(self, t: float, angle_rad: float | None = None) -> TorqueSetpoint:
+        """The torque to apply now; `angle_rad`: the joint's latest angle (needed with end stops)."""
         stale = self.t_command is None or t - self.t_command > self.limits.stale_after_s
         m = self.limits.max_torque_nm
         tau = 0.0 if stale else max(-m, min(m, self.target))
-        return TorqueSetpoint(tau, stale)
+        if not self.end_stops or tau == 0.0:
+            return TorqueSetpoint(tau, stale)
+        if angle_rad is None or not math.isfinite(angle_rad):
+            return TorqueSetpoint(0.0, stale, end_stop=True)
+        scale = self._outward_scale(tau, angle_rad)
+        return TorqueSetpoint(tau * scale, stale, end_stop=scale < 1.0)
+
+    def _outward_scale(self, tau: float, angle: float) -> float:
+        lim = self.limits
+        # distance left to the stop that this torque pushes towards
+        if tau > 0 and lim.max_angle_rad is not None:
+            room = lim.max_angle_rad - angle
+        elif tau < 0 and lim.min_angle_rad is not None:
+            room = angle - lim.min_angle_rad
+        else:
+            return 1.0
+        if room <= 0.0:
+            return 0.0  # at or past the stop
+        return 1.0 if room >= lim.end_zone_rad else room / lim.end_zone_rad
 
 
 @dataclass(frozen=True, slots=True)

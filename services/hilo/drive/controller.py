@@ -208,7 +208,9 @@ class JointDriveController:
         return self.filter.command(torque_nm, t)
 
     def tick(self, t: float) -> JointStatus:
-        sp = self.filter.update(t)
+        e = self.actuator.estimate()  # the latest encoder estimate: the end stops check its angle
+        fresh = e is not None and t - e.stamp_s <= self.config.limits.angle_stale_s
+        sp = self.filter.update(t, e.pos_rad if fresh else None)
         if self.in_control:
             self._arming.retry((self.actuator,), t)
             self.actuator.set_torque(sp.torque_nm)

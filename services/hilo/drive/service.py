@@ -2,7 +2,9 @@
 takes velocity commands on `cmd` and publishes `odom`; `kind = "joint"` takes `torque` and
 publishes `joint`. The limits are enforced here, last, whatever arrives; stale commands ramp the
 wheels to standstill within the deceleration limit (or set the joint torque to zero) and hold, and
-the ODrive watchdog is fed for as long as this process runs and is in control."""
+the ODrive watchdog is fed for as long as this process runs and is in control. The joint can have
+range-of-motion end stops (`joint.limits`, hilo.algorithms.drive_control.TorqueLimits): past them no
+torque pushes further out."""
 
 from __future__ import annotations
 
@@ -125,6 +127,10 @@ class Drive(Service):
         if not armed:
             return m.health_pb2.SERVICE_STATE_DEGRADED, "axes not armed"
         stale = st.setpoint.stale
+        if getattr(
+            st.setpoint, "end_stop", False
+        ):  # the joint at a range-of-motion stop: a protection at work
+            return m.health_pb2.SERVICE_STATE_OK, "end stop: outward torque cut"
         return m.health_pb2.SERVICE_STATE_OK, "stale command: ramp/hold" if stale else "in control"
 
     def stop(self) -> None:
