@@ -66,7 +66,7 @@ def test_gp_moments_constant_posterior_gradients_and_reference():
     assert gradcheck(lambda m, lo: gp_moments(post, m, lo @ lo.T), (m, lo), eps=1e-6, atol=1e-6, rtol=1e-4)
     s = lo @ lo.T
     for fast, ref in zip(gp_moments(post, m, s), gp_moments_reference(post, m, s), strict=True):
-        assert torch.allclose(fast, ref, rtol=1e-9, atol=1e-12 * float(ref.abs().max()))
+        assert torch.allclose(fast, ref, rtol=1e-9, atol=1e-12 * float(ref.detach().abs().max()))
 
 
 def test_trig_and_cost_gradients():

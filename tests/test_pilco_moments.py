@@ -42,6 +42,8 @@ def _samples(m, s, seed=1):
 
 def _check(m, s, mean, cov, c, x, y, extra_var=None):
     """Compare (mean, cov, S C) with the MC estimates from samples x -> y (+ independent output var)."""
+    m, s, mean, cov, c, x, y = (t.detach() for t in (m, s, mean, cov, c, x, y))  # values only
+    extra_var = None if extra_var is None else extra_var.detach()
     mean_mc = y.mean(0)
     yc = y - mean_mc
     cov_mc = yc.T @ yc / (N_MC - 1)
