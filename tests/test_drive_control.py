@@ -202,7 +202,7 @@ def test_end_stops_cut_outward_torque_only():
     assert at(-4.0, -0.475).torque_nm == pytest.approx(-1.0)  # the lower stop alike
     assert at(-4.0, -0.9).torque_nm == 0.0 and at(4.0, -0.9).torque_nm == 4.0
     # no joint angle (none yet, stale, NaN): no torque at all
-    assert at(4.0, None) == TorqueSetpoint(0.0, False, True) and at(-4.0, math.nan).torque_nm == 0.0
+    assert at(4.0, None) == TorqueSetpoint(0.0, False, True, True) and at(-4.0, math.nan).angle_unknown
     assert at(25.0, 1.0).torque_nm == 10.0  # the torque limit still holds
     hard = TorqueCommandFilter(TorqueLimits(max_angle_rad=2.0, end_zone_rad=0.0))
     hard.command(3.0, 1.0)

@@ -250,3 +250,24 @@ def test_joint_end_stop_over_can_keeps_the_torque_from_driving_the_joint_out_of_
             r.close()
     assert reached[False] > 3.0
     assert reached[True] < 0.5 + 1.5 * 0.08 + 0.02  # the stop, plus what the speed at it coasts
+
+
+def test_joint_health_says_when_an_end_stop_acts_or_the_angle_is_unknown():
+    from types import SimpleNamespace
+
+    from hilo.algorithms.drive_control import TorqueSetpoint
+    from hilo.core import messages as m
+    from hilo.drive.controller import JointStatus
+    from hilo.drive.service import Drive
+
+    def health(sp):
+        st = JointStatus(t=1.0, setpoint=sp, pos_rad=0.5, vel_radps=0.0, armed=True, error=0, in_control=True)
+        return Drive.health_state(SimpleNamespace(status=st))
+
+    assert health(TorqueSetpoint(2.0, False)) == (m.health_pb2.SERVICE_STATE_OK, "in control")
+    assert health(TorqueSetpoint(0.0, False, True)) == (
+        m.health_pb2.SERVICE_STATE_OK,
+        "end stop: outward torque cut",
+    )
+    state, text = health(TorqueSetpoint(0.0, False, True, True))
+    assert state == m.health_pb2.SERVICE_STATE_DEGRADED and "no fresh joint angle" in text

@@ -263,7 +263,8 @@ class TorqueLimits:
 class TorqueSetpoint:
     torque_nm: float
     stale: bool
-    end_stop: bool = False  # an end stop cut the torque (or no joint angle was known to check it)
+    end_stop: bool = False  # an end stop cut the torque
+    angle_unknown: bool = False  # end stops are set and no fresh joint angle came: no torque at all
 
 
 class TorqueCommandFilter:
@@ -312,7 +313,7 @@ class TorqueCommandFilter:
         if not self.end_stops or tau == 0.0:
             return TorqueSetpoint(tau, stale)
         if angle_rad is None or not math.isfinite(angle_rad):
-            return TorqueSetpoint(0.0, stale, end_stop=True)
+            return TorqueSetpoint(0.0, stale, end_stop=True, angle_unknown=True)
         scale = self._outward_scale(tau, angle_rad)
         return TorqueSetpoint(tau * scale, stale, end_stop=scale < 1.0)
 

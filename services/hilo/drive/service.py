@@ -127,9 +127,10 @@ class Drive(Service):
         if not armed:
             return m.health_pb2.SERVICE_STATE_DEGRADED, "axes not armed"
         stale = st.setpoint.stale
-        if getattr(
-            st.setpoint, "end_stop", False
-        ):  # the joint at a range-of-motion stop: a protection at work
+        # the joint's range-of-motion stops at work (the wheels' setpoint has no such fields)
+        if getattr(st.setpoint, "angle_unknown", False):
+            return m.health_pb2.SERVICE_STATE_DEGRADED, "no fresh joint angle: no torque (end stops set)"
+        if getattr(st.setpoint, "end_stop", False):
             return m.health_pb2.SERVICE_STATE_OK, "end stop: outward torque cut"
         return m.health_pb2.SERVICE_STATE_OK, "stale command: ramp/hold" if stale else "in control"
 
