@@ -86,7 +86,11 @@ def test_several_seeds_in_parallel_report_their_means_and_each_seed(shared_data,
     assert assist.main(["--seed", "2", *common]) == 0
     alone = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["metrics"]
     assert assist.main(["--seed", "1", "--seeds", "2", "--jobs", "2", "--plot", str(png), *common]) == 0
-    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    out = capsys.readouterr().out.strip().splitlines()
+    res = json.loads(out[-1])
+    # a line per seed, then the pooled figures one per line
+    assert any(line.startswith("seed  cost_per_iteration") for line in out)
+    assert any(line.startswith("pooled over the seeds") for line in out)
     m = res["metrics"]
     assert res["run"]["seeds"] == [1, 2] and m["seeds_count"] == 2
     per = m["per_seed"]

@@ -349,7 +349,19 @@ def main(argv: list[str] | None = None) -> int:
         if len(seeds) > 1:
             text.append(f"seed {s}")
         text.append(format_table(r["rows"]))
-    text.append(format_table([{k: v for k, v in metrics.items() if not isinstance(v, (list, dict))}]))
+    scalars = {k: v for k, v in metrics.items() if not isinstance(v, (list, dict))}
+    if len(seeds) == 1:
+        text.append(format_table([scalars]))
+    else:
+        # one line per seed, then the pooled figures one per line: too many for one row
+        text.append(format_table([
+            {"seed": s, "cost_per_iteration": " ".join(f"{c:.2f}" for c in p["accumulated_cost"]),
+             "mvc_pct_per_iteration": " ".join(f"{x:.1f}" for x in p["mvc_pct"]),
+             "final_cost_ratio": p["final_to_unassisted_cost_ratio"],
+             "final_mvc_ratio": p["final_to_unassisted_mvc_ratio"], "final_error_m": p["final_error_m"]}
+            for s, p in zip(seeds, per_seed, strict=True)
+        ]))  # fmt: skip
+        text.append(format_table([{"pooled over the seeds": k, "value": v} for k, v in scalars.items()]))
     tex = results[0].get("texture", "")
     files = [tex.split(":", 1)[1]] if tex.startswith("uci:") else []
     emit(
