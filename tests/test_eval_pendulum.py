@@ -18,11 +18,19 @@ def test_pendulum_cli_reports_every_iteration_and_fails_when_not_solved(json_lin
     assert m["solved_interaction_s"] == [None] and m["solved_iteration_count"] == [None]
     per = m["per_seed"]["seed0"]
     assert per["data_count"] == [4 * 40]  # the four random rollouts of 40 actions
+    assert per["evals_count"] == [4] and m["policy_opt_time_limited_count"] == 0  # the budget ended it
     # their 24 s (40 actions of 3 sub-steps of 0.05 s) and the learnt policy's 6 s
     assert per["interaction_s"] == [pytest.approx(30.0)]
     assert len(per["real_reward_cost"]) == len(per["predicted_reward_cost"]) == 1
     assert 0 < m["policy_opt_max_s"] and 0 < m["model_fit_max_s"]
     assert res["run"]["config"]["optim"]["max_evals"] == 4 and res["run"]["seeds"] == [0]
+
+
+def test_pendulum_cli_counts_the_searches_its_time_limit_ended(json_line):
+    # 150 evaluations cannot fit in 0.3 s: the search stops at the wall-clock limit, and says so
+    assert pendulum.main(["--seeds", "1", "--max-iters", "1", "--time-limit", "0.3", "--json"]) == 1
+    m = json_line()["metrics"]
+    assert m["policy_opt_time_limited_count"] == 1 and m["per_seed"]["seed0"]["evals_count"][0] < 150
 
 
 def test_pendulum_run_seed_stops_once_solved():

@@ -96,7 +96,7 @@ def run_seed(cfg: PendulumEvalConfig, seed: int, progress=None) -> dict:
         real_cost = float(cost.value_np(augment_np(xs[1:], spec.angle_idx)).sum())
         mean_cos = float(np.cos(xs[-cfg.solved_last :, 0]).mean())
         row = {"iteration": it, "data_count": fit["n"], "model_fit_s": fit["seconds"], "policy_opt_s": res.seconds,
-               "evals_count": res.n_evals, "s_per_eval": res.seconds_per_eval, "real_reward": -real_cost,
+               "evals_count": res.n_evals, "stop": res.reason, "s_per_eval": res.seconds_per_eval, "real_reward": -real_cost,
                "predicted_reward": -res.value, "gym_return": gym, "mean_cos_last10": mean_cos,
                "interaction_s": interaction}  # fmt: skip
         rows.append(row)
@@ -170,9 +170,12 @@ def main(argv: list[str] | None = None) -> int:
         "policy_opt_max_s": float(np.max([x["policy_opt_s"] for x in all_rows])),
         "model_fit_max_s": float(np.max([x["model_fit_s"] for x in all_rows])),
         "objective_grad_median_s": float(np.median([x["s_per_eval"] for x in all_rows])),
+        # searches the wall-clock limit ended before their evaluations ran out: on a slower machine
+        # the limit, not the budget, decides how far the search gets
+        "policy_opt_time_limited_count": sum(x["stop"].endswith("time_limit") for x in all_rows),
         "wall_s": time.perf_counter() - t0,
         "per_seed": {f"seed{r['seed']}": {k: [row[k] for row in r["rows"]] for k in (
-            "data_count", "model_fit_s", "policy_opt_s", "real_reward", "predicted_reward", "interaction_s")}
+            "data_count", "model_fit_s", "policy_opt_s", "evals_count", "real_reward", "predicted_reward", "interaction_s")}
             for r in results},
     }  # fmt: skip
     # per_seed leaves are lists; names must end in units
