@@ -44,6 +44,12 @@ from hilo.models.pilco.sparse import SparseGPConfig
 log = logging.getLogger(__name__)
 
 
+# The issue's targets: final cost and %MVC against the unassisted ones, arm error at the end (rad)
+COST_TARGET_RATIO = 0.5
+MVC_TARGET_RATIO = 0.25
+FINAL_ERROR_TARGET_RAD = 0.1
+
+
 @dataclass
 class AssistEvalConfig:
     random_s: float = 15.0  # paper
@@ -187,7 +193,12 @@ def plot(results: dict | list[dict], path: str) -> None:
         ax.set_xticks(its)
         ax.set_ylim(0.0, 1.35 * max(float(per.max()), un))  # room for the legend above the bars and dots
         if key == "mvc_pct":
-            ax.axhline(0.25 * un, color="0.5", ls=":", label="target: 25 % of it")
+            ax.axhline(
+                MVC_TARGET_RATIO * un,
+                color="0.5",
+                ls=":",
+                label=f"target: {100 * MVC_TARGET_RATIO:.0f} % of it",
+            )
         ax.legend(fontsize=8)
     traces = result["traces"]
     shown = ["unassisted"] + [k for k in traces if k != "unassisted"]
@@ -251,26 +262,32 @@ def pooled_metrics(per_seed: list[dict]) -> dict:
         vals = [p[k] for p in per_seed]
         out[k.replace("_ratio", "_median_ratio")] = float(np.median(vals))
         out[k.replace("_ratio", "_worst_ratio")] = float(np.max(vals))
-    out["cost_target_met_count"] = sum(p["final_to_unassisted_cost_ratio"] <= 0.5 for p in per_seed)
-    out["mvc_target_met_count"] = sum(p["final_to_unassisted_mvc_ratio"] <= 0.25 for p in per_seed)
-    out["final_error_target_met_count"] = sum(p["final_error_m"] <= 0.1 for p in per_seed)
+    out["cost_target_met_count"] = sum(
+        p["final_to_unassisted_cost_ratio"] <= COST_TARGET_RATIO for p in per_seed
+    )
+    out["mvc_target_met_count"] = sum(
+        p["final_to_unassisted_mvc_ratio"] <= MVC_TARGET_RATIO for p in per_seed
+    )
+    out["final_error_target_met_count"] = sum(p["final_error_m"] <= FINAL_ERROR_TARGET_RAD for p in per_seed)
     return out
 
 
-def _set_up_logging(verbose: bool) -> None:
+def _set_up_process(verbose: bool, compile_gp: bool) -> None:
+    """Logging, one torch thread and the optional compile: in the main process and in each spawned
+    worker alike (a spawned process starts with Python's and torch's defaults)."""
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     if verbose:
         for name in ("hilo", __name__):
             logging.getLogger(name).setLevel(logging.INFO)
-
-
-def _run_in_worker(cfg: AssistEvalConfig, seed: int, compile_gp: bool, verbose: bool) -> dict:
-    _set_up_logging(verbose)  # a spawned process starts with Python's defaults
     torch.set_num_threads(1)
     if compile_gp:
         from hilo.models.pilco.moment_matching import enable_compile
 
         enable_compile()
+
+
+def _run_in_worker(cfg: AssistEvalConfig, seed: int, compile_gp: bool, verbose: bool) -> dict:
+    _set_up_process(verbose, compile_gp)
     return run(cfg, seed)
 
 
@@ -305,12 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.jobs < 1:
         ap.error("--seeds and --jobs must be at least 1")
-    _set_up_logging(a.verbose)
-    torch.set_num_threads(1)
-    if a.compile:
-        from hilo.models.pilco.moment_matching import enable_compile
-
-        enable_compile()
+    _set_up_process(a.verbose, a.compile)
     optim = dataclasses.replace(AssistEvalConfig().optim, max_evals=a.max_evals, max_iter=a.max_evals,
                                 time_limit_s=a.time_limit)  # fmt: skip
     cfg = AssistEvalConfig(iterations=a.iterations, policy_restarts=a.restarts, optim=optim)
