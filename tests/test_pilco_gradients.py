@@ -69,6 +69,62 @@ def test_gp_moments_constant_posterior_gradients_and_reference():
         assert torch.allclose(fast, ref, rtol=1e-9, atol=1e-12 * float(ref.detach().abs().max()))
 
 
+def _grads_of_random_functional(fn, inputs, seed=5):
+    """Outputs and d/d(inputs) of sum(out_k * G_k) for fixed random G_k: compares two implementations."""
+    g = torch.Generator().manual_seed(seed)
+    inputs = [t.detach().clone().requires_grad_() for t in inputs]
+    outs = fn(*inputs)
+    total = sum((o * torch.randn(o.shape, generator=g, dtype=D64)).sum() for o in outs)
+    grads = torch.autograd.grad(total, inputs)
+    return [o.detach() for o in outs], list(grads)
+
+
+def _assert_close_rel(a, b, rtol):
+    scale = float(b.abs().max()) or 1.0
+    assert float((a - b).abs().max()) <= rtol * scale, (a, b)
+
+
+@pytest.mark.parametrize("e", [1, 2])
+def test_rbf_network_moments_hand_written_gradients(e):
+    # the policy's block on the CPU (gp_moments_numpy): its gradient with respect to the input
+    # distribution and to every network parameter, against finite differences and against autograd
+    # through the direct implementation
+    x = torch.randn(7, 3, generator=G, dtype=D64)
+    beta = torch.randn(e, 7, generator=G, dtype=D64)
+    ll = 0.3 * torch.randn(e, 3, generator=G, dtype=D64)
+    lsf2 = 0.2 * torch.randn(e, generator=G, dtype=D64)
+    m = 0.3 * torch.randn(3, generator=G, dtype=D64)
+    lo = _lower(3).detach()
+
+    def numpy_path(m, lo, x, beta, ll, lsf2):
+        return gp_moments(GPPosterior(x, beta, None, ll, lsf2), m, lo @ lo.T)
+
+    def autograd_path(m, lo, x, beta, ll, lsf2):
+        return gp_moments_reference(GPPosterior(x, beta, None, ll, lsf2), m, lo @ lo.T)
+
+    args = [t.clone().requires_grad_() for t in (m, lo, x, beta, ll, lsf2)]
+    assert gradcheck(numpy_path, args, eps=1e-6, atol=1e-6, rtol=1e-4)
+    (o1, g1), (o2, g2) = (_grads_of_random_functional(f, args) for f in (numpy_path, autograd_path))
+    for a, b in zip(o1 + g1, o2 + g2, strict=True):
+        _assert_close_rel(a, b, 1e-10)
+
+
+def test_fixed_gp_moments_hand_written_gradients_match_autograd():
+    # the dynamics block on the CPU: posterior fixed, gradient through (m, S) only, equal to autograd
+    # through the direct implementation on a 3-output GP (all six output pairs)
+    x = torch.randn(12, 4, generator=G, dtype=D64)
+    y = torch.randn(12, 3, generator=G, dtype=D64)
+    post = exact_posterior(x, y, 0.3 * torch.randn(3, 4, generator=G, dtype=D64), 0.2 * torch.randn(3, dtype=D64),
+                           torch.full((3,), -3.0, dtype=D64))  # fmt: skip
+    m, lo = 0.3 * torch.randn(4, generator=G, dtype=D64), _lower(4).detach()
+    (o1, g1), (o2, g2) = (
+        _grads_of_random_functional(lambda m, lo, f=f: f(post, m, lo @ lo.T), [m, lo])
+        for f in (gp_moments, gp_moments_reference)
+    )
+    for a, b in zip(o1 + g1, o2 + g2, strict=True):
+        _assert_close_rel(a, b, 1e-9)
+
+
 def test_trig_and_cost_gradients():
     a, ph, amp = angle_augmentation(2)
     m = torch.tensor([0.3, -1.1], dtype=D64, requires_grad=True)

@@ -25,22 +25,28 @@ def _gauss_exp(d: torch.Tensor, s: torch.Tensor, w: torch.Tensor) -> torch.Tenso
 class _ExpectedCost(torch.autograd.Function):
     """1 - |I + S W|^-1/2 exp(-0.5 d^T isw d), isw = W (I + S W)^-1, with its gradient written out
     (one node per step instead of a dozen): with E = 1 - c and b = isw d,
-    dc/dd = E b and dc/dS = -0.5 E (b b^T - isw)."""
+    dc/dd = E b and dc/dS = -0.5 E (b b^T - isw). numpy on the CPU, torch elsewhere (`xp`)."""
 
     @staticmethod
+    @np.errstate(all="ignore")  # NaN from a wild line-search step: the optimiser's wall
     def forward(ctx, d, s, w):
-        eye = torch.eye(d.shape[0], dtype=d.dtype, device=d.device)
-        isw = torch.linalg.solve(eye + w @ s, w)
+        use_np = _mm._numpy_backend(d)
+        xp = np if use_np else torch
+        d, s, w = _mm._to_backend((d, s, w), use_np)
+        eye = xp.eye(d.shape[0]) if use_np else torch.eye(d.shape[0], dtype=d.dtype, device=d.device)
+        isw = xp.linalg.solve(eye + w @ s, w)
         isw = 0.5 * (isw + isw.T)
-        e = torch.exp(-0.5 * d @ isw @ d) / torch.sqrt(torch.linalg.det(eye + s @ w))
-        ctx.save_for_backward(isw @ d, isw, e)
-        return 1.0 - e
+        e = xp.exp(-0.5 * d @ isw @ d) / xp.sqrt(xp.linalg.det(eye + s @ w))
+        ctx.use_np = use_np
+        ctx.saved = (isw @ d, isw, e)
+        return _mm._from_backend((1.0 - e,), use_np)[0]
 
     @staticmethod
+    @np.errstate(all="ignore")
     def backward(ctx, g):
-        b, isw, e = ctx.saved_tensors
-        ge = g * e
-        return ge * b, -0.5 * ge * (b[:, None] * b[None, :] - isw), None
+        b, isw, e = ctx.saved
+        ge = (float(g) if ctx.use_np else g) * e
+        return *_mm._from_backend((ge * b, -0.5 * ge * (b[:, None] * b[None, :] - isw)), ctx.use_np), None
 
 
 class SaturatingCost:

@@ -16,6 +16,7 @@ import math
 import numpy as np
 import torch
 
+from .gp_moments_numpy import GPMomentsNumpy, fixed_weights
 from .kernels import GPPosterior
 
 _COMPILED = None
@@ -48,13 +49,25 @@ def enable_compile() -> None:
 def gp_moments(
     post: GPPosterior, m: torch.Tensor, s: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Mean (E,), covariance (E, E) and S^-1 cov[x, f] (D, E) of GP outputs at x ~ N(m, s)."""
+    """Mean (E,), covariance (E, E) and S^-1 cov[x, f] (D, E) of GP outputs at x ~ N(m, s).
+
+    On the CPU the policy search's two GPs (the fixed dynamics, the RBF policy) go through
+    `gp_moments_numpy` (gradient written out, one autograd node); a GP whose posterior itself carries a
+    gradient, CUDA and the compiled path go through `_gp_moments_fast` (autograd)."""
     if _REFERENCE:
         return gp_moments_reference(post, m, s)
+    if m.device.type == "cpu" and _COMPILED is None and (post.iK is None or not _needs_grad(post)):
+        # the two GPs of the policy search (fixed dynamics, RBF policy): gradient written out, numpy
+        w = None if post.iK is None else fixed_weights(post)
+        return GPMomentsNumpy.apply(m, s, post.centres, post.beta, post.log_ls, post.log_sf2, w)
     st = _static(post)
     if _COMPILED is not None:
         return _COMPILED(*st, post.iK is not None, m, s)
     return _gp_moments_fast(*st, post.iK is not None, m, s)
+
+
+def _needs_grad(post: GPPosterior) -> bool:
+    return any(t.requires_grad for t in (post.centres, post.beta, post.log_ls, post.log_sf2))
 
 
 def _pairs(e: int, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -148,32 +161,19 @@ def _gp_moments_fast(
 
 class _ExpQuadSum(torch.autograd.Function):
     """sum_ij exp((L R^T)_ij) W_ij per batch, W constant: one saved (P, n, n) tensor and a backward of two
-    thin matmuls, instead of autograd's chain through matmul, exp, product and sum. On the CPU the n x n
-    work goes through numpy, whose float64 exp and thin batched matmuls measured 3-5x faster than
-    torch's here (1 thread, n = 320: exp 0.5 vs 1.3-1.6 ms, L R^T 0.2 vs 1.0 ms, E R 0.1 vs 0.9 ms)."""
+    thin matmuls, instead of autograd's chain through matmul, exp, product and sum (the CUDA and compiled
+    paths; on the CPU the whole block runs in `gp_moments_numpy`)."""
 
     @staticmethod
     def forward(ctx, left, right, w):
-        if left.device.type == "cpu" and not torch.compiler.is_compiling():
-            ln, rn = left.detach().numpy(), right.detach().numpy()
-            en = np.matmul(ln, np.ascontiguousarray(rn.transpose(0, 2, 1)))
-            np.exp(en, out=en)
-            en *= w.detach().numpy()
-            e = torch.from_numpy(en)
-        else:
-            e = torch.bmm(left, right.transpose(-1, -2)).exp_().mul_(w)
+        e = torch.bmm(left, right.transpose(-1, -2)).exp_().mul_(w)
         ctx.save_for_backward(left, right, e)
         return e.sum((-1, -2))
 
     @staticmethod
     def backward(ctx, g):
         left, right, e = ctx.saved_tensors
-        if e.device.type == "cpu" and not torch.compiler.is_compiling():
-            en = e.numpy()
-            gl = torch.from_numpy(np.matmul(en, right.detach().numpy()))
-            gr = torch.from_numpy(np.matmul(en.transpose(0, 2, 1), left.detach().numpy()))
-        else:
-            gl, gr = torch.bmm(e, right), torch.bmm(e.transpose(-1, -2), left)
+        gl, gr = torch.bmm(e, right), torch.bmm(e.transpose(-1, -2), left)
         return gl * g[:, None, None], gr * g[:, None, None], None
 
 
@@ -241,27 +241,54 @@ def trig_moments(
     return _trig_moments(m, s, a, phase, amp)
 
 
+def _numpy_backend(t: torch.Tensor) -> bool:
+    """Small custom blocks run their arithmetic in numpy on the CPU: a 2 x 2 op costs ~1 us there
+    against ~5-10 us in torch, and these blocks are a few dozen such ops called every time step."""
+    return t.device.type == "cpu" and not torch.compiler.is_compiling()
+
+
+def _to_backend(ts, use_np: bool):
+    return [t.detach().numpy() if use_np else t.detach() for t in ts]
+
+
+def _from_backend(xs, use_np: bool):
+    return tuple(torch.from_numpy(np.asarray(x)) if use_np else x for x in xs)
+
+
 class _TrigMoments(torch.autograd.Function):
     """`_trig_moments` with its gradient with respect to (m, s) written out: one autograd node instead of
-    about thirty, for a block called twice per prediction step (angle augmentation and squashing)."""
+    about thirty, for a block called twice per prediction step (angle augmentation and squashing).
+    The same code runs on numpy arrays (CPU) or tensors (CUDA): `xp` is the array namespace."""
 
     @staticmethod
+    @np.errstate(all="ignore")  # NaN from a wild line-search step: the optimiser's wall
     def forward(ctx, m, s, a, phase, amp):
+        use_np = _numpy_backend(m)
+        xp = np if use_np else torch
+        m, s, a, phase, amp = _to_backend((m, s, a, phase, amp), use_np)
         mu = a @ m + phase
         cc = a @ s @ a.T
-        big_a = amp * torch.exp(-0.5 * torch.diagonal(cc))
-        sin_mu, cos_mu = torch.sin(mu), torch.cos(mu)
+        big_a = amp * xp.exp(-0.5 * xp.diagonal(cc))
+        sin_mu, cos_mu = xp.sin(mu), xp.cos(mu)
         dm, dp = mu[:, None] - mu[None, :], mu[:, None] + mu[None, :]
-        e1, e2 = torch.expm1(cc), torch.expm1(-cc)
-        f = 0.5 * (e1 * torch.cos(dm) - e2 * torch.cos(dp))
+        e1, e2 = xp.expm1(cc), xp.expm1(-cc)
+        f = 0.5 * (e1 * xp.cos(dm) - e2 * xp.cos(dp))
         cov = big_a[:, None] * big_a[None, :] * f
         cov = 0.5 * (cov + cov.T)
-        ctx.save_for_backward(a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f)
-        return big_a * sin_mu, cov, a.T * (big_a * cos_mu)[None, :]
+        ctx.use_np = use_np
+        ctx.saved = (a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f)
+        return _from_backend((big_a * sin_mu, cov, a.T * (big_a * cos_mu)[None, :]), use_np)
 
     @staticmethod
+    @np.errstate(all="ignore")
     def backward(ctx, g_mean, g_cov, g_cio):
-        a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f = ctx.saved_tensors
+        use_np = ctx.use_np
+        xp = np if use_np else torch
+        a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f = ctx.saved
+        k = big_a.shape[0]
+        g_mean = xp.zeros(k) if g_mean is None else _to_backend((g_mean,), use_np)[0]
+        g_cov = xp.zeros((k, k)) if g_cov is None else _to_backend((g_cov,), use_np)[0]
+        g_cio = xp.zeros(a.T.shape) if g_cio is None else _to_backend((g_cio,), use_np)[0]
         h = (g_cio * a.T).sum(0)  # (K,): sum_d gI_dk a_kd
         g_a = g_mean * sin_mu + h * cos_mu
         g_mu = g_mean * big_a * cos_mu - h * big_a * sin_mu
@@ -269,14 +296,14 @@ class _TrigMoments(torch.autograd.Function):
         aa = big_a[:, None] * big_a[None, :]
         g_a = g_a + 2.0 * (gs * f * big_a[None, :]).sum(1)
         g_f = gs * aa
-        s_dm, s_dp = torch.sin(dm), torch.sin(dp)
-        g_cc = g_f * 0.5 * ((e1 + 1.0) * torch.cos(dm) + (e2 + 1.0) * torch.cos(dp))
+        s_dm, s_dp = xp.sin(dm), xp.sin(dp)
+        g_cc = g_f * 0.5 * ((e1 + 1.0) * xp.cos(dm) + (e2 + 1.0) * xp.cos(dp))
         # dF/dmu_k (row) and dF/dmu_l (column)
         d_row = 0.5 * (-e1 * s_dm + e2 * s_dp)
         d_col = 0.5 * (e1 * s_dm + e2 * s_dp)
         g_mu = g_mu + (g_f * d_row).sum(1) + (g_f * d_col).sum(0)
-        g_cc = g_cc + torch.diag(-0.5 * g_a * big_a)
-        return a.T @ g_mu, a.T @ g_cc @ a, None, None, None
+        g_cc = g_cc + xp.diag(-0.5 * g_a * big_a)
+        return *_from_backend((a.T @ g_mu, a.T @ g_cc @ a), use_np), None, None, None
 
 
 def _trig_moments(
