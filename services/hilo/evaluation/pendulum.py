@@ -42,6 +42,13 @@ class PendulumEvalConfig:
     # needs them (seeds 2 and 3: J ~24 with the pendulum falling over again at the end without it,
     # solved at iterations 4 and 5 with it)
     policy_spread_min: float = 1.0
+    # the first search starts from the best of 8 random policies by predicted J, a later one from the
+    # lower of that and the warm start; up to 2 restarts when a start stalls before its budget
+    # (PilcoConfig.policy_restarts). From the warm start alone, seeds 1 and 3 kept a policy that never
+    # swings up (real cost 34-36 of 40 for 8 iterations; seed 3 solved at iteration 7); with the
+    # screened start they solved at iteration 2
+    policy_restarts: int = 2
+    policy_screen: int = 8
     threads: int = 1
 
 
@@ -52,7 +59,8 @@ def make_task(cfg: PendulumEvalConfig, seed: int) -> tuple[StateSpec, Saturating
     w = np.diag([cfg.velocity_weight, 1.0 / cfg.cost_width**2, 1.0 / cfg.cost_width**2])
     cost = SaturatingCost([0.0, 0.0, 1.0], w, idx=(1, 2, 3))
     pc = PilcoConfig(n_basis=cfg.n_basis, u_max=(2.0,), horizon=cfg.horizon, optim=cfg.optim, seed=seed,
-                     policy_ls_min=cfg.policy_ls_min, policy_spread_min=cfg.policy_spread_min)  # fmt: skip
+                     policy_ls_min=cfg.policy_ls_min, policy_spread_min=cfg.policy_spread_min,
+                     policy_restarts=cfg.policy_restarts, policy_screen=cfg.policy_screen)  # fmt: skip
     return spec, cost, pc
 
 
@@ -126,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--time-limit", type=float, default=OptimConfig.time_limit_s, help="seconds per optimisation"
     )
+    ap.add_argument("--restarts", type=int, default=PendulumEvalConfig.policy_restarts,
+                    help="screened random restarts of the policy search (0: the warm start alone)")  # fmt: skip
     ap.add_argument("--compile", action="store_true", help="torch.compile the GP moment matching")
     ap.add_argument("--cost-width", type=float, default=PendulumEvalConfig.cost_width)
     ap.add_argument("--velocity-weight", type=float, default=PendulumEvalConfig.velocity_weight)
@@ -138,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
 
         enable_compile()
     cfg = PendulumEvalConfig(max_iters=a.max_iters, optim=OptimConfig(method=a.optimizer, max_evals=a.max_evals, max_iter=a.max_evals, time_limit_s=a.time_limit), threads=a.threads,
-                             cost_width=a.cost_width, velocity_weight=a.velocity_weight)  # fmt: skip
+                             cost_width=a.cost_width, velocity_weight=a.velocity_weight,
+                             policy_restarts=a.restarts)  # fmt: skip
     from tqdm import tqdm
 
     from hilo.core.report import emit, format_table, run_info

@@ -208,7 +208,11 @@ class Pilco:
                 label = f"random{c.policy_screen}"
             time_left = cfg.time_limit_s - (time.perf_counter() - t0) if cfg.time_limit_s > 0 else 0.0
             if cfg.time_limit_s > 0 and time_left < 0.05 * cfg.time_limit_s:
-                break
+                if k > 0:
+                    break
+                # the screening spent the limit: the first start still gets its first evaluation
+                # (a limit <= 0 would mean none at all)
+                time_left = 1e-3
             cfg_k = dataclasses.replace(cfg, max_evals=evals_left, time_limit_s=time_left)
             try:
                 r = minimize(list(self.policy.parameters()), lambda: self.objective(m0, s0, horizon), cfg_k)
