@@ -22,8 +22,11 @@ search finds such a blind spot. Iteration 3 pushed with u = -0.4 to -3 N m; the 
 arm at 1.03 rad (sd 0.06) and E_r at 1.7 (sd 0.7) after 1 s, the subject pushed E_r to 4.5-5.9 and
 the arm still fell back to -1.1 rad (-3.8 by the end): real cost 29.2 against a predicted 13.6.
 The next iteration's data then hold that region, and iterations 4-5 cost 2.9 and 2.8. Which seeds
-stumble into such a region, and when, decides the fifth iteration's figure; over several seeds
-(`--seeds`) the mean falls steadily. The paper reports the same way: seven sessions, their mean."""
+stumble into such a region, and when, decides the fifth iteration's figure. The paper reports over
+seven sessions, their mean; over 10 seeds here (`--seeds 10`) the mean cost per iteration was
+10.9 / 9.9 / 8.6 / 5.7 / 4.1, and 11.1 / 12.1 / 7.3 / 5.3 / 4.0 once the moment matching's rounding
+changed (gp_moments_numpy), its second iteration raised by two seeds that stumbled there (seeds 3
+and 9: 28.5 and 23.1). Against 11.5 unassisted."""
 
 from __future__ import annotations
 
@@ -67,8 +70,10 @@ class AssistEvalConfig:
     # better on 4 of 5 (chosen on seeds 0-2; of the two checked after, one better, one worse). 150 on
     # seed 0: 0.469; the exact GP was worse on seeds 0-2 (0.566 / 1.58 / 1.28). Those runs were on an
     # earlier machine: the outcome follows floating-point details (see the module docstring), and on an
-    # AMD EPYC the same code gives 0.407 / 0.802 / 0.761 / 0.365 / 0.977 for seeds 0-4 (mean of seeds
-    # 0-9 0.685, cost ratio 0.357; `--seeds 10`).
+    # AMD EPYC the same code gave 0.407 / 0.802 / 0.761 / 0.365 / 0.977 for seeds 0-4 (mean of seeds
+    # 0-9 0.685, cost ratio 0.357; `--seeds 10`); with the moment matching's gradient written out
+    # (gp_moments_numpy: same values to rounding), 0.659 / 0.682 / 0.659 / 0.679 / 0.362 (mean of
+    # seeds 0-9 0.713, cost ratio 0.351).
     n_inducing: int = 100
     # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts).
     # Tried on the AMD EPYC, seeds 0-4, final %MVC ratio: probing the warm start and both random ones for
