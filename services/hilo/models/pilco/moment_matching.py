@@ -285,10 +285,10 @@ class _TrigMoments(torch.autograd.Function):
         use_np = ctx.use_np
         xp = np if use_np else torch
         a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f = ctx.saved
-        k = big_a.shape[0]
-        g_mean = xp.zeros(k) if g_mean is None else _to_backend((g_mean,), use_np)[0]
-        g_cov = xp.zeros((k, k)) if g_cov is None else _to_backend((g_cov,), use_np)[0]
-        g_cio = xp.zeros(a.T.shape) if g_cio is None else _to_backend((g_cio,), use_np)[0]
+        # zeros_like: on the array's own device when xp is torch (CUDA)
+        g_mean = xp.zeros_like(big_a) if g_mean is None else _to_backend((g_mean,), use_np)[0]
+        g_cov = xp.zeros_like(cc) if g_cov is None else _to_backend((g_cov,), use_np)[0]
+        g_cio = xp.zeros_like(a.T) if g_cio is None else _to_backend((g_cio,), use_np)[0]
         h = (g_cio * a.T).sum(0)  # (K,): sum_d gI_dk a_kd
         g_a = g_mean * sin_mu + h * cos_mu
         g_mu = g_mean * big_a * cos_mu - h * big_a * sin_mu
