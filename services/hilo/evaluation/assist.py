@@ -85,7 +85,11 @@ class AssistEvalConfig:
     # (seed 0, 50 inducing inputs, with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502;
     # alone: 0.189 / 0.334)
     # L-BFGS iterations bounded by the evaluations too (as `hilo eval assist` always ran it: max_iter =
-    # max_evals; the library's 60 iterations gave seed 0 a fifth-iteration %MVC of 35.6 against 8.9)
+    # max_evals; the library's 60 iterations gave seed 0 a fifth-iteration %MVC of 35.6 against 8.9).
+    # Twice the evaluations (240, `--max-evals 240`, seeds 0-9): final %MVC ratio mean 0.902 against
+    # 0.713, cost ratio 0.711 against 0.351 (5 of 10 <= 0.5 against 8); seeds 0 and 3 came closer to the
+    # target (0.32, 0.30) but seeds 6 and 9 ended at a cost of 20.7 (the longer search went further into
+    # the model's blind spots). Not kept.
     optim: OptimConfig = field(
         default_factory=lambda: OptimConfig(max_iter=OptimConfig.max_evals, time_limit_s=0.0)
     )
