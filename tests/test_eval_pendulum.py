@@ -48,6 +48,13 @@ def test_bench_pilco_times_each_optimiser_from_the_same_start(json_line):
     assert bench_pilco.main(args) == 0
     m = json_line()["metrics"]["pendulum"]
     assert m["data_count"] == 200  # the GPflow reference point: 5 rollouts of 40
-    assert m["objective_grad_s"] > 0 and m["objective_grad_reference_s"] > 0
+    assert (
+        m["objective_grad_s"] > 0
+        and m["objective_grad_reference_s"] > 0
+        and m["objective_grad_autograd_s"] > 0
+    )
+    assert m["autograd_to_numpy_ratio"] == pytest.approx(
+        m["objective_grad_autograd_s"] / m["objective_grad_s"]
+    )
     for method in ("lbfgs", "adam"):
         assert m[f"{method}_policy_opt_s"] > 0 and m[f"{method}_final_cost"] > 0

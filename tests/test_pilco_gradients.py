@@ -125,29 +125,29 @@ def test_fixed_gp_moments_hand_written_gradients_match_autograd():
         _assert_close_rel(a, b, 1e-9)
 
 
-def test_cuda_code_paths_agree_with_the_cpu_ones(monkeypatch):
-    # CUDA runs the blocks through torch (the trigonometric block and expected cost with xp = torch, the
-    # fixed GP through _gp_moments_fast); run those paths here on CPU tensors against the numpy ones
+def test_cuda_code_paths_agree_with_the_cpu_ones():
+    # CUDA runs the blocks through torch autograd (the trigonometric block and expected cost with
+    # xp = torch, the fixed GP through _gp_moments_fast): that path on CPU tensors against the numpy one
     from hilo.models.pilco import moment_matching as mm
 
     x = torch.randn(9, 4, generator=G, dtype=D64)
     y = torch.randn(9, 2, generator=G, dtype=D64)
     post = exact_posterior(x, y, 0.3 * torch.randn(2, 4, generator=G, dtype=D64), torch.zeros(2, dtype=D64),
                            torch.full((2,), -3.0, dtype=D64))  # fmt: skip
+    pol = RBFPolicy.random(6, np.zeros(4), np.eye(4), [2.0], torch.Generator().manual_seed(4))
     m, lo = 0.3 * torch.randn(4, generator=G, dtype=D64), _lower(4).detach()
     a, ph, amp = angle_augmentation(2)
     cost = SaturatingCost([0.2, 0.0, 1.0], np.diag([1.0, 2.0, 0.5]), idx=(0, 2, 3))
 
     def blocks(m, lo):
         s = lo @ lo.T
-        gp = mm.gp_moments(post, m, s) if use_numpy else mm._gp_moments_fast(*mm._static(post), True, m, s)
-        return *gp, *trig_moments(m[:2], s[:2, :2], a, ph, amp), cost.expected(m, s).reshape(1)
+        return (*gp_moments(post, m, s), *pol.moments(m, s), *trig_moments(m[:2], s[:2, :2], a, ph, amp),
+                cost.expected(m, s).reshape(1))  # fmt: skip
 
-    use_numpy = True
     o1, g1 = _grads_of_random_functional(blocks, [m, lo])
-    use_numpy = False
-    monkeypatch.setattr(mm, "_numpy_backend", lambda t: False)
-    o2, g2 = _grads_of_random_functional(blocks, [m, lo])
+    with mm.autograd_implementation():
+        o2, g2 = _grads_of_random_functional(blocks, [m, lo])
+        assert mm._numpy_backend(m) is False
     for p, q in zip(o1 + g1, o2 + g2, strict=True):
         _assert_close_rel(p, q, 1e-9)
 

@@ -3,11 +3,16 @@ on the pendulum task (200 transitions, horizon 40, 30 basis functions: the GPflo
 0.86 s per objective+gradient) and the assist task (150 transitions, horizon 30, 20 basis functions);
 optimisers side by side at the same evaluation budget from the same start. By default that budget is
 the task's own (`hilo eval pendulum` / `eval assist`: its evaluations and restarts), so that the
-policy seconds are those of one real iteration; `--evals N` cuts it to N for a quick comparison."""
+policy seconds are those of one real iteration; `--evals N` cuts it to N for a quick comparison.
+
+The objective+gradient is timed three ways, interleaved, medians of `--reps`: the CPU path (moment
+matching with its gradient written out, in numpy), the same through torch autograd (`_autograd_s`, the
+path CUDA takes; `autograd_to_numpy_ratio`) and the direct implementation (`_reference_s`)."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import statistics
 import sys
@@ -19,10 +24,12 @@ import torch
 from hilo.models.pilco import OptimConfig, Pilco
 
 
-def _time_objective(agent: Pilco, m0, s0, reps: int) -> tuple[float, float]:
-    """Median seconds of one objective+gradient, fast path and reference implementation interleaved
-    (so that load from other processes hits both alike)."""
-    from hilo.models.pilco.moment_matching import reference_implementation
+def _time_objective(agent: Pilco, m0, s0, reps: int) -> dict[str, float]:
+    """Median seconds of one objective+gradient for each implementation, interleaved (so that load from
+    other processes hits all alike): `numpy` (the CPU path: gradients written out, gp_moments_numpy),
+    `autograd` (the same moments through torch autograd, the path CUDA takes) and `reference` (the
+    direct implementation: all E x E output pairs, nothing cached)."""
+    from hilo.models.pilco.moment_matching import autograd_implementation, reference_implementation
 
     if agent.policy is None:
         agent._init_policy()
@@ -34,12 +41,14 @@ def _time_objective(agent: Pilco, m0, s0, reps: int) -> tuple[float, float]:
         agent.objective(m0, s0).backward()
         return time.perf_counter() - t
 
-    fast, ref = [], []
+    times: dict[str, list[float]] = {"numpy": [], "autograd": [], "reference": []}
+    contexts = {"numpy": contextlib.nullcontext, "autograd": autograd_implementation,
+                "reference": reference_implementation}  # fmt: skip
     for _ in range(reps):
-        fast.append(once())
-        with reference_implementation():  # before: all E x E output pairs, nothing cached
-            ref.append(once())
-    return statistics.median(fast), statistics.median(ref)
+        for name, ctx in contexts.items():
+            with ctx():
+                times[name].append(once())
+    return {name: statistics.median(v) for name, v in times.items()}
 
 
 def _pendulum_agent(seed: int):
@@ -85,13 +94,15 @@ def bench_task(name: str, make, evals: int | None, reps: int, methods, seed: int
     t = time.perf_counter()
     info = agent.fit_dynamics(*data)
     fit_s = time.perf_counter() - t
-    og, og_ref = _time_objective(agent, m0, s0, reps)
+    og = _time_objective(agent, m0, s0, reps)
     start = copy.deepcopy(agent.policy.state_dict())
     out = {
         "data_count": info["n"],
         "model_fit_s": fit_s,
-        "objective_grad_s": og,
-        "objective_grad_reference_s": og_ref,
+        "objective_grad_s": og["numpy"],
+        "objective_grad_autograd_s": og["autograd"],
+        "objective_grad_reference_s": og["reference"],
+        "autograd_to_numpy_ratio": og["autograd"] / og["numpy"],
         "sparse_count": int(info["sparse"]),
     }
     for m in methods:
@@ -136,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
             metrics[task][f"{m}_policy_opt_s"] = r[m]["policy_opt_s"]
             metrics[task][f"{m}_final_cost"] = r[m]["final_cost"]
             rows.append({"task": task, "optimizer": m, **r[m], "objective_grad_s": r["objective_grad_s"],
+                         "objective_grad_autograd_s": r["objective_grad_autograd_s"],
                          "objective_grad_reference_s": r["objective_grad_reference_s"],
                          "model_fit_s": r["model_fit_s"], "data_count": r["data_count"]})  # fmt: skip
     emit(

@@ -21,6 +21,7 @@ from .kernels import GPPosterior
 
 _COMPILED = None
 _REFERENCE = False
+_NUMPY = True  # the CPU's hand-written gradients in numpy (gp_moments_numpy, the small custom blocks)
 
 
 @contextlib.contextmanager
@@ -34,6 +35,19 @@ def reference_implementation():
         yield
     finally:
         _REFERENCE = old
+
+
+@contextlib.contextmanager
+def autograd_implementation():
+    """Route the CPU through the autograd path that CUDA takes (`_gp_moments_fast`, and torch inside the
+    small custom blocks) instead of the hand-written numpy gradients: the baseline that
+    `hilo bench pilco` times the numpy path against."""
+    global _NUMPY
+    old, _NUMPY = _NUMPY, False
+    try:
+        yield
+    finally:
+        _NUMPY = old
 
 
 def enable_compile() -> None:
@@ -56,7 +70,7 @@ def gp_moments(
     gradient, CUDA and the compiled path go through `_gp_moments_fast` (autograd)."""
     if _REFERENCE:
         return gp_moments_reference(post, m, s)
-    if m.device.type == "cpu" and _COMPILED is None and (post.iK is None or not _needs_grad(post)):
+    if _NUMPY and m.device.type == "cpu" and _COMPILED is None and (post.iK is None or not _needs_grad(post)):
         # the two GPs of the policy search (fixed dynamics, RBF policy): gradient written out, numpy
         w = None if post.iK is None else fixed_weights(post)
         return GPMomentsNumpy.apply(m, s, post.centres, post.beta, post.log_ls, post.log_sf2, w)
@@ -244,7 +258,7 @@ def trig_moments(
 def _numpy_backend(t: torch.Tensor) -> bool:
     """Small custom blocks run their arithmetic in numpy on the CPU: a 2 x 2 op costs ~1 us there
     against ~5-10 us in torch, and these blocks are a few dozen such ops called every time step."""
-    return t.device.type == "cpu" and not torch.compiler.is_compiling()
+    return _NUMPY and t.device.type == "cpu" and not torch.compiler.is_compiling()
 
 
 def _to_backend(ts, use_np: bool):
