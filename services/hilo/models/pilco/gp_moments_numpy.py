@@ -8,9 +8,9 @@ the CPU path of `moment_matching.gp_moments` for the two GPs of the policy searc
 
 Each call is one autograd node instead of about a hundred, and numpy's overhead per small op is a
 fraction of torch's (the blocks' matrices are at most n x n with n a few hundred, D and E a handful).
-On the pendulum objective (horizon 40, 30 basis functions) one objective+gradient took 0.15-0.19 s
-against 0.28-0.31 s through autograd at 200 transitions, 0.20-0.25 s against 0.39-0.49 s at 360
-(medians of 10, three alternating runs each, one thread, 2-core AMD EPYC). Values
+`hilo bench pilco` times it against the same moments through autograd (`autograd_implementation`):
+on a 2-core AMD EPYC, one thread, a pendulum objective+gradient (horizon 40, 30 basis functions, 200
+transitions) took 0.161 s against 0.286 s, an assist one 0.177 s against 0.347 s. Values
 and gradients match the autograd implementation (`moment_matching._gp_moments_eager`) to rounding;
 tests check both, and against finite differences.
 
