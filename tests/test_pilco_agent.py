@@ -175,3 +175,30 @@ def test_screen_replaces_a_warm_start_predicted_worse():
     r = agent.optimize_policy(m0, s0)
     assert agent.last_starts[0][0] == "random8" and agent.last_starts[0][1] < j_bad
     assert r.value < j_bad
+
+
+def test_no_restart_starts_in_the_last_fifth_of_the_time_limit(monkeypatch):
+    # a start that stalls late leaves too little time for another one: its screening alone would
+    # overrun the limit, so the search ends there with what it has
+    from hilo.models.pilco import agent as agent_mod
+    from hilo.models.pilco.optimize import OptimResult
+
+    limit = 0.5
+    cfg = PilcoConfig(n_basis=4, u_max=(2.0,), policy_restarts=2, policy_screen=3,
+                      optim=OptimConfig(time_limit_s=limit, max_evals=100))  # fmt: skip
+    agent = Pilco(StateSpec(2), SaturatingCost([0.0, 0.0], np.eye(2)), cfg)
+    screened = []
+
+    def screen(m0, s0, horizon, n):
+        screened.append(n)
+        agent._init_policy()
+
+    def stalls_late(params, objective, cfg_k):
+        time.sleep(0.85 * limit)
+        return OptimResult(1.0, 2.0, 3, 0.85 * limit, "lbfgs", "change_tol")
+
+    monkeypatch.setattr(agent, "_screened_random_policy", screen)
+    monkeypatch.setattr(agent_mod, "minimize", stalls_late)
+    r = agent.optimize_policy(np.zeros(2), 0.01 * np.eye(2))
+    assert screened == [3] and len(agent.last_starts) == 1
+    assert r.seconds < limit

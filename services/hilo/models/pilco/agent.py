@@ -187,6 +187,10 @@ class Pilco:
         results: list[tuple[OptimResult, torch.nn.Module, str]] = []
         evals_left = cfg.max_evals
         for k in range(1 + max(0, c.policy_restarts)):
+            if k > 0 and cfg.time_limit_s > 0 and time.perf_counter() - t0 > 0.8 * cfg.time_limit_s:
+                # too little time left for a restart: its screening alone (policy_screen forward passes)
+                # ran a search 1.7 s past its 19 s limit (pendulum, 320 transitions)
+                break
             if k == 0 and warm is not None and c.policy_restarts > 0:
                 # the first start is the lower predicted J of the warm start and the screened random
                 # draw: a previous policy that the new data show to be bad does not hold the search
