@@ -46,7 +46,9 @@ class PendulumEvalConfig:
     # lower of that and the warm start; up to 2 restarts when a start stalls before its budget
     # (PilcoConfig.policy_restarts). From the warm start alone, seeds 1 and 3 kept a policy that never
     # swings up (real cost 34-36 of 40 for 8 iterations; seed 3 solved at iteration 7); with the
-    # screened start they solved at iteration 2
+    # screened start they solved at iteration 2. Three runs of `--seeds 5` on a 2-core AMD EPYC then
+    # solved 4, 3 and 5 of 5 within 54 s: every search runs into its 19 s limit, so how far it gets
+    # moves with the machine's speed and load
     policy_restarts: int = 2
     policy_screen: int = 8
     threads: int = 1
