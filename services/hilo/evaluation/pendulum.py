@@ -47,8 +47,8 @@ class PendulumEvalConfig:
     # (PilcoConfig.policy_restarts). From the warm start alone, seeds 1 and 3 kept a policy that never
     # swings up (real cost 34-36 of 40 for 8 iterations; seed 3 solved at iteration 7); with the
     # screened start they solved at iteration 2. Three runs of `--seeds 5` on a 2-core AMD EPYC then
-    # solved 4, 3 and 5 of 5 within 54 s: every search runs into its 19 s limit, so how far it gets
-    # moves with the machine's speed and load
+    # solved 4, 3 and 5 of 5 within 54 s, and `--seeds 10` 6 of 10 (seeds 4, 5, 6, 9 not): every
+    # search runs into its 19 s limit, so how far it gets moves with the machine's speed and load
     policy_restarts: int = 2
     policy_screen: int = 8
     threads: int = 1
