@@ -70,7 +70,7 @@ def gp_moments(
     gradient, CUDA and the compiled path go through `_gp_moments_fast` (autograd)."""
     if _REFERENCE:
         return gp_moments_reference(post, m, s)
-    if _NUMPY and m.device.type == "cpu" and _COMPILED is None and (post.iK is None or not _needs_grad(post)):
+    if _numpy_backend(m) and _COMPILED is None and (post.iK is None or not _needs_grad(post)):
         # the two GPs of the policy search (fixed dynamics, RBF policy): gradient written out, numpy
         w = None if post.iK is None else fixed_weights(post)
         return GPMomentsNumpy.apply(m, s, post.centres, post.beta, post.log_ls, post.log_sf2, w)
