@@ -37,6 +37,13 @@ def test_a_run_is_reproducible_and_bounded_by_evaluations_alone(shared_data):
         assert len(tr["t_s"]) == len(tr["theta_rad"]) == len(tr["mvc_pct"]) == 30
         assert abs(tr["t_s"][-1] - 3.0) < 1e-9
     assert sum(a["traces"]["iteration 1"]["mvc_pct"]) / 30 == pytest.approx(a["rows"][0]["mvc_pct"])
+    # per channel (E_r, E_l): their mean is the reported %MVC
+    row = a["rows"][0]
+    assert (row["mvc_r_pct"] + row["mvc_l_pct"]) / 2 == pytest.approx(row["mvc_pct"])
+    assert (a["unassisted_mvc_r_pct"] + a["unassisted_mvc_l_pct"]) / 2 == pytest.approx(
+        a["unassisted_mvc_pct"]
+    )
+    assert row["mvc_r_pct"] > 0 and row["mvc_l_pct"] > 0
 
 
 def test_default_search_has_no_time_limit_and_is_the_clis():
@@ -96,7 +103,7 @@ def test_several_seeds_in_parallel_report_their_means_and_each_seed(shared_data,
     per = m["per_seed"]
     assert list(per) == ["seed1", "seed2"]
     # a seed run in a worker process gives what it gives alone, to the last digit
-    for k in ("accumulated_cost", "mvc_pct", "unassisted_cost", "final_error_m"):
+    for k in ("accumulated_cost", "mvc_pct", "mvc_r_pct", "mvc_l_pct", "unassisted_cost", "final_error_m"):
         assert per["seed2"][k] == alone[k]
     r = [p["final_to_unassisted_mvc_ratio"] for p in per.values()]
     assert m["final_to_unassisted_mvc_ratio"] == pytest.approx(np.mean(r))

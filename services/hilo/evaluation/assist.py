@@ -139,6 +139,7 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
     traces = {"unassisted": trace(un[0][0], un[0][2])}
     un_cost = float(np.mean([e[3] for e in un]))
     un_mvc = float(np.mean([e[2].mean() for e in un]))
+    un_mvc_rl = np.mean([e[2].mean(0) for e in un], axis=0)  # per channel: E_r (agonist), E_l
     data, interaction = [], 0.0
     while interaction < cfg.random_s - 1e-9:
         xs, us, _, _ = episode(lambda x: rng.normal(cfg.random_mean_nm, cfg.random_std_nm))
@@ -159,12 +160,14 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
         rows.append({"iteration": it, "data_count": fit["n"], "sparse": fit["sparse"], "model_fit_s": fit["seconds"],
                      "policy_opt_s": res.seconds, "evals_count": res.n_evals, "stop": res.reason, "accumulated_cost": c,
                      "predicted_cost": res.value, "mvc_pct": float(mvc.mean()),
+                     "mvc_r_pct": float(mvc[:, 0].mean()), "mvc_l_pct": float(mvc[:, 1].mean()),
                      "final_error_rad": float(abs(xs[-1, 0] - math.pi / 2)), "interaction_s": interaction})  # fmt: skip
         log.info("iteration %d starts: %s", it, agent.last_starts)
         if progress is not None:
             progress.update(1)
     src = getattr(env, "emg_texture_source", "")
-    return {"seed": seed, "rows": rows, "texture": src, "unassisted_cost": un_cost, "unassisted_mvc_pct": un_mvc, "interaction_s": interaction,
+    return {"seed": seed, "rows": rows, "texture": src, "unassisted_cost": un_cost, "unassisted_mvc_pct": un_mvc,
+            "unassisted_mvc_r_pct": float(un_mvc_rl[0]), "unassisted_mvc_l_pct": float(un_mvc_rl[1]), "interaction_s": interaction,
             "traces": traces, "target_rad": math.pi / 2,
             "unassisted_final_error_rad": float(np.mean([abs(e[0][-1, 0] - math.pi / 2) for e in un]))}  # fmt: skip
 
@@ -245,6 +248,12 @@ def seed_metrics(r: dict) -> dict:
         "mvc_pct": [x["mvc_pct"] for x in rows],
         "unassisted_mvc_pct": r["unassisted_mvc_pct"],
         "final_to_unassisted_mvc_ratio": rows[-1]["mvc_pct"] / r["unassisted_mvc_pct"],
+        # per channel: a policy that pushes harder than the subject needs shifts effort from E_r to
+        # the antagonist E_l, which the paper's T_v weighs 5 times less than E_r
+        "mvc_r_pct": [x["mvc_r_pct"] for x in rows],
+        "mvc_l_pct": [x["mvc_l_pct"] for x in rows],
+        "unassisted_mvc_r_pct": r["unassisted_mvc_r_pct"],
+        "unassisted_mvc_l_pct": r["unassisted_mvc_l_pct"],
         "final_error_m": rows[-1]["final_error_rad"],
         "unassisted_final_error_m": r["unassisted_final_error_rad"],
         "interaction_s": r["interaction_s"],
@@ -379,7 +388,9 @@ def main(argv: list[str] | None = None) -> int:
             {"seed": s, "cost_per_iteration": " ".join(f"{c:.2f}" for c in p["accumulated_cost"]),
              "mvc_pct_per_iteration": " ".join(f"{x:.1f}" for x in p["mvc_pct"]),
              "final_cost_ratio": p["final_to_unassisted_cost_ratio"],
-             "final_mvc_ratio": p["final_to_unassisted_mvc_ratio"], "final_error_m": p["final_error_m"]}
+             "final_mvc_ratio": p["final_to_unassisted_mvc_ratio"],
+             "final_mvc_r_l_pct": f"{p['mvc_r_pct'][-1]:.1f} / {p['mvc_l_pct'][-1]:.1f}",
+             "final_error_m": p["final_error_m"]}
             for s, p in zip(seeds, per_seed, strict=True)
         ]))  # fmt: skip
         text.append(format_table([{"pooled over the seeds": k, "value": v} for k, v in scalars.items()]))
