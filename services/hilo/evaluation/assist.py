@@ -16,6 +16,19 @@ cost target's 0.5: the floor (onset pre-tension in step 1, rest noise 2.4 %MVC) 
 assist at ratio 0.21. What limits the learner is the model and the optimiser's budget (see the
 report of `--verbose`: predicted against real cost per iteration).
 
+How close to the ideal the %MVC target asks a policy to be (measured, seed 0, 4 episodes per point,
+u = the intended torque + d): d = -0.2 / -0.1 / -0.05 / 0 / +0.05 / +0.1 / +0.2 N m gives %MVC ratio
+0.335 / 0.251 / 0.220 / 0.211 / 0.212 / 0.251 / 0.344 and cost 2.27 / 1.31 / 1.02 / 0.91 / 0.84 /
+0.91 / 1.10 (a gain of 0.9 or 1.1 on the intended torque: 0.240, 0.233). So the target holds only
+within about 0.1 N m of the ideal torque on average, against a subject whose reach needs up to
+~1.7 N m. And the paper's T_v weighs E_l 5 times less than E_r: the cost's minimum is a slight
+over-push (+0.05 N m), it charges an under-push of 0.2 N m twice what it charges the same over-push
+(2.27 against 1.10) while %MVC rises alike, and a cost ratio under 0.1 can still miss the %MVC
+target. The learnt policies err on that side: their E_l is above their E_r in most iterations
+(`mvc_r_pct`, `mvc_l_pct`). That weighting is not what holds the learner back, though: with a
+symmetric T_v = diag(0.0003, 0.0003) (an experiment, not the paper's), seeds 0-9 ended at a %MVC
+ratio of 0.594 on the mean against 0.481 (Intel Xeon), their errors now on either side.
+
 What one seed's outcome turns on (measured, seed 0, AMD EPYC): the model extrapolates confidently into
 torques the random data hardly tried (u ~ N(5, 3^2) is below 0 one time in twenty), and the policy
 search finds such a blind spot. Iteration 3 pushed with u = -0.4 to -3 N m; the model predicted the
@@ -26,7 +39,8 @@ stumble into such a region, and when, decides the fifth iteration's figure. The 
 seven sessions, their mean; over 10 seeds here (`--seeds 10`) the mean cost per iteration was
 10.9 / 9.9 / 8.6 / 5.7 / 4.1, and 11.1 / 12.1 / 7.3 / 5.3 / 4.0 once the moment matching's rounding
 changed (gp_moments_numpy), its second iteration raised by two seeds that stumbled there (seeds 3
-and 9: 28.5 and 23.1). Against 11.5 unassisted."""
+and 9: 28.5 and 23.1). Against 11.5 unassisted. The same code on an Intel Xeon: 10.9 / 8.5 / 8.0 /
+5.4 / 2.5."""
 
 from __future__ import annotations
 
@@ -73,7 +87,8 @@ class AssistEvalConfig:
     # AMD EPYC the same code gave 0.407 / 0.802 / 0.761 / 0.365 / 0.977 for seeds 0-4 (mean of seeds
     # 0-9 0.685, cost ratio 0.357; `--seeds 10`); with the moment matching's gradient written out
     # (gp_moments_numpy: same values to rounding), 0.659 / 0.682 / 0.659 / 0.679 / 0.362 (mean of
-    # seeds 0-9 0.713, cost ratio 0.351).
+    # seeds 0-9 0.713, cost ratio 0.351). The same code on an Intel Xeon: 0.306 / 0.361 / 0.726 / 0.592 /
+    # 0.540 for seeds 0-4, mean of seeds 0-9 0.481 (median 0.460), cost ratio 0.217 (10 of 10 <= 0.5).
     n_inducing: int = 100
     # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts).
     # Tried on the AMD EPYC, seeds 0-4, final %MVC ratio: probing the warm start and both random ones for
