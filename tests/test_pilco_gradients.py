@@ -128,7 +128,7 @@ def test_fixed_gp_moments_hand_written_gradients_match_autograd():
 def test_cuda_code_paths_agree_with_the_cpu_ones():
     # CUDA runs the blocks through torch autograd (the trigonometric block and expected cost with
     # xp = torch, the fixed GP through _gp_moments_fast): that path on CPU tensors against the numpy one
-    from hilo.models.pilco import moment_matching as mm
+    from hilo.models.pilco import implementation
 
     x = torch.randn(9, 4, generator=G, dtype=D64)
     y = torch.randn(9, 2, generator=G, dtype=D64)
@@ -145,9 +145,9 @@ def test_cuda_code_paths_agree_with_the_cpu_ones():
                 cost.expected(m, s).reshape(1))  # fmt: skip
 
     o1, g1 = _grads_of_random_functional(blocks, [m, lo])
-    with mm.autograd_implementation():
+    with implementation.autograd_implementation():
         o2, g2 = _grads_of_random_functional(blocks, [m, lo])
-        assert mm._numpy_backend(m) is False
+        assert implementation.numpy_backend(m) is False
     for p, q in zip(o1 + g1, o2 + g2, strict=True):
         _assert_close_rel(p, q, 1e-9)
 

@@ -29,7 +29,7 @@ def _time_objective(agent: Pilco, m0, s0, reps: int) -> dict[str, float]:
     other processes hits all alike): `numpy` (the CPU path: gradients written out, gp_moments_numpy),
     `autograd` (the same moments through torch autograd, the path CUDA takes) and `reference` (the
     direct implementation: all E x E output pairs, nothing cached)."""
-    from hilo.models.pilco.moment_matching import autograd_implementation, reference_implementation
+    from hilo.models.pilco.implementation import autograd_implementation, reference_implementation
 
     if agent.policy is None:
         agent._init_policy()

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from . import moment_matching as _mm
+from . import implementation as impl
 from .kernels import DTYPE
 
 
@@ -30,23 +30,23 @@ class _ExpectedCost(torch.autograd.Function):
     @staticmethod
     @np.errstate(all="ignore")  # NaN from a wild line-search step: the optimiser's wall
     def forward(ctx, d, s, w):
-        use_np = _mm._numpy_backend(d)
+        use_np = impl.numpy_backend(d)
         xp = np if use_np else torch
-        d, s, w = _mm._to_backend((d, s, w), use_np)
+        d, s, w = impl.to_backend((d, s, w), use_np)
         eye = xp.eye(d.shape[0]) if use_np else torch.eye(d.shape[0], dtype=d.dtype, device=d.device)
         isw = xp.linalg.solve(eye + w @ s, w)
         isw = 0.5 * (isw + isw.T)
         e = xp.exp(-0.5 * d @ isw @ d) / xp.sqrt(xp.linalg.det(eye + s @ w))
         ctx.use_np = use_np
         ctx.saved = (isw @ d, isw, e)
-        return _mm._from_backend((1.0 - e,), use_np)[0]
+        return impl.from_backend((1.0 - e,), use_np)[0]
 
     @staticmethod
     @np.errstate(all="ignore")
     def backward(ctx, g):
         b, isw, e = ctx.saved
         ge = (float(g) if ctx.use_np else g) * e
-        return *_mm._from_backend((ge * b, -0.5 * ge * (b[:, None] * b[None, :] - isw)), ctx.use_np), None
+        return *impl.from_backend((ge * b, -0.5 * ge * (b[:, None] * b[None, :] - isw)), ctx.use_np), None
 
 
 class SaturatingCost:
@@ -84,7 +84,7 @@ class SaturatingCost:
     def expected(self, m: torch.Tensor, s: torch.Tensor, t: int | None = None) -> torch.Tensor:
         """E[c(z_t)] for z ~ N(m, s) given on the full (augmented) state; selects idx; t = 1..H."""
         d, si = self._offset(m, s, t)
-        if self.weight.requires_grad or _mm._REFERENCE:
+        if self.weight.requires_grad or impl.reference():
             return 1.0 - _gauss_exp(d, si, self.weight)
         return _ExpectedCost.apply(d, si, self.weight)
 

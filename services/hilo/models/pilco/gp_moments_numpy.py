@@ -34,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .implementation import as_numpy
 from .kernels import CholeskyError
 
 
@@ -62,10 +63,6 @@ def _spd_inverse_logdet(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.swapaxes(li, -1, -2) @ li, 2.0 * np.log(np.diagonal(lc, axis1=-2, axis2=-1)).sum(-1)
 
 
-def _np(t: torch.Tensor | None) -> np.ndarray | None:
-    return None if t is None else t.detach().numpy()
-
-
 class GPMomentsNumpy(torch.autograd.Function):
     """(m, s, centres, beta, log_ls, log_sf2, w) -> (mean (E,), cov (E, E), S^-1 cov[x, f] (D, E)).
 
@@ -79,7 +76,7 @@ class GPMomentsNumpy(torch.autograd.Function):
             raise NotImplementedError(
                 "posterior gradients of a GP with model variance: use the autograd path"
             )
-        mn, sn, x, bt, lls, lsf2 = (_np(t) for t in (m, s, centres, beta, log_ls, log_sf2))
+        mn, sn, x, bt, lls, lsf2 = (as_numpy(t) for t in (m, s, centres, beta, log_ls, log_sf2))
         e, d = bt.shape[0], mn.shape[0]
         ia, ib = np.triu_indices(e)
         eye = np.eye(d)

@@ -10,44 +10,16 @@ Gaussian with x). Blocks:
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import numpy as np
 import torch
 
 from .gp_moments_numpy import GPMomentsNumpy, fixed_weights
+from .implementation import from_backend, numpy_backend, reference, to_backend
 from .kernels import GPPosterior
 
 _COMPILED = None
-_REFERENCE = False
-_NUMPY = True  # the CPU's hand-written gradients in numpy (gp_moments_numpy, the small custom blocks)
-
-
-@contextlib.contextmanager
-def reference_implementation():
-    """Route the blocks through their direct autograd implementations (GP moments over all E x E pairs,
-    nothing cached; trigonometric moments and expected cost without hand-written backward): the
-    before/after timings of `hilo bench pilco`."""
-    global _REFERENCE
-    old, _REFERENCE = _REFERENCE, True
-    try:
-        yield
-    finally:
-        _REFERENCE = old
-
-
-@contextlib.contextmanager
-def autograd_implementation():
-    """Route the CPU through the autograd path that CUDA takes (`_gp_moments_fast`, and torch inside the
-    small custom blocks) instead of the hand-written numpy gradients: the baseline that
-    `hilo bench pilco` times the numpy path against."""
-    global _NUMPY
-    old, _NUMPY = _NUMPY, False
-    try:
-        yield
-    finally:
-        _NUMPY = old
 
 
 def enable_compile() -> None:
@@ -68,9 +40,9 @@ def gp_moments(
     On the CPU the policy search's two GPs (the fixed dynamics, the RBF policy) go through
     `gp_moments_numpy` (gradient written out, one autograd node); a GP whose posterior itself carries a
     gradient, CUDA and the compiled path go through `_gp_moments_fast` (autograd)."""
-    if _REFERENCE:
+    if reference():
         return gp_moments_reference(post, m, s)
-    if _numpy_backend(m) and _COMPILED is None and (post.iK is None or not _needs_grad(post)):
+    if numpy_backend(m) and _COMPILED is None and (post.iK is None or not _needs_grad(post)):
         # the two GPs of the policy search (fixed dynamics, RBF policy): gradient written out, numpy
         w = None if post.iK is None else fixed_weights(post)
         return GPMomentsNumpy.apply(m, s, post.centres, post.beta, post.log_ls, post.log_sf2, w)
@@ -250,23 +222,9 @@ def trig_moments(
     m: torch.Tensor, s: torch.Tensor, a: torch.Tensor, phase: torch.Tensor, amp: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """y_k = amp_k sin(a_k^T x + phase_k) for x ~ N(m, s); a (K, D)."""
-    if not (_REFERENCE or a.requires_grad or phase.requires_grad or amp.requires_grad):
+    if not (reference() or a.requires_grad or phase.requires_grad or amp.requires_grad):
         return _TrigMoments.apply(m, s, a, phase, amp)
     return _trig_moments(m, s, a, phase, amp)
-
-
-def _numpy_backend(t: torch.Tensor) -> bool:
-    """Small custom blocks run their arithmetic in numpy on the CPU: a 2 x 2 op costs ~1 us there
-    against ~5-10 us in torch, and these blocks are a few dozen such ops called every time step."""
-    return _NUMPY and t.device.type == "cpu" and not torch.compiler.is_compiling()
-
-
-def _to_backend(ts, use_np: bool):
-    return [t.detach().numpy() if use_np else t.detach() for t in ts]
-
-
-def _from_backend(xs, use_np: bool):
-    return tuple(torch.from_numpy(np.asarray(x)) if use_np else x for x in xs)
 
 
 class _TrigMoments(torch.autograd.Function):
@@ -277,9 +235,9 @@ class _TrigMoments(torch.autograd.Function):
     @staticmethod
     @np.errstate(all="ignore")  # NaN from a wild line-search step: the optimiser's wall
     def forward(ctx, m, s, a, phase, amp):
-        use_np = _numpy_backend(m)
+        use_np = numpy_backend(m)
         xp = np if use_np else torch
-        m, s, a, phase, amp = _to_backend((m, s, a, phase, amp), use_np)
+        m, s, a, phase, amp = to_backend((m, s, a, phase, amp), use_np)
         mu = a @ m + phase
         cc = a @ s @ a.T
         big_a = amp * xp.exp(-0.5 * xp.diagonal(cc))
@@ -291,7 +249,7 @@ class _TrigMoments(torch.autograd.Function):
         cov = 0.5 * (cov + cov.T)
         ctx.use_np = use_np
         ctx.saved = (a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f)
-        return _from_backend((big_a * sin_mu, cov, a.T * (big_a * cos_mu)[None, :]), use_np)
+        return from_backend((big_a * sin_mu, cov, a.T * (big_a * cos_mu)[None, :]), use_np)
 
     @staticmethod
     @np.errstate(all="ignore")
@@ -300,9 +258,9 @@ class _TrigMoments(torch.autograd.Function):
         xp = np if use_np else torch
         a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f = ctx.saved
         # zeros_like: on the array's own device when xp is torch (CUDA)
-        g_mean = xp.zeros_like(big_a) if g_mean is None else _to_backend((g_mean,), use_np)[0]
-        g_cov = xp.zeros_like(cc) if g_cov is None else _to_backend((g_cov,), use_np)[0]
-        g_cio = xp.zeros_like(a.T) if g_cio is None else _to_backend((g_cio,), use_np)[0]
+        g_mean = xp.zeros_like(big_a) if g_mean is None else to_backend((g_mean,), use_np)[0]
+        g_cov = xp.zeros_like(cc) if g_cov is None else to_backend((g_cov,), use_np)[0]
+        g_cio = xp.zeros_like(a.T) if g_cio is None else to_backend((g_cio,), use_np)[0]
         h = (g_cio * a.T).sum(0)  # (K,): sum_d gI_dk a_kd
         g_a = g_mean * sin_mu + h * cos_mu
         g_mu = g_mean * big_a * cos_mu - h * big_a * sin_mu
@@ -317,7 +275,7 @@ class _TrigMoments(torch.autograd.Function):
         d_col = 0.5 * (e1 * s_dm + e2 * s_dp)
         g_mu = g_mu + (g_f * d_row).sum(1) + (g_f * d_col).sum(0)
         g_cc = g_cc + xp.diag(-0.5 * g_a * big_a)
-        return *_from_backend((a.T @ g_mu, a.T @ g_cc @ a), use_np), None, None, None
+        return *from_backend((a.T @ g_mu, a.T @ g_cc @ a), use_np), None, None, None
 
 
 def _trig_moments(
