@@ -48,7 +48,10 @@ class PendulumEvalConfig:
     # swings up (real cost 34-36 of 40 for 8 iterations; seed 3 solved at iteration 7); with the
     # screened start they solved at iteration 2. Three runs of `--seeds 5` on a 2-core AMD EPYC then
     # solved 4, 3 and 5 of 5 within 54 s, and `--seeds 10` 6 of 10 (seeds 4, 5, 6, 9 not): every
-    # search runs into its 19 s limit, so how far it gets moves with the machine's speed and load
+    # search runs into its 19 s limit, so how far it gets moves with the machine's speed and load.
+    # On a 2-core Intel Xeon (0.11-0.13 s per objective+gradient against ~0.16 there), `--seeds 5`
+    # solved 4 of 5 (seeds 1-4 at 42 / 36 / 36 / 30 s; no search hit the limit) and `--seeds 10` 7 of
+    # 10 (seeds 0, 6, 9 not; seed 0 sits at mean cos ~0.43, its reward predicted within 0.1)
     policy_restarts: int = 2
     policy_screen: int = 8
     threads: int = 1
