@@ -42,7 +42,7 @@ class PendulumEvalConfig:
     # needs them (seeds 2 and 3: J ~24 with the pendulum falling over again at the end without it,
     # solved at iterations 4 and 5 with it)
     policy_spread_min: float = 1.0
-    # the first search starts from the best of 8 random policies by predicted J, a later one from the
+    # the first search starts from the best of policy_screen random policies by predicted J, a later one from the
     # lower of that and the warm start; up to 2 restarts when a start stalls before its budget
     # (PilcoConfig.policy_restarts). From the warm start alone, seeds 1 and 3 kept a policy that never
     # swings up (real cost 34-36 of 40 for 8 iterations; seed 3 solved at iteration 7); with the
@@ -51,9 +51,14 @@ class PendulumEvalConfig:
     # search runs into its 19 s limit, so how far it gets moves with the machine's speed and load.
     # On a 2-core Intel Xeon (0.11-0.13 s per objective+gradient against ~0.16 there), `--seeds 5`
     # solved 4 of 5 (seeds 1-4 at 42 / 36 / 36 / 30 s; no search hit the limit) and `--seeds 10` 7 of
-    # 10 (seeds 0, 6, 9 not; seed 0 sits at mean cos ~0.43, its reward predicted within 0.1)
+    # 10 (seeds 0, 6, 9 not; seed 0 sits at mean cos ~0.43, its reward predicted within 0.1: a local
+    # optimum of the search, not a model error, that random restarts from the best of 8 draws did not
+    # leave within the time left). Screening 32 draws per start instead (forward passes, ~1/4 of an
+    # evaluation each) solved seeds 0, 6 and 9 at 36 / 36 / 42 s and the other seven too (1-5, 7, 8
+    # at 48 / 30 / 42 / 30 / 36 / 36 / 54 s), searches at most 19.2 s, seeds run one by one; then
+    # `--seeds 10` 9 of 10 within 54 s (seed 8 at 66 s: the time limit again), all 10 within 8 iterations.
     policy_restarts: int = 2
-    policy_screen: int = 8
+    policy_screen: int = 32
     threads: int = 1
 
 
