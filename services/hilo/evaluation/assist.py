@@ -94,7 +94,9 @@ class AssistEvalConfig:
     # Tried on the AMD EPYC, seeds 0-4, final %MVC ratio: probing the warm start and both random ones for
     # 20 evaluations each, the best going on, 0.534 / 1.237 / 0.390 / 0.513 / 0.774 (mean 0.690 against
     # 0.662 as it stands); probes of 30 within 180 evaluations in all, 0.537 / 0.800 / 0.625 / 1.132 /
-    # 0.250 (0.669). Neither is better; not kept.
+    # 0.250 (0.669). Neither is better; not kept. Screening 32 random draws per start instead of
+    # PilcoConfig's 8 (as `hilo eval pendulum` does), seeds 0-9 on an Intel Xeon: %MVC ratio mean
+    # 0.699, cost ratio 0.407 (6 of 10 <= 0.5), against 0.481 and 0.217 (10 of 10). Not kept.
     policy_restarts: int = 2
     # bounded by evaluations alone: a wall-clock limit made the result depend on the machine's load
     # (seed 0, 50 inducing inputs, with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502;
