@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .implementation import as_numpy
+from .implementation import to_backend
 from .kernels import CholeskyError
 
 
@@ -76,7 +76,7 @@ class GPMomentsNumpy(torch.autograd.Function):
             raise NotImplementedError(
                 "posterior gradients of a GP with model variance: use the autograd path"
             )
-        mn, sn, x, bt, lls, lsf2 = (as_numpy(t) for t in (m, s, centres, beta, log_ls, log_sf2))
+        mn, sn, x, bt, lls, lsf2 = to_backend((m, s, centres, beta, log_ls, log_sf2), use_np=True)
         e, d = bt.shape[0], mn.shape[0]
         ia, ib = np.triu_indices(e)
         eye = np.eye(d)

@@ -42,10 +42,6 @@ def from_backend(xs, use_np: bool) -> tuple:
     return tuple(torch.from_numpy(np.asarray(x)) if use_np else x for x in xs)
 
 
-def as_numpy(t: torch.Tensor | None) -> np.ndarray | None:
-    return None if t is None else t.detach().numpy()
-
-
 @contextlib.contextmanager
 def reference_implementation():
     """Route the blocks through their direct autograd implementations (see the module docstring)."""
