@@ -69,11 +69,13 @@ def test_drive_and_emulator_in_separate_processes():
             st = _tick_loop(ctl, t0 + 4.0)
             first_stale = next(s.t for s in st if s.setpoint.stale)
             ramp_latency = first_stale - last["t"]
-            # wheel deceleration from the encoder estimates, stamped on receipt, over >= 50 ms
+            # wheel deceleration from the encoder estimates, stamped on receipt, over >= 200 ms: a
+            # sample received 20 ms late inflates a 50 ms difference by 1.7x (measured 0.78 on a loaded
+            # machine) but a 200 ms one by 1.1x, and a step to standstill still reads 2.5 m/s^2
             est = sorted({(s.odometry.t, s.odometry.v_mps) for s in st if s.estimates_fresh})
             decel, j = 0.0, 0
             for ti, vi in est:
-                while j < len(est) and est[j][0] - ti < 0.05:
+                while j < len(est) and est[j][0] - ti < 0.2:
                     j += 1
                 if j < len(est):
                     decel = max(decel, (vi - est[j][1]) / (est[j][0] - ti))
@@ -83,7 +85,7 @@ def test_drive_and_emulator_in_separate_processes():
             assert st[-1].setpoint.holding and abs(st[-1].odometry.v_mps) < 0.01
             assert st[-1].armed == (True, True) and st[-1].errors == (0, 0)
             # ramp at 0.4 m/s^2 plus the wheel loop's overshoot stays under the 0.5 limit; 10 %
-            # on top for receive-time jitter of the stamps on a shared machine
+            # on top for receive-time jitter of the stamps on a shared machine (see above)
             assert decel <= 0.55
             # drive killed: no more ticks; the emulator's watchdog must disarm both axes
             t_kill = time.monotonic()

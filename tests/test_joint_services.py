@@ -243,8 +243,8 @@ def test_assist_falls_back_on_broken_emg_and_swaps_policies_live(router, tmp_pat
             assert wait_for(
                 lambda: any(x.policy_version.startswith("v1:") for _, x in c.get("torque")[-3:]), 5
             )
-            t = time.monotonic()
-            tq = torques_after(c, t, 3)
+            t_v1 = time.monotonic()  # every torque from here on was computed under v1 (or v3)
+            tq = torques_after(c, t_v1, 3)
             assert all(
                 x.torque == pytest.approx(2.5) and x.policy_version == f"v1:{v1.sha256[:8]}" for x in tq
             )
@@ -262,7 +262,9 @@ def test_assist_falls_back_on_broken_emg_and_swaps_policies_live(router, tmp_pat
             )
             tq = torques_after(c, time.monotonic(), 3)
             assert all(x.torque == pytest.approx(-1.5) for x in tq)
-            around = [x for x in c.since("torque", t_swap - 1.0)]
+            # from 1 s before the swap, but never before v1 was seen: on a slow machine the steps
+            # above take less than 1 s of torques, and an exploration step ('') would fall inside
+            around = [x for x in c.since("torque", max(t_swap - 1.0, t_v1))]
             gaps = np.diff([x.header.source_stamp_ns for x in around]) / 1e9
             assert gaps.max() < 0.15  # no control step lost to the swap
             labels = [x.policy_version[:2] for x in around]
