@@ -91,6 +91,51 @@ def test_windows_are_in_the_reference_frame(shared_data, source):
     assert np.max(np.hypot(*(d.views[t, :, :2] - d.user.com[t + 1 : t + 11]).T)) < 0.25
 
 
+def test_corrective_windows_return_to_the_reference_with_its_own_lag(shared_data):
+    """Corrective copies: the reference's own windows first, unchanged; then the same states seen from
+    a pose shifted along the heading and turned, labelled with the reference's return at its lag."""
+    d = _demo("sample_03__gait-raw")
+    X0, Y0 = D.windows(d, 10, 1)
+    cfg = D.DemoConfig(corrective_copies=2, corrective_along_std_m=0.3, corrective_heading_std_rad=0.05)
+    X, Y = D.windows(d, 10, 1, cfg, seed=3)
+    m = len(X0)
+    assert X.shape == (3 * m, 10, 4) and np.array_equal(X[:m], X0) and np.array_equal(Y[:m], Y0)
+    # recover each copy's offsets from what the robot sees: the user's first state, shifted
+    tau, dt = cfg.reference.tau_s, float(np.median(np.diff(d.user.t)))
+    decay = np.exp(-np.arange(10) * dt / tau)
+    for c in (1, 2):
+        Xc, Yc = X[c * m : (c + 1) * m], Y[c * m : (c + 1) * m]
+        dth = -(np.arctan2(Xc[:, 0, 3], Xc[:, 0, 2]) - np.arctan2(X0[:, 0, 3], X0[:, 0, 2]))
+        # the user's velocity turns by -dtheta in the turned frame; the along shift moves x by -along
+        assert np.allclose(Yc[:, :, 1], Y0[:, :, 1] - (dth[:, None] * decay) / tau, atol=2e-3)
+        ahead = Yc[:, 0, 0] < Y0[:, 0, 0] * np.cos(dth) - 1e-6  # slower: the robot starts ahead
+        assert 0.3 < ahead.mean() < 0.7
+        assert np.all(np.abs(Yc[:, :, 0] - Y0[:, :, 0]) < 5 * 0.3 / tau)
+    # an ahead copy (user farther behind in x) is told to slow down, a lagging one to speed up
+    xshift = X[m : 2 * m, 0, 0] - X0[:, 0, 0]  # ~ -along (for small turns)
+    dv = Y[m : 2 * m, 0, 0] - Y0[:, 0, 0]
+    assert np.corrcoef(xshift, dv)[0, 1] > 0.95
+
+
+def test_corrective_copies_train_only(shared_data, monkeypatch):
+    """The held-out windows score the reference's own behaviour: no corrective copies there."""
+    seen = []
+    windows, sources = D.windows, D.walking_sources
+    monkeypatch.setattr(D, "walking_sources", lambda split: sources(split)[:1])
+    monkeypatch.setattr(D, "ethucy_sources", lambda split, cfg: [])
+
+    def spy(demo, horizon, stride, cfg=None, seed=0):
+        seen.append(cfg)
+        return windows(demo, horizon, stride, cfg, seed)
+
+    monkeypatch.setattr(D, "windows", spy)
+    cfg = D.DemoConfig(corrective_copies=1, profiles=("normal",))
+    tr, te = D.build_split("train", cfg, progress=False), D.build_split("test", cfg, progress=False)
+    assert seen == [cfg, None]
+    n_train = len(windows(D.make_demo(sources("train")[0], "normal", cfg, seed=cfg.seed), 10, cfg.window_stride)[0])
+    assert len(tr.X) == 2 * n_train and len(te.X) > 0
+
+
 def test_standins():
     f = cv_forecast(np.array([0.0, 0.0, 1.0, 0.5]), 10, 0.028)
     assert np.allclose(f[-1, :2], [0.28, 0.14]) and np.allclose(f[:, 2:], [1.0, 0.5])

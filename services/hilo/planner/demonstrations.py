@@ -20,7 +20,10 @@ path, legs and heel strikes from the fitted gait model), the reference rollator
 
 A demonstration window at tick t: input = the human states x^H_{t+1..t+T} (T = 10, the states a
 forecast at t covers) as the robot will see them, in the reference rollator's frame at t; target =
-the reference rollator's (v, w) at t..t+T-1 (the policy is sequence to sequence). What the robot
+the reference rollator's (v, w) at t..t+T-1 (the policy is sequence to sequence). Optionally
+(`DemoConfig.corrective_copies`, off for the committed policy) training windows also come as
+corrective copies, seen from a pose off the reference and labelled with the reference's own return
+to its path; held-out windows never. What the robot
 sees (`DemoConfig.input`, named in every artefact as `input_source`):
 
 - "forecast": what the planner is really given. The rollator's laser on the reference
@@ -89,6 +92,23 @@ class DemoConfig:
     #: loop differs from the reference rollator's open-loop view, and the noisier stand-in makes the
     #: policy the more robust to it.
     input: str = "standin"
+    #: Corrective demonstrations (in the spirit of DART, Laskey et al. 2017): per window, this many
+    #: extra copies seen from a robot pose off the reference, along its heading by N(0, along std)
+    #: and turned by N(0, heading std), labelled with how the reference rollator itself returns from
+    #: there: its own first-order lag (`reference.tau_s`), v = v_ref cos(dtheta) - d_along / tau,
+    #: w = w_ref - dtheta / tau, the offsets decaying with that lag over the window. The reference's
+    #: own windows never leave its path, so a policy trained on them alone has never seen a robot
+    #: that lags its user and keeps the user's pace instead of closing the gap. 0: off, which trains
+    #: the committed policy. Measured (policy trained as committed, 30 epochs, one copy at along 0.3 m
+    #: and heading 0.05 rad; Table II's held-out runs, 3 seeds): imitation no longer drifts off on
+    #: long walks (ETH/UCY position RMSE 1.015 -> 0.527 m, separation 0.815 -> 0.400 m), but policy_mpc
+    #: did not gain: walking 0.305/0.209/0.579/0.193 -> 0.312/0.234/0.577/0.202 (position, v, w,
+    #: separation), ETH/UCY 0.317/0.200/0.343/0.247 -> 0.324/0.228/0.358/0.236; the labels' return at
+    #: the reference's 0.3 s lag asks for up to ~1 m/s of correction, and v got worse on both sets
+    #: (results/table2_*_corrective_demos.txt; `hilo train policy --corrective-copies 1`).
+    corrective_copies: int = 0
+    corrective_along_std_m: float = 0.3
+    corrective_heading_std_rad: float = 0.05
     noise: EstimateNoise = field(default_factory=EstimateNoise)  # input="standin" only
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     seed: int = 0
@@ -247,18 +267,39 @@ def forecast_views(est: np.ndarray, model) -> np.ndarray:
     return out
 
 
-def windows(demo: Demo, horizon: int, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def windows(
+    demo: Demo, horizon: int, stride: int = 1, cfg: DemoConfig | None = None, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """(X (M, T, 4) human states t+1..t+T in the reference frame at t, Y (M, T, 2) reference (v, w)
-    at t..t+T-1)."""
+    at t..t+T-1), followed by `cfg.corrective_copies` corrective copies of each window (see
+    DemoConfig), drawn with `seed`."""
     n = len(demo.user.t)
     starts = np.arange(0, n - horizon - 1, stride)
     starts = starts[np.isfinite(demo.views[starts]).all(axis=(1, 2))]  # the robot sees a forecast
-    X = np.empty((len(starts), horizon, 4), np.float32)
-    Y = np.empty((len(starts), horizon, 2), np.float32)
+    copies = cfg.corrective_copies if cfg is not None else 0
+    m = len(starts)
+    X = np.empty(((1 + copies) * m, horizon, 4), np.float32)
+    Y = np.empty(((1 + copies) * m, horizon, 2), np.float32)
     vw = np.stack([demo.ref.v, demo.ref.w], axis=1)
     for i, t in enumerate(starts):
         X[i] = to_robot_frame(demo.views[t], demo.ref.pose[t])
         Y[i] = vw[t : t + horizon]
+    if copies:
+        rng = np.random.default_rng(seed)
+        dt = float(np.median(np.diff(demo.user.t)))
+        tau = cfg.reference.tau_s
+        decay = np.exp(-np.arange(horizon) * dt / tau)  # the offsets over the window, the lag's own
+        for c in range(copies):
+            along = rng.normal(0.0, cfg.corrective_along_std_m, m)
+            dth = rng.normal(0.0, cfg.corrective_heading_std_rad, m)
+            for i, t in enumerate(starts):
+                x, y, th = demo.ref.pose[t]
+                pose = np.array([x + along[i] * np.cos(th), y + along[i] * np.sin(th), th + dth[i]])
+                j = (1 + c) * m + i
+                X[j] = to_robot_frame(demo.views[t], pose)
+                a_k, th_k = along[i] * decay, dth[i] * decay
+                Y[j, :, 0] = vw[t : t + horizon, 0] * np.cos(th_k) - a_k / tau
+                Y[j, :, 1] = vw[t : t + horizon, 1] - th_k / tau
     return X, Y
 
 
@@ -284,7 +325,10 @@ def build_split(split: str, cfg: DemoConfig, progress: bool = True) -> DemoSet:
     jobs += [(s, cfg.profiles[i % len(cfg.profiles)]) for i, s in enumerate(tracks)]
     xs, ys, names = [], [], []
     for i, (src, prof) in enumerate(tqdm(jobs, desc=f"demos {split}", disable=not progress, leave=False)):
-        X, Y = windows(make_demo(src, prof, cfg, seed=cfg.seed + i), cfg.horizon, cfg.window_stride)
+        demo = make_demo(src, prof, cfg, seed=cfg.seed + i)
+        # corrective copies teach; the held-out windows score the reference's own behaviour
+        wcfg = cfg if split == "train" else None
+        X, Y = windows(demo, cfg.horizon, cfg.window_stride, wcfg, seed=cfg.seed + 104729 + i)
         xs.append(X)
         ys.append(Y)
         names.append(f"{src.name}@{prof}")

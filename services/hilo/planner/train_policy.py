@@ -5,7 +5,8 @@ Recipe (paper): L1 loss on (v, w), Adam, lr 1e-3, weight decay 1e-4, mini-batche
 by 10 after half the epochs. Under a wall-time budget (`--budget-s`) the epochs are not known in
 advance: the lr drops at half the budget instead (stated in the metadata). Losses are reported in
 the units of the targets (mean of |v error| in m/s and |w error| in rad/s over all T steps), on the
-training windows and on the held-out trials/tracks.
+training windows (the corrective copies of `DemoConfig.corrective_copies` included) and on the
+held-out trials/tracks (the reference's own windows only).
 
 Table I (`--table1`): every architecture of the paper (1LSTM, 2FC, 1FC+2LSTM, 2FC+1LSTM, 2FC+2LSTM)
 at the paper's sizes and at smaller ones, each with the same wall-time budget and epoch cap on the
@@ -318,6 +319,14 @@ def main(argv: list[str] | None = None) -> int:
         help="what the policy sees in its demonstrations: "
         + "; ".join(f"{k}: {v}" for k, v in D.INPUT_SOURCES.items()),
     )
+    ap.add_argument(
+        "--corrective-copies",
+        type=int,
+        default=D.DemoConfig.corrective_copies,
+        help="corrective copies of each training window, seen from a pose off the reference (DemoConfig)",
+    )
+    ap.add_argument("--corrective-along-std", type=float, default=D.DemoConfig.corrective_along_std_m)
+    ap.add_argument("--corrective-heading-std", type=float, default=D.DemoConfig.corrective_heading_std_rad)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-save", action="store_true")
     args = ap.parse_args(argv)
@@ -326,7 +335,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is None:
         args.out = RESULTS_DIR if args.table1 else WEIGHTS_DIR
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = D.DemoConfig(max_ethucy_train=args.max_ethucy_train, seed=args.seed, input=args.input)
+    cfg = D.DemoConfig(
+        max_ethucy_train=args.max_ethucy_train,
+        seed=args.seed,
+        input=args.input,
+        corrective_copies=args.corrective_copies,
+        corrective_along_std_m=args.corrective_along_std,
+        corrective_heading_std_rad=args.corrective_heading_std,
+    )
     tr, te = load_demos(cfg, args.cache)
     print(
         f"demonstrations: {len(tr.X)} train windows from {len(tr.sources)} walks, {len(te.X)} test windows "
