@@ -136,6 +136,32 @@ def test_corrective_copies_train_only(shared_data, monkeypatch):
     assert len(tr.X) == 2 * n_train and len(te.X) > 0
 
 
+@pytest.mark.slow
+def test_robot_does_not_turn_round_in_front_of_a_user_who_froze(shared_data):
+    """A training track under the freezing profile, closed loop with the real perception: the robot
+    overshoots when the user stops dead (it brakes within its limit). With the deployed heading
+    corridor it waits facing the walk; without it, it turned round towards its goal behind it, spun
+    back when the user set off and lost them (3.6 m position RMSE, lost half the walk)."""
+    import dataclasses
+
+    from hilo.planner import eval_following as E
+    from hilo.planner.gains import load_kinematic_gains
+    from hilo.planner.train_policy import load_policy
+
+    torch.set_num_threads(1)
+    src = next(s for s in D.ethucy_sources("train") if s.name == "students001:ped361:f1000")
+    deployed = E.deployed_planner_config(E.DEPLOYED_PLANNER)
+    assert deployed.heading_limit_rad > 0
+    policy, gains = load_policy(), load_kinematic_gains()
+    rmse = {}
+    for limit in (deployed.heading_limit_rad, 0.0):
+        base = dataclasses.replace(deployed, heading_limit_rad=limit)
+        torch.manual_seed(39)
+        run = E.closed_loop(src.traj, "freezing", E.make_planner("policy_mpc", policy, gains, 0, base), seed=39)
+        rmse[limit] = float(np.sqrt(np.mean(run.pos_err**2)))
+    assert rmse[deployed.heading_limit_rad] < 1.0 < rmse[0.0]
+
+
 def test_standins():
     f = cv_forecast(np.array([0.0, 0.0, 1.0, 0.5]), 10, 0.028)
     assert np.allclose(f[-1, :2], [0.28, 0.14]) and np.allclose(f[:, 2:], [1.0, 0.5])

@@ -18,7 +18,7 @@ Modes, named so in every table:
   default, so the defaults are the paper's rule): the policy's noise-free mean and the last plan
   shifted among the candidates, an MPPI-style softmin over the costs instead of the cheapest
   sample, a terminal weight (optionally on the last error projected ahead at the speed mismatch),
-  the base's acceleration limits in the rollouts, a command low-pass;
+  a corridor on the heading error, the base's acceleration limits in the rollouts, a command low-pass;
 - `imitation`: the policy's mean output (dropout off), no MPC;
 - `mpc`: no policy: random shooting around the last action (random walks in (v, w));
 - `kinematic`: a formation controller on distance and bearing errors (see `formation_control`)."""
@@ -94,6 +94,15 @@ class PlannerConfig:
     #: the position cost alone cannot tell turn rates apart while the user stands (v = 0), and the
     #: sampled w then makes the robot spin in place in front of them. Added to eq. (1).
     cost_heading: float = 0.05  # per rad^2
+    #: A corridor on that heading error (rad; 0: none), beyond which each step costs
+    #: heading_limit_weight per rad^2: the rollator keeps facing the way its user walks. Without it,
+    #: a robot that overshot a user who froze (it brakes within its limit, the user stops dead) has
+    #: its goal behind it, and the cheapest way there for a forward-only unicycle is to turn round:
+    #: measured on a training track (ETH/UCY students001 ped 361, freezing), it turned 1.7 rad away
+    #: while the user stood, spun back at 1.2 rad/s when they set off, drove out of the laser's view
+    #: and lost them for half the walk (position RMSE 3.6 m).
+    heading_limit_rad: float = 0.0
+    heading_limit_weight: float = 100.0  # per rad^2 beyond the limit, per step: stiff
     #: Candidates besides the paper's noisy samples (policy_mpc). `include_mean`: sample 0 is the
     #: policy's mean output (dropout off, no noise), so a noise-free candidate is always on offer.
     include_mean: bool = False
@@ -284,10 +293,13 @@ class Planner:
                 v_user = torch.as_tensor(states[-1, 2:4], dtype=torch.float32)
                 end = end + c.cost_lookahead_s * (v_robot - v_user)
             costs = costs + 0.5 * c.cost_terminal * (end.square() * self._c).sum(dim=1)
-        if c.cost_heading > 0:
+        if c.cost_heading > 0 or c.heading_limit_rad > 0:
             want = torch.as_tensor(walk + coupling[:, 1], dtype=torch.float32)
             dth = torch.remainder(traj[..., 2] - want + math.pi, 2 * math.pi) - math.pi
             costs = costs + 0.5 * c.cost_heading * dth.square().sum(dim=1)
+            if c.heading_limit_rad > 0:
+                over = (dth.abs() - c.heading_limit_rad).clamp(min=0.0)
+                costs = costs + 0.5 * c.heading_limit_weight * over.square().sum(dim=1)
         if c.cost_dv > 0 or c.cost_dw > 0:
             prev = torch.as_tensor(self.last_action, dtype=torch.float32).expand(n, 1, 2)
             du = torch.diff(torch.cat([prev, u], dim=1), dim=1)
