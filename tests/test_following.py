@@ -132,7 +132,9 @@ def test_corrective_copies_train_only(shared_data, monkeypatch):
     cfg = D.DemoConfig(corrective_copies=1, profiles=("normal",))
     tr, te = D.build_split("train", cfg, progress=False), D.build_split("test", cfg, progress=False)
     assert seen == [cfg, None]
-    n_train = len(windows(D.make_demo(sources("train")[0], "normal", cfg, seed=cfg.seed), 10, cfg.window_stride)[0])
+    n_train = len(
+        windows(D.make_demo(sources("train")[0], "normal", cfg, seed=cfg.seed), 10, cfg.window_stride)[0]
+    )
     assert len(tr.X) == 2 * n_train and len(te.X) > 0
 
 
@@ -157,7 +159,9 @@ def test_robot_does_not_turn_round_in_front_of_a_user_who_froze(shared_data):
     for limit in (deployed.heading_limit_rad, 0.0):
         base = dataclasses.replace(deployed, heading_limit_rad=limit)
         torch.manual_seed(39)
-        run = E.closed_loop(src.traj, "freezing", E.make_planner("policy_mpc", policy, gains, 0, base), seed=39)
+        run = E.closed_loop(
+            src.traj, "freezing", E.make_planner("policy_mpc", policy, gains, 0, base), seed=39
+        )
         rmse[limit] = float(np.sqrt(np.mean(run.pos_err**2)))
     assert rmse[deployed.heading_limit_rad] < 1.0 < rmse[0.0]
 
