@@ -101,11 +101,13 @@ class DemoConfig:
     #: that lags its user and keeps the user's pace instead of closing the gap. 0: off, which trains
     #: the committed policy. Measured (policy trained as committed, 30 epochs, one copy at along 0.3 m
     #: and heading 0.05 rad; Table II's held-out runs, 3 seeds): imitation no longer drifts off on
-    #: long walks (ETH/UCY position RMSE 1.015 -> 0.527 m, separation 0.815 -> 0.400 m), but policy_mpc
-    #: did not gain: walking 0.305/0.209/0.579/0.193 -> 0.312/0.234/0.577/0.202 (position, v, w,
-    #: separation), ETH/UCY 0.317/0.200/0.343/0.247 -> 0.324/0.228/0.358/0.236; the labels' return at
-    #: the reference's 0.3 s lag asks for up to ~1 m/s of correction, and v got worse on both sets
-    #: (results/table2_*_corrective_demos.txt; `hilo train policy --corrective-copies 1`).
+    #: long walks (ETH/UCY position RMSE 0.950 -> 0.527 m, separation 0.754 -> 0.400 m), but policy_mpc
+    #: did not gain: walking 0.305/0.210/0.573/0.194 -> 0.312/0.234/0.577/0.202 (position, v, w,
+    #: separation), ETH/UCY 0.329/0.200/0.350/0.246 -> 0.324/0.228/0.358/0.236 (baseline: the same
+    #: machine, the planner then without its heading corridor, results/table2_*_no_heading_limit.txt).
+    #: The labels' return at the reference's 0.3 s lag asks for up to ~1 m/s of correction, and v got
+    #: worse on both sets (results/table2_*_corrective_demos.txt; `hilo train policy
+    #: --corrective-copies 1`).
     corrective_copies: int = 0
     corrective_along_std_m: float = 0.3
     corrective_heading_std_rad: float = 0.05
