@@ -158,6 +158,8 @@ def test_robot_does_not_turn_round_in_front_of_a_user_who_froze(shared_data):
     rmse = {}
     for limit in (deployed.heading_limit_rad, 0.0):
         base = dataclasses.replace(deployed, heading_limit_rad=limit)
+        # run seed 39: the run's index in training_subset(8, 3, ethucy_every_profile=True), where the
+        # failure was measured (students001 ped 361 under freezing), so this is that very run
         torch.manual_seed(39)
         run = E.closed_loop(
             src.traj, "freezing", E.make_planner("policy_mpc", policy, gains, 0, base), seed=39
