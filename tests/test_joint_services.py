@@ -95,7 +95,7 @@ def test_emg_service_turns_sim_raw_emg_into_envelopes_at_10hz(router, can_port):
             raw = c.since("raw", t0)
     finally:
         codes = _stop_all(procs)
-    assert set(codes.values()) == {0}
+    assert set(codes.values()) == {0}, codes
     assert 17 <= len(env) <= 23  # 10 Hz over 2 s
     dt = np.diff([e.header.source_stamp_ns for e in env]) / 1e9
     assert np.median(dt) == pytest.approx(0.1, abs=0.002)  # one E per 25 samples at 250 Hz
@@ -279,7 +279,7 @@ def test_assist_falls_back_on_broken_emg_and_swaps_policies_live(router, tmp_pat
     finally:
         stop_ev.set()
         codes = _stop_all(procs)
-    assert set(codes.values()) == {0}
+    assert set(codes.values()) == {0}, codes
     assert wlib.load(tmp_path, assist_policy.MODEL).version == 3  # the last good one, for the next start
     err = procs[1].stderr.read()
     assert "rejected" in err and "sha256" in err
@@ -335,7 +335,7 @@ def test_joint_end_to_end_torque_reaches_the_axis_and_the_arm_moves(router, can_
         torque = [x for _, x in c.get("torque")]
         joint = [x for _, x in c.get("joint")]
         sim_detail = [x.detail for _, x in c.get("sim_health")]
-    assert set(codes.values()) == {0}
+    assert set(codes.values()) == {0}, codes
     assert sum(abs(x.torque) > 0.5 for x in torque) >= 10
     # the sim's axis applied the commanded torques it got over CAN
     u_max_seen = max(
