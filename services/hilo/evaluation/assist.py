@@ -40,7 +40,24 @@ seven sessions, their mean; over 10 seeds here (`--seeds 10`) the mean cost per 
 10.9 / 9.9 / 8.6 / 5.7 / 4.1, and 11.1 / 12.1 / 7.3 / 5.3 / 4.0 once the moment matching's rounding
 changed (gp_moments_numpy), its second iteration raised by two seeds that stumbled there (seeds 3
 and 9: 28.5 and 23.1). Against 11.5 unassisted. The same code on an Intel Xeon: 10.9 / 8.5 / 8.0 /
-5.4 / 2.5."""
+5.4 / 2.5.
+
+The policy needs the EMG in its input (measured, Intel Xeon, seeds 0-9): the RBF policy on theta and
+theta_dot alone (StateSpec.policy_idx = (0, 1)) ended at a mean %MVC ratio of 0.783 and cost ratio
+0.491 (6 of 10 <= 0.5; two seeds 2.5-3.7 rad off the target), against 0.481 and 0.217 on the whole
+state. Nor is the EMG alone enough: a hand-made myoelectric assist u = g K (E_r - E_l) (seeds 0-1, 4
+episodes per point) gives ratio 0.68 / 0.58 / 1.40 / 2.2 at g = 0.5 / 1 / 2 / 4, unstable above
+g = 1 through the 0.1 s window and the subject's delay: a gain on the EMG alone does not reach the
+target either.
+
+Where the best seed's learnt torque parts from the ideal (measured, Intel Xeon, seed 0: its fifth
+policy replayed 3 times against u* = the subject's intended torque at the true state): 8.4-8.6 %MVC
+against 5.4 for u*, mean u - u* = -0.09 N m, rms 0.28 N m. The error sits in two phases: mid-reach
+(steps 7-11) it pushes 1.1 -> 0.7 N m where u* rises to 1.45, and the subject's E_r climbs to
+13-34 %MVC; at the end (steps 24-29, the arm at rest at the target) it holds -0.45 N m where u* goes
+to -0.1, and E_r climbs to 10-20 %MVC against it. Both are states the data cover thinly: the random
+torques N(5, 3^2) never hold the arm still at the target, and the subject's adaptation (its expected
+assist, co-contraction) is state the GP does not see."""
 
 from __future__ import annotations
 
