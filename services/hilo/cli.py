@@ -19,6 +19,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "launch": ("hilo.tools.launch:main", "start a manifest's services and supervise them"),
     "demo": ("hilo.tools.demo:main", "the main job: `make demo`"),
     "drive": ("hilo.drive.service:main", "the only process that commands motors (CAN)"),
+    "laser": ("hilo.laser.service:main", "the rollator's 2D laser (Hokuyo SCIP 2.0 over USB) to `scan`"),
+    "sim laser-device": (
+        "hilo.laser.emulator:main",
+        "a SCIP 2.0 laser on a pseudo-terminal (prints its tty) to try `hilo laser` on",
+    ),
     "sensing": ("hilo.sensing.service:main", "leg tracking and gait analysis: scans to the user's state"),
     "eval tracking": (
         "hilo.sensing.eval_tracking:main",

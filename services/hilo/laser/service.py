@@ -1,0 +1,221 @@
+"""`hilo laser`: the rollator's 2D laser (Hokuyo UBG-04LX-F01, SCIP 2.0 over USB) onto the bus.
+
+It publishes `hilo/<robot>/scan` as `hilo sim walker` does, so that `hilo sensing` runs unchanged on
+the robot. At start, and after every reconnection: SCIP2.0, QT, PP (the sensor's own geometry: its
+steps, front step, range limits and scan speed), then MD, continuous ranges of the configured steps
+(default: all of them) until QT on stop.
+
+Each scan's source stamp is its measurement time on the host clock: the sensor's millisecond
+timestamp, unwrapped, plus the smallest receive-minus-device offset of the recent scans
+(`scip.TimestampMapper`). Ranges below the sensor's DMIN are its error codes and go out as NaN,
+beyond DMAX as inf: sensing reads both as no return. A scan whose lines do not add up (checksum,
+length, status) is dropped and counted by kind in the health message; a sensor that goes silent
+for `timeout_s`, or a device that disappears (USB unplugged), is reopened every `reopen_s` with
+the health state in error until scans flow again. The service never exits on a sensor fault."""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import select
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+from hilo.algorithms.legtracking.scan import ScanGeometry
+from hilo.core import keys
+from hilo.core import messages as m
+from hilo.core.service import Service, ServiceConfig, run
+from hilo.laser import scip
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LaserConfig(ServiceConfig):
+    port: str = "/dev/ttyACM0"  # the UBG-04LX-F01 is a USB CDC-ACM device (its baud rate is moot)
+    frame_id: str = "laser"
+    #: Steps to measure (None: the sensor's AMIN / AMAX). Sensing expects the whole field of view.
+    first_step: int | None = None
+    last_step: int | None = None
+    timeout_s: float = 1.0  # no scan for this long: the sensor is reopened
+    reopen_s: float = 1.0  # between attempts to open it
+    reply_timeout_s: float = 2.0  # for each set-up command's reply
+
+
+class LaserService(Service):
+    """The 2D laser driver: SCIP 2.0 sensor -> LaserScan on `scan`."""
+
+    name = "laser"
+    config_type = LaserConfig
+
+    def __init__(self, config: LaserConfig, bus):
+        super().__init__(config, bus)
+        self.cfg = config
+        self.scans = 0
+        self.params: scip.SensorParams | None = None
+        self.state = "starting"
+        self.last_error = ""
+        self._fd = -1
+        self._reader = scip.ResponseReader()
+        self._stamps = scip.TimestampMapper()
+        self._last_scan = 0.0
+        self._thread = threading.Thread(target=self._loop, name="laser", daemon=True)
+
+    def start(self) -> None:
+        self.pub = self.bus.publisher(self.key(keys.SCAN), frame_id=self.cfg.frame_id)
+        self._thread.start()
+
+    # -- the device --------------------------------------------------------------------------------
+    def _open(self) -> None:
+        import termios
+        import tty
+
+        fd = os.open(self.cfg.port, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(fd)
+            termios.tcflush(fd, termios.TCIOFLUSH)
+        except termios.error:
+            log.debug("%s is not a tty", self.cfg.port)
+        self._fd = fd
+        self._reader.reset()
+        self._stamps.reset()
+
+    def _close(self) -> None:
+        if self._fd >= 0:
+            try:
+                os.close(self._fd)
+            except OSError:
+                pass
+            self._fd = -1
+
+    def _send(self, command: bytes) -> None:
+        os.write(self._fd, command)
+
+    def _read(self, timeout_s: float) -> list[list[bytes]]:
+        r, _, _ = select.select([self._fd], [], [], timeout_s)
+        if not r:
+            return []
+        data = os.read(self._fd, 65536)  # OSError (EIO) when the device is gone
+        if not data:
+            raise ConnectionError("end of stream")
+        return self._reader.feed(data)
+
+    def _ask(self, command: bytes) -> list[bytes]:
+        """Send one set-up command and wait for its reply (scans of an earlier MD are skipped)."""
+        self._send(command)
+        name = command[:2]
+        deadline = time.monotonic() + self.cfg.reply_timeout_s
+        while time.monotonic() < deadline and not self.stop_event.is_set():
+            for resp in self._read(min(0.1, max(0.0, deadline - time.monotonic()))):
+                if resp[0][:2] == name or resp[0] == command.strip():
+                    return resp
+        raise TimeoutError(f"no reply to {command.strip().decode()} within {self.cfg.reply_timeout_s} s")
+
+    def _set_up(self) -> None:
+        self._open()
+        self._ask(scip.cmd("SCIP2.0"))  # a URG that booted in SCIP 1.1 switches; a 2.0 one answers
+        self._ask(scip.cmd("QT"))  # stop what an earlier session left running
+        pp = self._ask(scip.cmd("PP"))
+        p = scip.SensorParams.from_info(scip.parse_info(pp))
+        first = p.amin if self.cfg.first_step is None else self.cfg.first_step
+        last = p.amax if self.cfg.last_step is None else self.cfg.last_step
+        if not p.amin <= first <= last <= p.amax:
+            raise ValueError(f"steps {first}..{last} outside the sensor's {p.amin}..{p.amax}")
+        self.params, self._first, self._last = p, first, last
+        expected = ScanGeometry.hokuyo_ubg04lx()
+        n = last - first + 1
+        if n != expected.n_beams or not math.isclose(p.angle_of(first), expected.angle_min, abs_tol=1e-6):
+            log.warning("%s gives %d beams from %.4f rad; sensing expects the UBG-04LX-F01's %d from %.4f rad "
+                        "(set its scan geometry to match)", p.model, n, p.angle_of(first), expected.n_beams,
+                        expected.angle_min)  # fmt: skip
+        md = self._ask(scip.cmd_md(first, last))
+        if scip.status_of(md) != scip.STATUS_OK:
+            raise scip.ScipError(
+                "status", f"MD refused with status {scip.status_of(md).decode(errors='replace')}"
+            )
+        log.info("%s on %s: steps %d..%d (%d beams), %.1f ms per scan, ranges %d-%d mm", p.model, self.cfg.port,
+                 first, last, n, 1000 * p.scan_time_s, p.dmin_mm, p.dmax_mm)  # fmt: skip
+        self._last_scan = time.monotonic()
+
+    def _message(self, meas: scip.Measurement, received_ns: int) -> tuple[m.LaserScan, int]:
+        p = self.params
+        scan = m.LaserScan(
+            angle_min=p.angle_of(self._first), angle_max=p.angle_of(self._last), angle_increment=p.angle_increment,
+            time_increment=p.scan_time_s / p.ares, scan_time=p.scan_time_s,
+            range_min=p.dmin_mm / 1000.0, range_max=p.dmax_mm / 1000.0,
+        )  # fmt: skip
+        scan.ranges.extend(scip.ranges_m(meas.values_mm, p.dmin_mm, p.dmax_mm).tolist())
+        # never later than its arrival (a first scan received late would otherwise set the offset)
+        return scan, min(self._stamps.stamp_ns(meas.timestamp_ms, received_ns), received_ns)
+
+    def _stream(self) -> None:
+        n_expected = self._last - self._first + 1
+        while not self.stop_event.is_set():
+            responses = self._read(0.1)
+            received_ns = time.time_ns()
+            for resp in responses:
+                if resp[0][:2] != b"MD":
+                    continue  # a late reply to a set-up command
+                try:
+                    meas = scip.parse_measurement(resp)
+                    if len(meas.values_mm) != n_expected:
+                        raise scip.ScipError("length", f"{len(meas.values_mm)} beams, not {n_expected}")
+                except scip.ScipError as e:
+                    self.counters.drop(f"scip_{e.kind}", e.detail, self.pub.key)
+                    continue
+                scan, stamp = self._message(meas, received_ns)
+                self.pub.put(scan, source_stamp_ns=stamp)
+                self.scans += 1
+                self._last_scan = time.monotonic()
+                if self.state != "ok":
+                    if self.last_error:
+                        log.info("laser on %s: scanning again after %s", self.cfg.port, self.last_error)
+                    self.state, self.last_error = "ok", ""
+            if time.monotonic() - self._last_scan > self.cfg.timeout_s:
+                raise TimeoutError(f"no scan for {self.cfg.timeout_s} s")
+
+    def _loop(self) -> None:
+        while not self.stop_event.is_set():
+            try:
+                self._set_up()
+                self._stream()
+            except (OSError, ConnectionError, TimeoutError, ValueError) as e:  # ScipError is a ValueError
+                error = f"{type(e).__name__}: {e}"
+                if error != self.last_error:  # once per kind of failure, not once per attempt
+                    log.warning(
+                        "laser on %s: %s; reopening every %.1f s", self.cfg.port, error, self.cfg.reopen_s
+                    )
+                self.state, self.last_error = "error", error
+                self._close()
+                self.stop_event.wait(self.cfg.reopen_s)
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+    def health_state(self) -> tuple[int, str]:
+        detail = f"{self.scans} scans"
+        if self.params is not None:
+            detail += f" from {self.params.model}"
+        if self.state == "ok":
+            return m.health_pb2.SERVICE_STATE_OK, detail
+        if self.state == "starting":
+            return m.health_pb2.SERVICE_STATE_STARTING, f"opening {self.cfg.port}"
+        return m.health_pb2.SERVICE_STATE_DEGRADED, f"{detail}; no sensor: {self.last_error}"
+
+    def stop(self) -> None:
+        self._thread.join(1.0)
+        if self._fd >= 0:
+            try:
+                self._send(scip.cmd("QT"))  # laser off: the sensor stops streaming
+            except OSError:
+                pass
+        self._close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(LaserService, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,221 @@
+"""The rollator's laser driver: the SCIP 2.0 codec against the protocol's own examples, and `hilo laser`
+as a real process on a sensor emulated on a pseudo-terminal (router fixture, loopback)."""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import pytest
+from support import spawn, stop, wait_for
+
+from hilo.algorithms.legtracking.scan import ScanGeometry
+from hilo.core import keys
+from hilo.core import messages as m
+from hilo.core.bus import Bus
+from hilo.laser import emulator, scip
+
+ROBOT = "walker1"
+
+
+# ---- the codec ----
+
+
+def test_encoding_and_checksums_match_the_specification_examples():
+    # SCIP 2.0's worked examples: 1234 in 2 characters is "CB", 5432 in 3 is "1Dh"; the status
+    # lines "00" and "99" carry the checksums "P" and "b"
+    assert scip.encode(1234, 2) == b"CB" and scip.decode(b"CB") == 1234
+    assert scip.encode(5432, 3) == b"1Dh" and scip.decode(b"1Dh") == 5432
+    assert chr(scip.checksum(b"00")) == "P" and chr(scip.checksum(b"99")) == "b"
+    v = np.random.default_rng(0).integers(0, 1 << 18, 682)
+    enc = scip.encode_array(v, 3)
+    assert enc[:6] == scip.encode(int(v[0]), 3) + scip.encode(int(v[1]), 3)
+    assert np.array_equal(scip.decode_array(enc, 3), v)
+    with pytest.raises(ValueError):
+        scip.encode(1 << 12, 2)
+
+
+def test_measurement_parses_ranges_error_codes_and_rejects_a_bad_line():
+    values = np.array([0, 19, 20, 1500, 5600, 5601, 262143] * 30)
+    lines = scip.data_lines(scip.encode_array(values, 3))
+    assert all(len(x) <= 65 for x in lines) and len(lines) == math.ceil(len(values) * 3 / 64)
+    resp = [b"MD0044072501099", scip.with_checksum(b"99"), scip.with_checksum(scip.encode(123456, 4)), *lines]
+    meas = scip.parse_measurement(resp)
+    assert meas.timestamp_ms == 123456 and meas.scans_left == 99
+    assert np.array_equal(meas.values_mm, values)
+    r = scip.ranges_m(meas.values_mm, 20, 5600)
+    assert np.isnan(r[:2]).all() and r[2] == pytest.approx(0.02) and r[4] == pytest.approx(5.6)
+    assert np.isinf(r[5]) and np.isinf(r[6])
+    bad = list(resp)
+    bad[4] = bad[4][:-1] + bytes([bad[4][-1] ^ 1])
+    with pytest.raises(scip.ScipError) as e:
+        scip.parse_measurement(bad)
+    assert e.value.kind == "checksum"
+    refused = [b"MD0044072501000", scip.with_checksum(b"04")]
+    with pytest.raises(scip.ScipError) as e:
+        scip.parse_measurement(refused)
+    assert e.value.kind == "status"
+
+
+def test_response_reader_splits_responses_across_arbitrary_chunks():
+    stream = b"PP\n00P\nDMIN:20;4\n\nQT\n00P\n\n"
+    for cut in range(1, len(stream)):
+        rd = scip.ResponseReader()
+        got = rd.feed(stream[:cut]) + rd.feed(stream[cut:])
+        assert got == [[b"PP", b"00P", b"DMIN:20;4"], [b"QT", b"00P"]]
+    assert scip.parse_info([b"PP", b"00P", b"DMIN:20;4"]) == {"DMIN": "20"}
+    with pytest.raises(scip.ScipError):
+        scip.parse_info([b"PP", b"00P", b"DMIN:20;5"])
+
+
+def test_timestamps_unwrap_and_keep_the_least_delayed_offset():
+    tm = scip.TimestampMapper(window=50)
+    base_ns = 10**18
+    out = []
+    for k in range(100):  # across the 24-bit wrap, each received 1-9 ms late
+        dev_ms = (scip.TIMESTAMP_WRAP_MS - 1400 + 28 * k) % scip.TIMESTAMP_WRAP_MS
+        true_ns = base_ns + 28_000_000 * k
+        out.append(tm.stamp_ns(dev_ms, true_ns + (1 + (k * 7) % 9) * 1_000_000))
+    d = np.diff(out)
+    assert (d == 28_000_000).all()  # steady through the wrap
+    # a stamp within the smallest delay seen (1 ms) of the true measurement time
+    assert abs(out[-1] - (base_ns + 28_000_000 * 99)) <= 1_000_000
+
+
+# ---- the driver as a process ----
+
+
+@pytest.fixture
+def device():
+    dev, path, slave = emulator.open_pty_device(corrupt_every=10)
+    yield dev, path
+    dev.stop()
+    os.close(slave)
+    os.close(dev.fd)
+
+
+def test_laser_driver_publishes_the_sensor_scans_and_stops_it(router, device):
+    dev, path = device
+    with Bus(robot=ROBOT, service="test") as bus:
+        scans, health = [], []
+        bus.subscribe(keys.key(ROBOT, keys.SCAN), lambda msg, _k: scans.append((time.time_ns(), msg)))
+        bus.subscribe(keys.health(ROBOT, "laser"), lambda msg, _k: health.append(msg))
+        proc = spawn([sys.executable, "-m", "hilo.laser.service", "--config", "deploy/rollator/laser.toml",
+                      "--set", f'port="{path}"', "--set", "health_period_s=0.2"])  # fmt: skip
+        try:
+            assert wait_for(lambda: len(scans) >= 60, 20), f"{len(scans)} scans"
+            sent_before = dev.scans_sent
+            assert wait_for(lambda: any(h.state == m.health_pb2.SERVICE_STATE_OK for h in health[-2:]), 5)
+        finally:
+            code = stop(proc)
+        err = proc.stderr.read()
+    assert code == 0, err[-2000:]
+    # set-up as the driver documents it, and the laser switched off at the end
+    assert dev.commands[:4] == [b"SCIP2.0", b"QT", b"PP", b"MD0044072501000"] and dev.commands[-1] == b"QT"
+    geom = ScanGeometry.hokuyo_ubg04lx()
+    msg = scans[-1][1]
+    assert len(msg.ranges) == geom.n_beams
+    assert msg.angle_min == pytest.approx(geom.angle_min) and msg.angle_increment == pytest.approx(
+        geom.angle_increment
+    )
+    assert msg.scan_time == pytest.approx(0.028, abs=1e-4) and msg.header.frame_id == "laser"
+    r = np.array(msg.ranges)
+    assert np.isnan(r[np.abs(geom.angles) > math.radians(100.5)]).all()  # the emulator's no-echo beams
+    ahead = r[np.abs(geom.angles) < math.radians(3)]  # the wall 3 m ahead, between the legs
+    assert np.allclose(ahead, 3.0 / np.cos(geom.angles[np.abs(geom.angles) < math.radians(3)]), atol=0.002)
+    assert 0.45 < np.nanmin(r) < 0.62  # the nearer leg
+    # every 10th scan was corrupted on the wire: dropped and counted, none published half-read
+    dropped = max(h.dropped.get("scip_checksum", 0) for h in health)
+    assert dropped >= sent_before // 10 - 2
+    assert len(scans) <= dev.scans_sent - dropped
+    # stamps: strictly increasing, at the sensor's period, never after their arrival
+    stamps = np.array([s.header.source_stamp_ns for _, s in scans])
+    gaps = np.diff(stamps) / 1e6
+    assert (gaps > 0).all() and np.median(gaps) == pytest.approx(28.0, abs=2.0)
+    assert all(s.header.source_stamp_ns <= t for t, s in scans)
+
+
+def test_laser_driver_survives_a_silent_sensor_and_says_so(router):
+    master, slave = os.openpty()  # a tty that never answers: a sensor that hangs, or the wrong device
+    path = os.ttyname(slave)
+    try:
+        with Bus(robot=ROBOT, service="test") as bus:
+            health = []
+            bus.subscribe(keys.health(ROBOT, "laser"), lambda msg, _k: health.append(msg))
+            proc = spawn([sys.executable, "-m", "hilo.laser.service", "--set", f'port="{path}"', "--set",
+                          "health_period_s=0.2", "--set", "reply_timeout_s=0.3", "--set", "reopen_s=0.2"])  # fmt: skip
+            try:
+                assert wait_for(
+                    lambda: any(h.state == m.health_pb2.SERVICE_STATE_DEGRADED and "no reply" in h.detail
+                                for h in health), 10)  # fmt: skip
+                assert proc.poll() is None
+            finally:
+                code = stop(proc)
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert code == 0
+
+
+def test_sensing_tracks_the_legs_in_the_driver_scans(router, device):
+    """The robot's chain from the sensor on: `hilo laser` -> `hilo sensing` (deployed settings), unchanged."""
+    dev, path = device
+    with Bus(robot=ROBOT, service="test") as bus:
+        humans = []
+        bus.subscribe(keys.key(ROBOT, keys.HUMAN), lambda msg, _k: humans.append(msg))
+        procs = [
+            spawn([sys.executable, "-m", "hilo.laser.service", "--config", "deploy/rollator/laser.toml",
+                   "--set", f'port="{path}"']),
+            spawn([sys.executable, "-m", "hilo.sensing.service", "--config", "deploy/sim/sensing.toml"]),
+        ]  # fmt: skip
+        try:
+            assert wait_for(lambda: sum(not h.lost for h in humans) >= 30, 30), f"{len(humans)} states"
+        finally:
+            codes = [stop(p) for p in reversed(procs)]
+    assert codes == [0, 0], [p.stderr.read()[-1500:] for p in procs]
+    # the emulated person: two legs 0.2 m apart, 0.6 m from the laser (which faces the user, behind
+    # the robot), swinging +-0.1 m in antiphase: their centre stays put
+    for h in [h for h in humans if not h.lost][-10:]:
+        assert 0.5 < math.hypot(h.com.x, h.com.y) < 0.72 and abs(h.com.y) < 0.05
+        assert 0.15 < abs(h.left_leg.y - h.right_leg.y) < 0.25
+        assert math.hypot(h.com.vx, h.com.vy) < 0.15
+
+
+def test_laser_driver_reopens_a_sensor_unplugged_and_plugged_back(router, tmp_path):
+    """USB unplugged: the tty goes away (EIO). The driver reports it and reopens its port, here a
+    link like a udev rule's, until the sensor is back, and then publishes its scans again."""
+    link = tmp_path / "hokuyo"
+    first, path1, slave1 = emulator.open_pty_device()
+    os.symlink(path1, link)
+    second = None
+    with Bus(robot=ROBOT, service="test") as bus:
+        scans, health = [], []
+        bus.subscribe(keys.key(ROBOT, keys.SCAN), lambda msg, _k: scans.append(msg))
+        bus.subscribe(keys.health(ROBOT, "laser"), lambda msg, _k: health.append(msg))
+        proc = spawn([sys.executable, "-m", "hilo.laser.service", "--set", f'port="{link}"', "--set",
+                      "health_period_s=0.2", "--set", "reopen_s=0.2", "--set", "reply_timeout_s=0.5"])  # fmt: skip
+        try:
+            assert wait_for(lambda: len(scans) >= 10, 20)
+            first.stop()  # unplugged: the device side closes
+            os.close(first.fd)
+            os.close(slave1)
+            link.unlink()
+            assert wait_for(
+                lambda: any(h.state == m.health_pb2.SERVICE_STATE_DEGRADED for h in health[-3:]), 5
+            )
+            n_gone = len(scans)
+            second, path2, slave2 = emulator.open_pty_device()  # plugged back (a new tty behind the link)
+            os.symlink(path2, link)
+            assert wait_for(lambda: len(scans) >= n_gone + 10, 10), "no scans after the sensor came back"
+            assert proc.poll() is None
+        finally:
+            code = stop(proc)
+            if second is not None:
+                second.stop()
+                os.close(second.fd)
+                os.close(slave2)
+    assert code == 0
+    assert second.commands[:3] == [b"SCIP2.0", b"QT", b"PP"]
