@@ -1,0 +1,66 @@
+"""Every deployment manifest in deploy/ loads, and every configuration file its services name loads
+into that service's typed configuration: a typo in a key is caught here, not on the robot."""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+import pytest
+
+from hilo import cli
+from hilo.core import config as configlib
+from hilo.core.service import Service
+from hilo.tools import launch
+
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+MANIFESTS = sorted(DEPLOY.glob("*.toml"))
+
+
+def _service_class(command: list[str]) -> type[Service] | None:
+    """The Service subclass behind a manifest command (`["drive", "--config", ...]`), if it is one."""
+    for n in (2, 1):
+        name = " ".join(command[:n])
+        if name in cli.COMMANDS:
+            module = importlib.import_module(cli.COMMANDS[name][0].split(":")[0])
+            found = [v for v in vars(module).values()
+                     if isinstance(v, type) and issubclass(v, Service) and v is not Service and v.__module__ == module.__name__]  # fmt: skip
+            return found[0] if len(found) == 1 else None
+    raise AssertionError(f"{command[0]!r} is not a hilo command")
+
+
+def test_the_rollator_and_the_simulations_are_deployed():
+    assert {p.stem for p in MANIFESTS} >= {"sim", "joint", "rollator"}
+
+
+@pytest.mark.parametrize("manifest", MANIFESTS, ids=lambda p: p.stem)
+def test_manifest_and_every_service_configuration_load(manifest):
+    man = launch.load_manifest(manifest)
+    assert man.router_endpoint().startswith("tcp/127.0.0.1:")
+    checked = 0
+    for s in man.service:
+        if not s.command or "--config" not in s.command:
+            continue
+        path = DEPLOY.parent / s.command[s.command.index("--config") + 1]
+        assert path.exists(), f"{manifest.name}: service {s.name} names {path}, which is missing"
+        cls = _service_class(s.command)
+        if cls is None:
+            continue
+        cfg = configlib.load(cls.config_type, path)
+        assert cfg.robot == man.launch.robot, (
+            f"{path.name} is for {cfg.robot}, the manifest for {man.launch.robot}"
+        )
+        checked += 1
+    assert checked >= 3
+
+
+def test_the_rollator_drives_real_hardware():
+    from hilo.drive.service import DriveServiceConfig
+    from hilo.laser.service import LaserConfig
+
+    man = launch.load_manifest(DEPLOY / "rollator.toml")
+    names = {s.name for s in man.service}
+    assert {"drive", "laser", "sensing", "intention", "planner"} <= names and "sim" not in names
+    drive = configlib.load(DriveServiceConfig, DEPLOY / "rollator" / "drive.toml")
+    assert drive.can.interface == "socketcan" and drive.kind == "wheels"
+    assert configlib.load(LaserConfig, DEPLOY / "rollator" / "laser.toml").port.startswith("/dev/")
