@@ -64,3 +64,9 @@ def test_the_rollator_drives_real_hardware():
     drive = configlib.load(DriveServiceConfig, DEPLOY / "rollator" / "drive.toml")
     assert drive.can.interface == "socketcan" and drive.kind == "wheels"
     assert configlib.load(LaserConfig, DEPLOY / "rollator" / "laser.toml").port.startswith("/dev/")
+    # the tracker and the planner the robot runs are the ones the simulated walker was evaluated with
+    sim = launch.load_manifest(DEPLOY / "sim.toml")
+    for name in ("intention", "planner"):
+        assert [s.command for s in man.service if s.name == name] == [
+            s.command for s in sim.service if s.name == name
+        ]
