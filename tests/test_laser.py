@@ -219,3 +219,101 @@ def test_laser_driver_reopens_a_sensor_unplugged_and_plugged_back(router, tmp_pa
                 os.close(slave2)
     assert code == 0
     assert second.commands[:3] == [b"SCIP2.0", b"QT", b"PP"]
+
+
+def _differences(a, b, prefix: str = "") -> list[str]:
+    """`--set` items that turn dataclass instance a into b (leaves only)."""
+    import dataclasses
+    import json
+
+    out = []
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if dataclasses.is_dataclass(x):
+            out += _differences(x, y, f"{prefix}{f.name}.")
+        elif x != y and y is not None:  # TOML has no null: a None default cannot be --set
+            out.append(f"{prefix}{f.name}={json.dumps(y)}")
+    return out
+
+
+@pytest.mark.slow
+def test_the_real_laser_recording_through_the_driver_and_sensing_tracks_as_offline(router, shared_data):
+    """The real outdoor recording (a URG-04LX: 1024 steps per turn, 245 of them recorded, 10 Hz)
+    served by the emulator as that sensor, read by `hilo laser`, tracked by `hilo sensing`: the
+    processes on the wire give the offline evaluation's figures on the same scans."""
+    import dataclasses
+
+    from hilo.algorithms.legtracking import TrackerConfig
+    from hilo.data import legtracker as lt
+    from hilo.sensing.eval_tracking import Trace, geometry_of, run_tracker, score
+
+    rec = lt.load_scans(lt.default_paths()[0])
+    ann = lt.load_annotations(
+        lt.default_paths()[1], rec.bag_time_s, lt.followed_person_id(lt.default_paths()[1])
+    )
+    k0, n = 400, 150  # 15 s of walking, 150 annotated scans
+    window = rec.ranges[k0 : k0 + n]
+    urg = dataclasses.replace(emulator.UBG_PARAMS, model="URG-04LX (hilo emulator)", scan_rpm=600)
+    first = urg.afrt + round(rec.angle_min / rec.angle_increment)
+    last = first + rec.n_beams - 1
+    scene = emulator.recorded_scene(window, first, urg)
+    dev, path, slave = emulator.open_pty_device(params=urg, scene=scene)
+    # the tracker as the offline evaluation runs it on this recording: TrackerConfig()'s defaults (but
+    # gait.laser_height_m, None there: it scales stride lengths only, and TOML cannot say None)
+    tracker_sets = _differences(TrackerConfig.rollator(), TrackerConfig(), "tracker.")
+    g = geometry_of(rec)
+    sensing_sets = [f"laser.n_beams={g.n_beams}", f"laser.angle_min_rad={g.angle_min!r}",
+                    f"laser.angle_increment_rad={g.angle_increment!r}", f"laser.range_max_m={g.range_max!r}",
+                    "mount.yaw_rad=0.0", *tracker_sets]  # fmt: skip
+    try:
+        with Bus(robot=ROBOT, service="test") as bus:
+            scans, humans = {}, {}
+            bus.subscribe(
+                keys.key(ROBOT, keys.SCAN), lambda s, _k: scans.__setitem__(s.header.source_stamp_ns, s)
+            )
+            bus.subscribe(
+                keys.key(ROBOT, keys.HUMAN), lambda h, _k: humans.__setitem__(h.header.source_stamp_ns, h)
+            )
+            procs = [spawn([sys.executable, "-m", "hilo.sensing.service", "--config", "deploy/sim/sensing.toml",
+                            *[a for x in sensing_sets for a in ("--set", x)]])]  # fmt: skip
+            health = []
+            bus.subscribe(keys.health(ROBOT, "sensing"), lambda h, _k: health.append(h))
+            assert wait_for(lambda: len(health) >= 1, 20)  # sensing is up before the first scan goes out
+            procs.append(spawn([sys.executable, "-m", "hilo.laser.service", "--set", f'port="{path}"',
+                                "--set", f"first_step={first}", "--set", f"last_step={last}"]))  # fmt: skip
+            try:
+                assert wait_for(lambda: scene.served["n"] >= n + 5, 40), f"{scene.served['n']} scans served"
+                time.sleep(0.5)
+            finally:
+                codes = [stop(p) for p in reversed(procs)]
+    finally:
+        dev.stop()
+        os.close(dev.fd)
+        os.close(slave)
+    assert codes == [0, 0], [p.stderr.read()[-2000:] for p in procs]
+    # which recorded scan each published one is: by content (the driver rounds to the millimetre)
+    online = Trace(np.full((n, 2), np.nan), np.zeros(n, dtype=bool))
+    finite = np.where(np.isfinite(window), window, -1.0)
+    matched = 0
+    for stamp, s in scans.items():
+        r = np.asarray(s.ranges)
+        k = int(np.argmin(np.abs(np.where(np.isfinite(r), r, -1.0) - finite).sum(1)))
+        assert np.allclose(np.where(np.isfinite(r), r, -1.0), finite[k], atol=6e-4), (
+            "a scan not of the recording"
+        )
+        h = humans.get(stamp)
+        if h is not None and k < n:
+            online.xy[k] = (h.com.x, h.com.y)
+            online.found[k] = not h.lost
+            matched += 1
+    assert matched >= n - 3  # every scan the emulator served came through, tracked or not
+    m = (ann.scan_index >= k0) & (ann.scan_index < k0 + n)
+    a = lt.Annotations(ann.scan_index[m] - k0, ann.xy[m], ann.person_id[m], ann.bag_time_s[m], 0)
+    sub = dataclasses.replace(
+        rec, ranges=window, stamp_s=rec.stamp_s[k0 : k0 + n], bag_time_s=rec.bag_time_s[k0 : k0 + n]
+    )
+    offline = score(run_tracker(sub, TrackerConfig()), a)
+    got = score(online, a)
+    assert got["tracked_frac"] >= offline["tracked_frac"] - 0.03
+    assert got["position_rmse_m"] == pytest.approx(offline["position_rmse_m"], abs=0.005)
+    assert got["position_rmse_m"] <= 0.09  # the issue's bar on this recording

@@ -4,7 +4,8 @@ prints the tty to point `hilo laser` at).
 
 It answers SCIP2.0, VV, PP, II, BM, QT, RS, GD and MD (continuous 3-character ranges at the scan
 period, its own millisecond clock stamping each scan). The ranges come from `scene(t_s)` (mm per
-step of the sensor's AMIN..AMAX), by default a room with a person's two legs in front of the sensor.
+step of the sensor's AMIN..AMAX), by default a room with a person's two legs in front of the sensor,
+or from a recording played scan by scan (`recorded_scene`).
 Its PP values are the UBG-04LX-F01's as `hilo.algorithms.legtracking.scan` defines them; a real
 sensor's come from its own PP reply, which the driver reads."""
 
@@ -59,6 +60,28 @@ def legs_scene(params: scip.SensorParams = UBG_PARAMS, distance_m: float = 0.6, 
         mm[np.abs(ang) > math.radians(100)] = 0  # no echo
         return mm
 
+    return scene
+
+
+def recorded_scene(ranges_m: np.ndarray, first_step: int, params: scip.SensorParams):
+    """Recorded scans (scans x beams, metres, NaN/inf where no return) served in order, one per MD
+    scan and then the last one held, on steps first_step.. of a sensor with `params`: the steps the
+    recording lacks and its beams without a return go out as error code 0 (no echo)."""
+    n_steps = params.amax - params.amin + 1
+    lo = first_step - params.amin
+    if lo < 0 or lo + ranges_m.shape[1] > n_steps:
+        raise ValueError(f"{ranges_m.shape[1]} beams from step {first_step} do not fit {params.amin}..{params.amax}")
+    with np.errstate(invalid="ignore"):
+        mm = np.where(np.isfinite(ranges_m), np.round(ranges_m * 1000), 0).astype(np.int64)
+    served = {"n": 0}
+
+    def scene(_t_s: float) -> np.ndarray:
+        out = np.zeros(n_steps, dtype=np.int64)
+        out[lo : lo + mm.shape[1]] = mm[min(served["n"], len(mm) - 1)]
+        served["n"] += 1
+        return out
+
+    scene.served = served
     return scene
 
 
