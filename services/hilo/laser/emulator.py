@@ -70,7 +70,9 @@ def recorded_scene(ranges_m: np.ndarray, first_step: int, params: scip.SensorPar
     n_steps = params.amax - params.amin + 1
     lo = first_step - params.amin
     if lo < 0 or lo + ranges_m.shape[1] > n_steps:
-        raise ValueError(f"{ranges_m.shape[1]} beams from step {first_step} do not fit {params.amin}..{params.amax}")
+        raise ValueError(
+            f"{ranges_m.shape[1]} beams from step {first_step} do not fit {params.amin}..{params.amax}"
+        )
     with np.errstate(invalid="ignore"):
         mm = np.where(np.isfinite(ranges_m), np.round(ranges_m * 1000), 0).astype(np.int64)
     served = {"n": 0}
