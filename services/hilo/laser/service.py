@@ -10,8 +10,8 @@ timestamp, unwrapped, plus the smallest receive-minus-device offset of the recen
 (`scip.TimestampMapper`). Ranges below the sensor's DMIN are its error codes and go out as NaN,
 beyond DMAX as inf: sensing reads both as no return. A scan whose lines do not add up (checksum,
 length, status) is dropped and counted by kind in the health message; a sensor that goes silent
-for `timeout_s`, or a device that disappears (USB unplugged), is reopened every `reopen_s` with
-the health state in error until scans flow again. The service never exits on a sensor fault."""
+for `timeout_s`, or a device that disappears (USB unplugged), is reopened every `reopen_s`, the health
+state degraded and naming the fault, until scans flow again. The service never exits on a sensor fault."""
 
 from __future__ import annotations
 
