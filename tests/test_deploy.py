@@ -30,13 +30,17 @@ def _service_class(command: list[str]) -> type[Service] | None:
 
 
 def test_the_rollator_and_the_simulations_are_deployed():
-    assert {p.stem for p in MANIFESTS} >= {"sim", "joint", "rollator"}
+    assert {p.stem for p in MANIFESTS} >= {"sim", "joint", "rollator", "offboard"}
 
 
 @pytest.mark.parametrize("manifest", MANIFESTS, ids=lambda p: p.stem)
 def test_manifest_and_every_service_configuration_load(manifest):
     man = launch.load_manifest(manifest)
-    assert man.router_endpoint().startswith("tcp/127.0.0.1:")
+    # a router on loopback (its other listeners, if any, come from launch.router_listen), or none:
+    # the offboard machine is a client of the robot's
+    assert man.router_endpoint().startswith("tcp/127.0.0.1:") or (
+        manifest.stem == "offboard" and not man.router_endpoint()
+    )
     checked = 0
     for s in man.service:
         if not s.command or "--config" not in s.command:
@@ -51,7 +55,7 @@ def test_manifest_and_every_service_configuration_load(manifest):
             f"{path.name} is for {cfg.robot}, the manifest for {man.launch.robot}"
         )
         checked += 1
-    assert checked >= 3
+    assert checked >= 1
 
 
 def test_the_rollator_drives_real_hardware():

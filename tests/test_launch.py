@@ -93,6 +93,22 @@ def test_manifest_is_typed_and_checked(tmp_path):
     assert launch.load_manifest(Path(__file__).parents[1] / "deploy" / "sim.toml").router_endpoint()
 
 
+def test_a_disabled_service_is_left_out_and_the_router_gets_its_config(tmp_path):
+    p = _manifest(
+        tmp_path, _service("a", SLEEPER) + _service("b", SLEEPER, after='["a"]') + _service("c", SLEEPER)
+    )
+    m = launch.load_manifest(p, ["service.c.enabled=false"])
+    assert [s.name for s in m.service] == ["a", "b"]
+    with pytest.raises(configlib.ConfigError, match="disabled"):
+        launch.load_manifest(p, ["service.a.enabled=false"])  # b would wait for it for ever
+    sets = ['launch.router="tcp/127.0.0.1:7000"', 'launch.router_config="robot-offboard.json5"',
+            'launch.router_listen=["tls/127.0.0.1:7001"]']  # fmt: skip
+    sup = launch.Launcher(launch.load_manifest(p, sets))
+    router = next(c for c in sup.children if c.name == "router")
+    assert router.argv[-7:] == ["router", "--config", "robot-offboard.json5", "--listen", "tcp/127.0.0.1:7000",
+                                "--listen", "tls/127.0.0.1:7001"]  # fmt: skip
+
+
 def test_kill_9_is_restarted_with_growing_backoff(tmp_path):
     backoff = "[launch.backoff]\ninitial_s = 0.3\nfactor = 2.0\nmax_s = 5.0\n"
     run = Run(_manifest(tmp_path, _service("worker", SLEEPER), launch_extra=backoff))

@@ -16,9 +16,11 @@ Manifest:
     [launch]
     robot = "walker1"
     router = "tcp/127.0.0.1:7447"   # "" or omitted: none; true: this default endpoint
+    router_config = "router.json5"  # its Zenoh config; router_listen = [...]: more endpoints
     stop_timeout_s = 5.0
     [[service]]
     name = "sim"
+    enabled = true   # false: left out
     command = ["sim", "walker", "--config", "deploy/sim/sim.toml"]   # a hilo subcommand's argv
     restart = "on-failure"   # never | on-failure | always
     after = ["router"]
@@ -77,6 +79,12 @@ class LaunchConfig:
     robot: str = "walker1"
     #: Router listen endpoint; "" for none (the children then use their own Zenoh config).
     router: str | bool = ""
+    #: The router's Zenoh config (deploy/zenoh/...): robot-offboard.json5 adds the offboard machine's
+    #: TLS link and its access control.
+    router_config: str = "router.json5"
+    #: Endpoints the router listens on besides `router` (its children's), e.g. "tls/0.0.0.0:7448"
+    #: for an offboard machine.
+    router_listen: list[str] = field(default_factory=list)
     #: From Ctrl-C / SIGTERM to every child gone, SIGKILL included.
     stop_timeout_s: float = 5.0
     #: SIGTERM to SIGKILL for the services; the router gets the rest of stop_timeout_s after them.
@@ -95,6 +103,8 @@ class LaunchConfig:
 @dataclass
 class ServiceSpec:
     name: str = ""
+    #: false: left out (`--set service.learner.enabled=false` when the learner runs offboard).
+    enabled: bool = True
     #: A hilo subcommand's argv (`["sim", "walker", "--config", ...]`), run with this Python.
     command: list[str] = field(default_factory=list)
     #: Or any program's full argv (exactly one of command / program).
@@ -153,6 +163,12 @@ def load_manifest(path: str | Path, sets: list[str] | None = None) -> Manifest:
     rest = _apply_service_sets(data, list(sets or []))
     configlib.apply_overrides(data, rest)
     man = configlib.from_dict(Manifest, data)
+    off = {sv.name for sv in man.service if not sv.enabled}
+    for sv in man.service:
+        needs = off.intersection(sv.after)
+        if sv.enabled and needs:
+            raise configlib.ConfigError(f"service {sv.name} comes after {sorted(needs)}, which is disabled")
+    man.service = [sv for sv in man.service if sv.enabled]
     _check_manifest(man)
     return man
 
@@ -321,7 +337,10 @@ class Launcher:
         self.router_endpoint = manifest.router_endpoint()
         self.children: list[Child] = []
         if self.router_endpoint:
-            spec = ServiceSpec(name=ROUTER_NAME, command=["router", "--listen", self.router_endpoint])
+            listen = [a for e in [self.router_endpoint, *self.cfg.router_listen] for a in ("--listen", e)]
+            spec = ServiceSpec(
+                name=ROUTER_NAME, command=["router", "--config", self.cfg.router_config, *listen]
+            )
             self.children.append(Child(spec, HILO_ARGV + spec.command, self._env(spec), None))
         for s in manifest.service:
             argv = HILO_ARGV + s.command if s.command else list(s.program)
