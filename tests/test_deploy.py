@@ -50,7 +50,11 @@ def test_manifest_and_every_service_configuration_load(manifest):
         cls = _service_class(s.command)
         if cls is None:
             continue
-        cfg = configlib.load(cls.config_type, path)
+        # with the command's own --set overrides, as the service will run
+        sets = [s.command[k + 1] for k, a in enumerate(s.command[:-1]) if a == "--set"]
+        cfg = configlib.load(cls.config_type, path, sets)
+        zc = Path(cfg.bus.zenoh_config)
+        assert (zc if zc.is_absolute() else DEPLOY / "zenoh" / zc).exists(), f"{s.name}: {zc} is missing"
         assert cfg.robot == man.launch.robot, (
             f"{path.name} is for {cfg.robot}, the manifest for {man.launch.robot}"
         )

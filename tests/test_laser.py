@@ -114,7 +114,7 @@ def test_laser_driver_publishes_the_sensor_scans_and_stops_it(router, device):
         err = proc.stderr.read()
     assert code == 0, err[-2000:]
     # set-up as the driver documents it, and the laser switched off at the end
-    assert dev.commands[:4] == [b"SCIP2.0", b"QT", b"PP", b"MD0044072501000"] and dev.commands[-1] == b"QT"
+    assert dev.commands[:4] == [b"QT", b"SCIP2.0", b"PP", b"MD0044072501000"] and dev.commands[-1] == b"QT"
     geom = ScanGeometry.hokuyo_ubg04lx()
     msg = scans[-1][1]
     assert len(msg.ranges) == geom.n_beams
@@ -131,11 +131,18 @@ def test_laser_driver_publishes_the_sensor_scans_and_stops_it(router, device):
     dropped = max(h.dropped.get("scip_checksum", 0) for h in health)
     assert dropped >= sent_before // 10 - 2
     assert len(scans) <= dev.scans_sent - dropped
-    # stamps: strictly increasing, at the sensor's period, never after their arrival
+    # stamps: strictly increasing, at the sensor's period, and at the first beam: the sensor stamps
+    # step 0 and sends after the last step, so a scan arrives at least the sweep from the first beam
+    # to the last (682 of 1024 steps of 28 ms: 18.6 ms) after its stamp, plus the transfer
     stamps = np.array([s.header.source_stamp_ns for _, s in scans])
     gaps = np.diff(stamps) / 1e6
     assert (gaps > 0).all() and np.median(gaps) == pytest.approx(28.0, abs=2.0)
-    assert all(s.header.source_stamp_ns <= t for t, s in scans)
+    age_ms = np.array([t - s.header.source_stamp_ns for t, s in scans]) / 1e6
+    sweep_ms = 28.0 * geom.n_beams / 1024
+    assert age_ms.min() >= sweep_ms - 1.5 and np.median(age_ms) < sweep_ms + 8.0, (
+        age_ms.min(),
+        np.median(age_ms),
+    )
 
 
 def test_laser_driver_survives_a_silent_sensor_and_says_so(router):
@@ -218,7 +225,7 @@ def test_laser_driver_reopens_a_sensor_unplugged_and_plugged_back(router, tmp_pa
                 os.close(second.fd)
                 os.close(slave2)
     assert code == 0
-    assert second.commands[:3] == [b"SCIP2.0", b"QT", b"PP"]
+    assert second.commands[:3] == [b"QT", b"SCIP2.0", b"PP"]
 
 
 def _differences(a, b, prefix: str = "") -> list[str]:

@@ -107,6 +107,8 @@ def test_a_disabled_service_is_left_out_and_the_router_gets_its_config(tmp_path)
     router = next(c for c in sup.children if c.name == "router")
     assert router.argv[-7:] == ["router", "--config", "robot-offboard.json5", "--listen", "tcp/127.0.0.1:7000",
                                 "--listen", "tls/127.0.0.1:7001"]  # fmt: skip
+    with pytest.raises(configlib.ConfigError, match="router"):  # no router to give them to
+        launch.load_manifest(p, ['launch.router_listen=["tls/127.0.0.1:7001"]'])
 
 
 def test_kill_9_is_restarted_with_growing_backoff(tmp_path):

@@ -19,8 +19,8 @@ from hilo.core.bus import ENV_CONNECT, Bus, BusConfig
 ZENOH = REPO / "deploy" / "zenoh"
 
 
-def _weights() -> m.ModelWeights:
-    return m.ModelWeights(model="assist_policy", architecture="{}", version=7, sha256="0" * 64)
+def _weights(model: str = "assist_policy") -> m.ModelWeights:
+    return m.ModelWeights(model=model, architecture="{}", version=7, sha256="0" * 64)
 
 
 @pytest.fixture
@@ -58,44 +58,52 @@ def _connects(endpoint: str) -> bool:
         return s.connect_ex((host, int(port))) == 0
 
 
-def test_offboard_publishes_weights_but_never_commands_and_needs_its_certificate(link):
+def test_offboard_publishes_its_policy_only_and_needs_its_certificate(link):
     tcp, offboard_cfg, tmp_path = link
+    allowed = keys.weights("arm1", "assist_policy")  # the joint learner's output
+    never = {  # a motor command, or a model that becomes one
+        "cmd": (keys.key("walker1", keys.CMD), m.VelocityCommand(v=0.5, w=0.0)),
+        "torque": (keys.key("arm1", keys.TORQUE), m.TorqueCommand(torque=1.0)),
+        "walker_policy": (keys.weights("walker1", "policy"), _weights("policy")),
+        "drive_health": (keys.health("arm1", "drive"), m.Health()),
+    }
     with (
-        Bus(BusConfig(connect=[tcp]), robot="walker1", service="robot") as robot,
-        Bus(BusConfig(zenoh_config=str(offboard_cfg)), robot="walker1", service="offboard") as offboard,
+        Bus(BusConfig(connect=[tcp]), robot="arm1", service="robot") as robot,
+        Bus(BusConfig(zenoh_config=str(offboard_cfg)), robot="arm1", service="offboard") as offboard,
     ):
-        got = {"weights": [], "cmd": [], "transition": []}
-        robot.subscribe(keys.weights("walker1", "follow_policy"), lambda msg, _k: got["weights"].append(msg))
-        robot.subscribe(keys.key("walker1", keys.CMD), lambda msg, _k: got["cmd"].append(msg))
-        offboard.subscribe(
-            keys.key("walker1", keys.TRANSITIONS), lambda msg, _k: got["transition"].append(msg)
-        )
-        w_pub = offboard.publisher(keys.weights("walker1", "follow_policy"))
-        cmd_pub = offboard.publisher(keys.key("walker1", keys.CMD))
-        tr_pub = robot.publisher(keys.key("walker1", keys.TRANSITIONS))
+        got = {name: [] for name in (*never, "weights", "transition")}
+        robot.subscribe(allowed, lambda msg, _k: got["weights"].append(msg))
+        for name, (key, _msg) in never.items():
+            robot.subscribe(key, lambda msg, _k, name=name: got[name].append(msg))
+        offboard.subscribe(keys.key("arm1", keys.TRANSITIONS), lambda msg, _k: got["transition"].append(msg))
+        w_pub = offboard.publisher(allowed)
+        pubs = {name: (offboard.publisher(key), msg) for name, (key, msg) in never.items()}
+        tr_pub = robot.publisher(keys.key("arm1", keys.TRANSITIONS))
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and not (got["weights"] and got["transition"]):
             w_pub.put(_weights())
-            cmd_pub.put(m.VelocityCommand(v=0.5, w=0.0))
+            for pub, msg in pubs.values():
+                pub.put(msg)
             tr_pub.put(m.Transition())
             time.sleep(0.1)
-        for _ in range(5):  # more chances for a command to slip through
-            cmd_pub.put(m.VelocityCommand(v=0.5, w=0.0))
+        for _ in range(5):  # more chances for the others to slip through
+            for pub, msg in pubs.values():
+                pub.put(msg)
             time.sleep(0.05)
         time.sleep(0.3)
     assert got["weights"] and got["weights"][0].version == 7  # what the offboard machine is for
     assert got["transition"]  # and what it learns from
-    assert got["cmd"] == []  # the access control: an offboard machine never drives the robot
-    # without the client certificate the TLS link is refused (mutual TLS)
+    # the access control: it never drives the robot, replaces another model or speaks for a service
+    assert {name: len(got[name]) for name in never} == dict.fromkeys(never, 0)
+    # a client without a certificate is refused by the router (mutual TLS), even one that does not
+    # offer mTLS itself
     no_cert = tmp_path / "no_cert.json5"
-    text = offboard_cfg.read_text()
+    drop = ("connect_private_key", "connect_certificate", "enable_mtls")
     no_cert.write_text(
-        "\n".join(
-            x for x in text.splitlines() if "connect_private_key" not in x and "connect_certificate" not in x
-        )
+        "\n".join(x for x in offboard_cfg.read_text().splitlines() if not any(d in x for d in drop))
     )
     with pytest.raises(Exception, match="(?i)connect"):
-        Bus(BusConfig(zenoh_config=str(no_cert)), robot="walker1", service="intruder")
+        Bus(BusConfig(zenoh_config=str(no_cert)), robot="arm1", service="intruder")
 
 
 def test_offboard_manifest_runs_the_learner_against_the_robots_router(link):

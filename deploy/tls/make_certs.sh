@@ -13,6 +13,7 @@ mkdir -p "$dir"
 san=""
 for h in "$@"; do
   case $h in
+    *:*) san="${san:+$san,}IP:$h" ;;  # IPv6
     *[!0-9.]*) san="${san:+$san,}DNS:$h" ;;
     *) san="${san:+$san,}IP:$h" ;;
   esac

@@ -142,7 +142,10 @@ class ScipDevice:
         if corrupt:
             bad = lines[len(lines) // 2]
             lines[len(lines) // 2] = bad[:-1] + bytes([0x30 + ((bad[-1] - 0x30 + 1) & 0x3F)])
-        return [scip.with_checksum(scip.encode(self.clock_ms(), 4)), *lines]
+        # stamped at step 0 of the scan, sent once its last step is measured (SCIP 2.0, "Time Stamp")
+        sweep_ms = round(1000 * self.params.scan_time_s * (last + 1) / self.params.ares)
+        stamp = (self.clock_ms() - sweep_ms) % scip.TIMESTAMP_WRAP_MS
+        return [scip.with_checksum(scip.encode(stamp, 4)), *lines]
 
     def _info(self, name: str) -> list[bytes]:
         p = self.params
@@ -164,7 +167,7 @@ class ScipDevice:
         self.commands.append(line)
         name = line[:2]
         if line == b"SCIP2.0":
-            self._reply(line, scip.STATUS_OK)
+            self._reply(line, b"0E")  # already in SCIP 2.0, as a SCIP 2.0 sensor answers
         elif name in (b"VV", b"PP", b"II"):
             self._reply(line, scip.STATUS_OK, self._info(name.decode()))
         elif name == b"BM":

@@ -152,9 +152,7 @@ def status_of(response: list[bytes]) -> bytes:
     if len(response) < 2:
         raise ScipError("short", f"response {response[:1]!r} has no status line")
     line = response[1]
-    if len(line) == 2:  # some commands' status comes without checksum on old firmware
-        return line
-    if len(line) != 3:
+    if len(line) != 3:  # SCIP 2.0 status: two characters and their checksum, always
         raise ScipError("status", f"status line {line!r}")
     return strip_checksum(line)
 

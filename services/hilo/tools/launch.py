@@ -187,6 +187,10 @@ def _check_manifest(man: Manifest) -> None:
         raise configlib.ConfigError("service names must be unique")
     if ROUTER_NAME in names and man.router_endpoint():
         raise configlib.ConfigError(f"{ROUTER_NAME!r} is the launcher's router; name the service otherwise")
+    if not man.router_endpoint() and (man.launch.router_listen or man.launch.router_config != "router.json5"):
+        raise configlib.ConfigError(
+            "launch.router_config / router_listen need launch.router (this launch has none)"
+        )
     if not 0 < man.launch.grace_s < man.launch.stop_timeout_s:
         raise configlib.ConfigError("launch.grace_s must be > 0 and < launch.stop_timeout_s")
     # A cycle in `after` would leave its services waiting for ever.
