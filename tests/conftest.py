@@ -36,18 +36,12 @@ def json_line(capsys):
 def router(monkeypatch):
     """A `hilo router` on an ephemeral loopback port; HILO_ZENOH_CONNECT points this process and its
     children at it. Yields the endpoint."""
-    from support import free_port, spawn, stop, wait_for
+    from support import free_port, listening, spawn, stop, wait_for
 
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     proc = spawn(["router", "--listen", endpoint])
-    import socket
-
-    def listening() -> bool:
-        with socket.socket() as s:
-            return s.connect_ex(("127.0.0.1", port)) == 0
-
-    if not wait_for(listening, timeout=10):
+    if not wait_for(lambda: listening(port), timeout=10):
         stop(proc)
         pytest.fail("hilo router did not start: " + (proc.stderr.read() if proc.stderr else ""))
     monkeypatch.setenv("HILO_ZENOH_CONNECT", endpoint)

@@ -19,14 +19,12 @@ MANIFESTS = sorted(DEPLOY.glob("*.toml"))
 
 def _service_class(command: list[str]) -> type[Service] | None:
     """The Service subclass behind a manifest command (`["drive", "--config", ...]`), if it is one."""
-    for n in (2, 1):
-        name = " ".join(command[:n])
-        if name in cli.COMMANDS:
-            module = importlib.import_module(cli.COMMANDS[name][0].split(":")[0])
-            found = [v for v in vars(module).values()
-                     if isinstance(v, type) and issubclass(v, Service) and v is not Service and v.__module__ == module.__name__]  # fmt: skip
-            return found[0] if len(found) == 1 else None
-    raise AssertionError(f"{command[0]!r} is not a hilo command")
+    found = cli.lookup(command)
+    assert found is not None, f"{command[0]!r} is not a hilo command"
+    module = importlib.import_module(found[1].split(":")[0])
+    classes = [v for v in vars(module).values()
+               if isinstance(v, type) and issubclass(v, Service) and v is not Service and v.__module__ == module.__name__]  # fmt: skip
+    return classes[0] if len(classes) == 1 else None
 
 
 def test_the_rollator_and_the_simulations_are_deployed():

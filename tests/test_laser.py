@@ -90,11 +90,9 @@ def test_timestamps_unwrap_and_keep_the_least_delayed_offset():
 
 @pytest.fixture
 def device():
-    dev, path, slave = emulator.open_pty_device(corrupt_every=10)
+    dev, path = emulator.open_pty_device(corrupt_every=10)
     yield dev, path
-    dev.stop()
-    os.close(slave)
-    os.close(dev.fd)
+    dev.close()
 
 
 def test_laser_driver_publishes_the_sensor_scans_and_stops_it(router, device):
@@ -195,7 +193,7 @@ def test_laser_driver_reopens_a_sensor_unplugged_and_plugged_back(router, tmp_pa
     """USB unplugged: the tty goes away (EIO). The driver reports it and reopens its port, here a
     link like a udev rule's, until the sensor is back, and then publishes its scans again."""
     link = tmp_path / "hokuyo"
-    first, path1, slave1 = emulator.open_pty_device()
+    first, path1 = emulator.open_pty_device()
     os.symlink(path1, link)
     second = None
     with Bus(robot=ROBOT, service="test") as bus:
@@ -206,24 +204,20 @@ def test_laser_driver_reopens_a_sensor_unplugged_and_plugged_back(router, tmp_pa
                       "health_period_s=0.2", "--set", "reopen_s=0.2", "--set", "reply_timeout_s=0.5"])  # fmt: skip
         try:
             assert wait_for(lambda: len(scans) >= 10, 20)
-            first.stop()  # unplugged: the device side closes
-            os.close(first.fd)
-            os.close(slave1)
+            first.close()  # unplugged: the tty goes away
             link.unlink()
             assert wait_for(
                 lambda: any(h.state == m.health_pb2.SERVICE_STATE_DEGRADED for h in health[-3:]), 5
             )
             n_gone = len(scans)
-            second, path2, slave2 = emulator.open_pty_device()  # plugged back (a new tty behind the link)
+            second, path2 = emulator.open_pty_device()  # plugged back (a new tty behind the link)
             os.symlink(path2, link)
             assert wait_for(lambda: len(scans) >= n_gone + 10, 10), "no scans after the sensor came back"
             assert proc.poll() is None
         finally:
             code = stop(proc)
             if second is not None:
-                second.stop()
-                os.close(second.fd)
-                os.close(slave2)
+                second.close()
     assert code == 0
     assert second.commands[:3] == [b"QT", b"SCIP2.0", b"PP"]
 
@@ -264,7 +258,7 @@ def test_the_real_laser_recording_through_the_driver_and_sensing_tracks_as_offli
     first = urg.afrt + round(rec.angle_min / rec.angle_increment)
     last = first + rec.n_beams - 1
     scene = emulator.recorded_scene(window, first, urg)
-    dev, path, slave = emulator.open_pty_device(params=urg, scene=scene)
+    dev, path = emulator.open_pty_device(params=urg, scene=scene)
     # the tracker as the offline evaluation runs it on this recording: TrackerConfig()'s defaults (but
     # gait.laser_height_m, None there: it scales stride lengths only, and TOML cannot say None)
     tracker_sets = _differences(TrackerConfig.rollator(), TrackerConfig(), "tracker.")
@@ -294,9 +288,7 @@ def test_the_real_laser_recording_through_the_driver_and_sensing_tracks_as_offli
             finally:
                 codes = [stop(p) for p in reversed(procs)]
     finally:
-        dev.stop()
-        os.close(dev.fd)
-        os.close(slave)
+        dev.close()
     assert codes == [0, 0], [p.stderr.read()[-2000:] for p in procs]
     # which recorded scan each published one is: by content (the driver rounds to the millimetre)
     online = Trace(np.full((n, 2), np.nan), np.zeros(n, dtype=bool))

@@ -10,7 +10,7 @@ import subprocess
 import time
 
 import pytest
-from support import REPO, free_port, spawn, stop, wait_for
+from support import REPO, free_port, listening, spawn, stop, wait_for
 
 from hilo.core import keys
 from hilo.core import messages as m
@@ -32,7 +32,8 @@ def link(tmp_path, monkeypatch):
     tls = tmp_path / "tls"
     subprocess.run(["sh", str(REPO / "deploy/tls/make_certs.sh"), str(tls), "127.0.0.1"], check=True,
                    capture_output=True)  # fmt: skip
-    tcp, tls_ep = f"tcp/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
+    tcp_port = free_port()
+    tcp, tls_ep = f"tcp/127.0.0.1:{tcp_port}", f"tls/127.0.0.1:{free_port()}"
     robot_cfg = tmp_path / "robot.json5"
     robot_cfg.write_text((ZENOH / "robot-offboard.json5").read_text().replace("var/tls/", f"{tls}/"))
     offboard_cfg = tmp_path / "offboard.json5"
@@ -44,18 +45,12 @@ def link(tmp_path, monkeypatch):
     )
     router = spawn(["router", "--config", str(robot_cfg), "--listen", tcp, "--listen", tls_ep])
     try:
-        assert wait_for(lambda: _connects(tcp), 10), router.stderr.read() if router.poll() is not None else ""
+        assert wait_for(lambda: listening(tcp_port), 10), (
+            router.stderr.read() if router.poll() is not None else ""
+        )
         yield tcp, offboard_cfg, tmp_path
     finally:
         stop(router)
-
-
-def _connects(endpoint: str) -> bool:
-    import socket
-
-    host, port = endpoint.split("/")[1].rsplit(":", 1)
-    with socket.socket() as s:
-        return s.connect_ex((host, int(port))) == 0
 
 
 def test_offboard_publishes_its_policy_only_and_needs_its_certificate(link):

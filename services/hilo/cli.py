@@ -88,19 +88,27 @@ def _group_usage(group: str) -> str:
     return "\n".join([f"usage: hilo {group} COMMAND [ARGS...]", "", "commands:", *_table(names)])
 
 
+def lookup(argv: list[str]) -> tuple[str, str] | None:
+    """(command name, "module:function [leading args]") for an argv, two-word names first; None if unknown."""
+    for n_words in (2, 1):
+        name = " ".join(argv[:n_words])
+        if len(argv) >= n_words and name in COMMANDS:
+            return name, COMMANDS[name][0]
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage())
         return 0
-    for n_words in (2, 1):
-        name = " ".join(argv[:n_words])
-        if len(argv) >= n_words and name in COMMANDS:
-            target, _ = COMMANDS[name]
-            entry, *fixed = target.split()  # "module:function [leading args...]"
-            module, func = entry.split(":")
-            sys.argv[0] = f"hilo {name}"  # the program name argparse shows where a tool sets none
-            return int(getattr(importlib.import_module(module), func)(fixed + argv[n_words:]) or 0)
+    found = lookup(argv)
+    if found is not None:
+        name, target = found
+        entry, *fixed = target.split()  # "module:function [leading args...]"
+        module, func = entry.split(":")
+        sys.argv[0] = f"hilo {name}"  # the program name argparse shows where a tool sets none
+        return int(getattr(importlib.import_module(module), func)(fixed + argv[len(name.split()) :]) or 0)
     # a group of two-word commands (`hilo bench`, `hilo eval --help`): its commands
     if any(n.startswith(argv[0] + " ") for n in COMMANDS):
         asked = len(argv) > 1 and argv[1] in ("-h", "--help", "help")

@@ -42,13 +42,12 @@ UBG_PARAMS = scip.SensorParams(
 def legs_scene(params: scip.SensorParams = UBG_PARAMS, distance_m: float = 0.6, sway_m: float = 0.1):
     """A wall 3 m ahead (no echo beyond 100 deg to either side: error code 0) and two legs of 6 cm
     radius 0.2 m apart at `distance_m`, swinging +-`sway_m` along the view at 1 Hz in antiphase."""
-    steps = np.arange(params.amin, params.amax + 1)
-    ang = (steps - params.afrt) * 2 * math.pi / params.ares
+    ang = params.angle_of(np.arange(params.amin, params.amax + 1))
+    with np.errstate(divide="ignore"):
+        wall = np.minimum(np.where(np.abs(np.cos(ang)) > 1e-3, 3.0 / np.abs(np.cos(ang)), np.inf), 5.0)
 
     def scene(t_s: float) -> np.ndarray:
-        with np.errstate(divide="ignore"):
-            r = np.where(np.abs(np.cos(ang)) > 1e-3, 3.0 / np.abs(np.cos(ang)), np.inf)
-        r = np.minimum(r, 5.0)
+        r = wall
         for side, phase in ((0.1, 0.0), (-0.1, math.pi)):
             cx = distance_m + sway_m * math.sin(2 * math.pi * t_s + phase)
             # ray-circle intersection: |p - c| = rad along the unit ray (cos a, sin a)
@@ -98,6 +97,7 @@ class ScipDevice:
         self.scene = scene or legs_scene(params)
         self.corrupt_every = corrupt_every
         self.commands: list[bytes] = []  # every command received, for tests
+        self.held_fds: list[int] = []  # closed with the device (open_pty_device's slave side)
         self.scans_sent = 0
         self._t0 = time.monotonic()
         self._laser_on = False
@@ -114,6 +114,13 @@ class ScipDevice:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
+
+    def close(self) -> None:
+        """Stop, and close the pty (to a driver: the sensor unplugged)."""
+        self.stop()
+        for fd in (self.fd, *self.held_fds):
+            os.close(fd)
+        self.held_fds = []
 
     # -- the device ------------------------------------------------------------------------------
     def clock_ms(self) -> int:
@@ -241,22 +248,25 @@ class ScipDevice:
                 next_scan = now + period
 
 
-def open_pty_device(**kw) -> tuple[ScipDevice, str, int]:
-    """(device serving the master side, the slave tty's path, the slave fd to keep open)."""
+def open_pty_device(**kw) -> tuple[ScipDevice, str]:
+    """(device serving a new pty's master side, the slave tty's path). The device holds the slave open
+    (so the tty lives while no driver has it) until `close()`."""
     import tty
 
     master, slave = os.openpty()
     tty.setraw(master)
     tty.setraw(slave)
     os.set_blocking(master, False)
-    return ScipDevice(master, **kw).start(), os.ttyname(slave), slave
+    dev = ScipDevice(master, **kw)
+    dev.held_fds.append(slave)
+    return dev.start(), os.ttyname(slave)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo sim laser-device", description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: until Ctrl-C)")
     a = ap.parse_args(argv)
-    dev, path, _slave = open_pty_device()
+    dev, path = open_pty_device()
     print(path, flush=True)
     try:
         deadline = time.monotonic() + a.seconds if a.seconds > 0 else math.inf
@@ -264,5 +274,5 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.2)
     except KeyboardInterrupt:
         pass
-    dev.stop()
+    dev.close()
     return 0

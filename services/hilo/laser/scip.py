@@ -196,7 +196,7 @@ class SensorParams:
     def angle_increment(self) -> float:
         return 2 * np.pi / self.ares
 
-    def angle_of(self, step: int) -> float:
+    def angle_of(self, step):  # a step number, or an array of them
         return (step - self.afrt) * self.angle_increment
 
     @property

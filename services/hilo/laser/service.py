@@ -17,6 +17,7 @@ state degraded and naming the fault, until scans flow again. The service never e
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -87,14 +88,7 @@ class LaserService(Service):
         self._fd = fd
         self._reader.reset()
         self._stamps.reset()
-
-    def _close(self) -> None:
-        if self._fd >= 0:
-            try:
-                os.close(self._fd)
-            except OSError:
-                pass
-            self._fd = -1
+        self._pending = []
 
     def _send(self, command: bytes) -> None:
         os.write(self._fd, command)
@@ -207,13 +201,13 @@ class LaserService(Service):
 
     def _quit(self) -> None:
         """Laser off (the sensor stops streaming) and the port closed."""
-        if self._fd >= 0:
-            try:
-                self._send(scip.cmd("QT"))
-            except OSError:
-                pass
-        self._close()
-        self._pending = []
+        if self._fd < 0:
+            return
+        with contextlib.suppress(OSError):  # the device may be gone already
+            self._send(scip.cmd("QT"))
+        with contextlib.suppress(OSError):
+            os.close(self._fd)
+        self._fd = -1
 
     def _loop(self) -> None:
         while not self.stop_event.is_set():

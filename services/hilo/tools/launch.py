@@ -53,6 +53,7 @@ from hilo.core.bus import ENV_CONNECT
 log = logging.getLogger(__name__)
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+DEFAULT_ROUTER_CONFIG = "router.json5"
 ROUTER_NAME = "router"
 #: On stop, the part of the grace period kept for each later wave of services (a clean exit takes less).
 WAVE_RESERVE_S = 0.3
@@ -81,7 +82,7 @@ class LaunchConfig:
     router: str | bool = ""
     #: The router's Zenoh config (deploy/zenoh/...): robot-offboard.json5 adds the offboard machine's
     #: TLS link and its access control.
-    router_config: str = "router.json5"
+    router_config: str = DEFAULT_ROUTER_CONFIG
     #: Endpoints the router listens on besides `router` (its children's), e.g. "tls/0.0.0.0:7448"
     #: for an offboard machine.
     router_listen: list[str] = field(default_factory=list)
@@ -187,7 +188,9 @@ def _check_manifest(man: Manifest) -> None:
         raise configlib.ConfigError("service names must be unique")
     if ROUTER_NAME in names and man.router_endpoint():
         raise configlib.ConfigError(f"{ROUTER_NAME!r} is the launcher's router; name the service otherwise")
-    if not man.router_endpoint() and (man.launch.router_listen or man.launch.router_config != "router.json5"):
+    if not man.router_endpoint() and (
+        man.launch.router_listen or man.launch.router_config != DEFAULT_ROUTER_CONFIG
+    ):
         raise configlib.ConfigError(
             "launch.router_config / router_listen need launch.router (this launch has none)"
         )
