@@ -234,3 +234,38 @@ def test_gait_stride_length_and_events(mode, geom, dt, stride):
     assert abs(math.remainder(est[-1].walking_orientation_rad - heading, 2 * math.pi)) < 0.15
     assert est[-1].gait_phase in ("left_swing", "right_swing", "double_support")
     assert 0.0 <= est[-1].gait_phase_rad < 2 * math.pi
+
+
+def test_stride_estimate_holds_the_last_stride_and_starts_from_a_step():
+    """The stride a consumer sees (HumanState.stride_length): twice the first step until a stride is
+    complete, then the last complete stride, held through a strike whose stride fails its checks
+    (here the first strike after a 1.5 s stop, too long for a step)."""
+    from hilo.algorithms.legtracking.gait import GaitAnalyzer, GaitConfig
+
+    p = WalkParams(stride_m=1.0, cadence_hz=0.9)
+    dt = 0.028
+    t = np.arange(0.0, 9.0, dt)
+    walked = np.where(t < 4.0, t, np.where(t < 5.5, 4.0, t - 1.5))  # a stop from 4.0 to 5.5 s
+    a, b = walking_legs(p, walked)
+    mid = 0.5 * (a + b)
+    vel = np.gradient(mid, dt, axis=0)
+    gait = GaitAnalyzer(GaitConfig(heading_prior_rad=0.0))
+    states = [
+        gait.update(tk, a[k], b[k], vel[k], vel[k], vel[k], vel_is_world=True, com_pos=mid[k])
+        for k, tk in enumerate(t)
+    ]
+    first_stride = next(k for k, g in enumerate(states) if math.isfinite(g.stride_length_m))
+    first_step = next(k for k, g in enumerate(states) if math.isfinite(g.step_length_m))
+    assert first_step < first_stride
+    assert all(not math.isfinite(g.stride_estimate_m) for g in states[:first_step])
+    for g in states[first_step:first_stride]:  # one step in: twice it
+        assert g.stride_estimate_m == pytest.approx(2 * g.step_length_m)
+        assert abs(g.stride_estimate_m - p.stride_m) < 0.1
+    failed = [k for k in range(first_stride, len(t)) if not math.isfinite(states[k].stride_length_m)]
+    assert failed, "the stop should fail a stride's checks"
+    last = math.nan
+    for g in states[first_stride:]:
+        if math.isfinite(g.stride_length_m):
+            last = g.stride_length_m
+        assert g.stride_estimate_m == last  # held through the failed ones
+    assert abs(states[-1].stride_estimate_m - p.stride_m) < 0.05

@@ -43,7 +43,7 @@ class LivePerception:
             return held, coupling, orientation, True
         (x, y), (vx, vy) = odom.xy, odom.vxy
         heading = math.atan2(vy, vx) if math.hypot(vx, vy) > 0.1 else odom.orientation
-        stride = est.stride_length_m if math.isfinite(est.stride_length_m) else 0.0
+        stride = est.stride_estimate_m if math.isfinite(est.stride_estimate_m) else 0.0  # as `hilo sensing`
         fc = self.predictor.update("user", [x, y, vx, vy], self.desired.features(stride, heading))
         self.desired.advance(fc.coupling)
         self._last = (fc.states, fc.coupling, odom.orientation, False)

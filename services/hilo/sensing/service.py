@@ -145,7 +145,7 @@ class Sensing(Service):
 
         msg = m.HumanState(
             gait_phase=finite(est.gait_phase_rad) % (2 * math.pi),
-            stride_length=finite(est.stride_length_m),
+            stride_length=finite(est.stride_estimate_m),
             orientation=odom.orientation,
             confidence=finite(min(max(est.confidence, 0.0), 1.0)),
             lost=not est.found,

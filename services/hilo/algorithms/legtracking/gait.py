@@ -82,10 +82,13 @@ class GaitState:
     phase_rad: float  # 0 at the left heel strike, pi at the right one; NaN before two strikes
     phase: str  # "unknown", "standing", "left_swing", "right_swing", "double_support"
     step_length_m: float
-    stride_length_m: float
+    stride_length_m: float  # the stride this strike completed (NaN when its checks failed)
     cadence_steps_per_s: float
     events: list[GaitEvent]  # strikes detected in this update
+    # What a consumer of the stride uses between strikes: the last complete stride, held; before the
+    # first, twice the last step (one step in, a stride needs three strikes); NaN before any step.
     left_is_a: bool
+    stride_estimate_m: float = math.nan
 
 
 class GaitAnalyzer:
@@ -114,6 +117,8 @@ class GaitAnalyzer:
         self.last_strike: tuple[int, float] | None = None
         # (sign, CoM, time) at the last strikes, the CoM in the current sensor frame.
         self.strike_pos: deque[tuple[int, np.ndarray, float]] = deque(maxlen=3)
+        self.last_stride = math.nan  # the last complete stride
+        self.last_step = math.nan  # the last measured step
 
     def rotate(self, dtheta: float) -> None:
         """The sensor turned by dtheta: re-express the heading and the stored vectors."""
@@ -219,6 +224,11 @@ class GaitAnalyzer:
                 d0, d1 = sp[1][2] - sp[0][2], sp[2][2] - sp[1][2]
                 ok = max(d0, d1) <= c.max_step_time_ratio * min(d0, d1)
             stride = float(np.hypot(*(sp[2][1] - sp[0][1]))) if ok else math.nan
+        if math.isfinite(stride):
+            self.last_stride = stride
+        if math.isfinite(step):
+            self.last_step = step
+        stride_estimate = self.last_stride if math.isfinite(self.last_stride) else 2.0 * self.last_step
         cadence = math.nan
         if len(self.event_times) >= 2:
             dts = np.diff(np.asarray(self.event_times))
@@ -238,6 +248,7 @@ class GaitAnalyzer:
             cadence_steps_per_s=cadence,
             events=events,
             left_is_a=left_is_a != self.swapped,  # in the caller's terms: is its leg_a the left
+            stride_estimate_m=stride_estimate,
         )
 
     def _vertex(self, i: int, sign: int) -> tuple[float, float]:

@@ -162,7 +162,8 @@ class HumanEstimate:
     gait_phase: str
     gait_phase_rad: float
     step_length_m: float
-    stride_length_m: float
+    stride_length_m: float  # the stride the last strike completed (NaN when it failed the checks)
+    stride_estimate_m: float  # the last complete stride held, or twice the last step (GaitState)
     cadence_steps_per_s: float
     heel_strikes: list[GaitEvent]
     measurement: tuple[float, float] | None  # the raw person measurement this scan
@@ -615,6 +616,7 @@ class PersonTracker:
             gait_phase_rad=float(g.phase_rad) if (g and found) else nan,
             step_length_m=float(g.step_length_m) if g else nan,
             stride_length_m=float(g.stride_length_m) if g else nan,
+            stride_estimate_m=float(g.stride_estimate_m) if g else nan,
             cadence_steps_per_s=float(g.cadence_steps_per_s) if g else nan,
             heel_strikes=list(gs.events) if gs else [],
             measurement=meas,
