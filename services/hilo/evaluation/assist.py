@@ -9,7 +9,9 @@ arc at the 1 m link tip (equal to rad).
 
 Why the %MVC ratio lags the cost ratio (measured, seed 0, 4 episodes per point, hand-made assist
 u = a x the subject's intended torque): the cost ranks policies as %MVC does, with its minimum at
-a = 1 for every width tried (sigma_c 0.025-0.06), so the width is not what holds %MVC back. At
+a = 1 for every width tried (sigma_c 0.025-0.06), so the width is not what holds %MVC back (and
+what the learner makes of it, seeds 0-9 on an Intel Xeon: sigma_c 0.03 ended at a mean %MVC ratio of
+0.943, cost ratio 0.661; 0.06 at 0.907, 0.691; 0.04 at 0.481, 0.217, reproduced twice). At
 sigma_c = 0.04: a = 0 gives cost 11.56 / 26.9 %MVC, a = 0.75 2.28 / 9.0, a = 0.9 1.24 / 6.7, a = 1
 0.90 / 5.6. The %MVC target (ratio 0.25, ~6.7 %MVC) thus needs a cost ratio of ~0.11, far below the
 cost target's 0.5: the floor (onset pre-tension in step 1, rest noise 2.4 %MVC) leaves the ideal
@@ -48,7 +50,8 @@ theta_dot alone (StateSpec.policy_idx = (0, 1)) ended at a mean %MVC ratio of 0.
 state. Nor is the EMG alone enough: a hand-made myoelectric assist u = g K (E_r - E_l) (seeds 0-1, 4
 episodes per point) gives ratio 0.68 / 0.58 / 1.40 / 2.2 at g = 0.5 / 1 / 2 / 4, unstable above
 g = 1 through the 0.1 s window and the subject's delay: a gain on the EMG alone does not reach the
-target either.
+target either. Nor does a simpler policy: the linear policy (PilcoConfig.policy = "linear") on the
+whole state ended at a mean %MVC ratio of 0.851 and cost ratio 0.491 (seeds 0-9, Intel Xeon).
 
 Where the best seed's learnt torque parts from the ideal (measured, Intel Xeon, seed 0: its fifth
 policy replayed 3 times against u* = the subject's intended torque at the true state): 8.4-8.6 %MVC
