@@ -116,7 +116,8 @@ class AssistEvalConfig:
     # 0.662 as it stands); probes of 30 within 180 evaluations in all, 0.537 / 0.800 / 0.625 / 1.132 /
     # 0.250 (0.669). Neither is better; not kept. Screening 32 random draws per start instead of
     # PilcoConfig's 8 (as `hilo eval pendulum` does), seeds 0-9 on an Intel Xeon: %MVC ratio mean
-    # 0.699, cost ratio 0.407 (6 of 10 <= 0.5), against 0.481 and 0.217 (10 of 10). Not kept.
+    # 0.699, cost ratio 0.407 (6 of 10 <= 0.5), against 0.481 and 0.217 (10 of 10). Not kept. No
+    # restarts (the warm start alone), seeds 0-9 on the Intel Xeon: 0.596, cost ratio 0.353 (8 of 10).
     policy_restarts: int = 2
     # bounded by evaluations alone: a wall-clock limit made the result depend on the machine's load
     # (seed 0, 50 inducing inputs, with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502;
@@ -126,7 +127,8 @@ class AssistEvalConfig:
     # Twice the evaluations (240, `--max-evals 240`, seeds 0-9): final %MVC ratio mean 0.902 against
     # 0.713, cost ratio 0.711 against 0.351 (5 of 10 <= 0.5 against 8); seeds 0 and 3 came closer to the
     # target (0.32, 0.30) but seeds 6 and 9 ended at a cost of 20.7 (the longer search went further into
-    # the model's blind spots). Not kept.
+    # the model's blind spots). Not kept. Half (60 evaluations and iterations, seeds 0-9, Intel Xeon):
+    # mean 0.775, cost ratio 0.554 (5 of 10 <= 0.5), against 0.481 and 0.217 on the same machine.
     optim: OptimConfig = field(
         default_factory=lambda: OptimConfig(max_iter=OptimConfig.max_evals, time_limit_s=0.0)
     )
