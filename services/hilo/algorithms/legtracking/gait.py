@@ -85,9 +85,9 @@ class GaitState:
     stride_length_m: float  # the stride this strike completed (NaN when its checks failed)
     cadence_steps_per_s: float
     events: list[GaitEvent]  # strikes detected in this update
-    # What a consumer of the stride uses between strikes: the last complete stride, held; before the
-    # first, twice the last step (one step in, a stride needs three strikes); NaN before any step.
     left_is_a: bool
+    # What a consumer of the stride uses between strikes: the last complete stride, held; before the
+    # first, twice the last step (a step needs two strikes, a stride three); NaN before any step.
     stride_estimate_m: float = math.nan
 
 
