@@ -109,6 +109,8 @@ class AssistEvalConfig:
     # (gp_moments_numpy: same values to rounding), 0.659 / 0.682 / 0.659 / 0.679 / 0.362 (mean of
     # seeds 0-9 0.713, cost ratio 0.351). The same code on an Intel Xeon: 0.306 / 0.361 / 0.726 / 0.592 /
     # 0.540 for seeds 0-4, mean of seeds 0-9 0.481 (median 0.460), cost ratio 0.217 (10 of 10 <= 0.5).
+    # On that Intel Xeon, seeds 0-9: 150 inducing inputs 0.840 (cost ratio 0.567), the exact GP
+    # throughout (max_exact 300) 0.923 (0.682). Neither kept.
     n_inducing: int = 100
     # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts).
     # Tried on the AMD EPYC, seeds 0-4, final %MVC ratio: probing the warm start and both random ones for
