@@ -27,7 +27,7 @@ def test_bench_json_line_has_the_metrics():
     assert "ratio = typed / bare" in out
     doc = json.loads(out.strip().splitlines()[-1])
     metrics = doc["metrics"]
-    for label in ("64b", "16kib"):
+    for label in bench_bus.SIZES:
         for mode in ("typed", "bare"):
             for q in ("p50", "p99"):
                 v = metrics[f"{mode}_{q}_{label}_us"]
@@ -37,6 +37,6 @@ def test_bench_json_line_has_the_metrics():
         )
         assert metrics[f"p99_{label}_ratio"] > 0
         assert len(metrics[f"p50_{label}_per_round_ratio"]) == 4
-    assert metrics["round_trips_count"] + metrics["lost_count"] == 4 * 40
+    assert metrics["round_trips_count"] + metrics["lost_count"] == 6 * 40
     assert doc["run"]["config"]["round_trips"] == 40
-    assert doc["run"]["config"]["payload_bytes"] == {"64b": 64, "16kib": 16384}
+    assert doc["run"]["config"]["payload_bytes"] == {"64b": 64, "16kib": 16384, "16kib_floats": 16384}

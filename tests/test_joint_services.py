@@ -217,6 +217,7 @@ def test_assist_falls_back_on_broken_emg_and_swaps_policies_live(router, tmp_pat
             c = Collector(bus)
             c.on("torque", keys.key(ROBOT, keys.TORQUE))
             c.on("trans", keys.key(ROBOT, keys.TRANSITIONS))
+            c.on("env", keys.key(ROBOT, keys.EMG_ENVELOPE))
             th = threading.Thread(target=device, args=(bus,), daemon=True)
             th.start()
             assert _alive(bus, "assist") and _alive(bus, "emg")
@@ -233,6 +234,8 @@ def test_assist_falls_back_on_broken_emg_and_swaps_policies_live(router, tmp_pat
                 mode["m"] = broken
                 t = time.monotonic() + 0.6  # the health window is 0.5 s
                 assert all(x.torque == 0.0 for x in torques_after(c, t, 5)), broken
+                if broken == "nan":  # the NaN blocks reached the EMG service: its health says why
+                    assert any(e.health == m.joint_pb2.EMG_HEALTH_NAN for e in c.since("env", t))
                 mode["m"] = "ok"
                 t = time.monotonic() + 0.7
                 assert any(x.torque != 0.0 for x in torques_after(c, t, 3)), f"no recovery after {broken}"

@@ -13,6 +13,12 @@ def _stamped(msg):
     return msg
 
 
+def _rollouts(xy) -> m.Rollouts:
+    """A stamped planner Rollouts whose sampled_xy (a long packed float field, number 4) holds `xy`."""
+    n = len(xy) // 20
+    return _stamped(m.Rollouts(n_samples=n, horizon=10, sampled_xy=list(xy)))
+
+
 def _invalid(msg) -> str:
     with pytest.raises(m.InvalidMessage) as e:
         m.validate(msg)
@@ -25,10 +31,9 @@ def test_non_finite_found_in_every_kind_of_field(bad):
     assert _invalid(cmd) == "non_finite hilo.v1.VelocityCommand.v"
     t = _stamped(m.Transition(robot_state=[0.0, 1.0, bad]))  # short repeated
     assert _invalid(t) == "non_finite hilo.v1.Transition.robot_state"
-    samples = np.zeros(512, dtype=np.float32)
-    samples[300] = bad
-    e = _stamped(m.EmgRawBlock(sample_rate_hz=250.0, channels=["a", "b"], samples=samples.tolist()))  # long
-    assert _invalid(e) == "non_finite hilo.v1.EmgRawBlock.samples"
+    xy = np.zeros(520, dtype=np.float32)
+    xy[300] = bad
+    assert _invalid(_rollouts(xy)) == "non_finite hilo.v1.Rollouts.sampled_xy"  # long repeated
     h = _stamped(m.HumanState(confidence=0.5))
     h.com.vx = bad  # nested message
     assert _invalid(h) == "non_finite hilo.v1.HumanCoM.vx"
@@ -43,7 +48,11 @@ def test_non_finite_found_in_every_kind_of_field(bad):
 
 def test_finite_messages_and_beams_without_return_pass():
     m.validate(_stamped(m.Transition(robot_state=[0.1] * 7, cost=1.0)))
-    m.validate(_stamped(m.EmgRawBlock(sample_rate_hz=250.0, channels=["a", "b"], samples=[0.01] * 4000)))
+    m.validate(_rollouts([0.01] * 4000))
+    # raw EMG: a sample the device could not read is data for the EMG service's health monitor
+    emg = _stamped(m.EmgRawBlock(sample_rate_hz=250.0, channels=["a", "b"], samples=[0.01] * 4000))
+    emg.samples[7] = float("nan")
+    m.validate(emg)
     w = _stamped(m.Health(service="s"))
     w.rate_in_hz["k"] = 10.0
     w.dropped["x"] = 3
@@ -96,15 +105,16 @@ def test_wire_floats_is_the_decoded_field_packed_split_or_not_at_all():
 def test_non_finite_in_a_long_field_found_from_the_payload_and_from_an_odd_encoding(where):
     samples = np.full(4000, 0.01, dtype=np.float32)
     samples[where] = np.nan
-    e = _stamped(m.EmgRawBlock(sample_rate_hz=250.0, channels=["a", "b"]))
-    packed = e.SerializeToString() + m.EmgRawBlock(samples=samples.tolist()).SerializeToString()
+    e = _rollouts([])
+    e.n_samples = 200
+    packed = e.SerializeToString() + m.Rollouts(sampled_xy=samples.tolist()).SerializeToString()
     unpacked = e.SerializeToString() + b"".join(_varint(4 << 3 | 5) + x.tobytes() for x in samples)
     for payload in (packed, unpacked):
-        msg = m.EmgRawBlock.FromString(payload)
+        msg = m.Rollouts.FromString(payload)
         with pytest.raises(m.InvalidMessage, match="non_finite"):
             m.validate(msg, payload=payload)
-    fine = e.SerializeToString() + m.EmgRawBlock(samples=[0.01] * 4000).SerializeToString()
-    m.validate(m.EmgRawBlock.FromString(fine), payload=fine)
+    fine = e.SerializeToString() + m.Rollouts(sampled_xy=[0.01] * 4000).SerializeToString()
+    m.validate(m.Rollouts.FromString(fine), payload=fine)
 
 
 def test_negative_range_found_from_the_payload():
@@ -121,12 +131,12 @@ def test_negative_range_found_from_the_payload():
 def test_huge_but_finite_values_pass_the_byte_screen_and_are_decided_exactly():
     samples = np.full(4000, 0.01, dtype=np.float32)
     samples[[5, 6]] = [3.0e38, -2.0e38]  # top byte 0x7F / 0xFF like a non-finite one
-    msg = _stamped(m.EmgRawBlock(sample_rate_hz=250.0, channels=["a", "b"], samples=samples.tolist()))
+    msg = _rollouts(samples.tolist())
     payload = msg.SerializeToString()
-    m.validate(m.EmgRawBlock.FromString(payload), payload=payload)
+    m.validate(m.Rollouts.FromString(payload), payload=payload)
     samples[3999] = np.inf
-    msg.ClearField("samples")
-    msg.samples.extend(samples.tolist())
+    msg.ClearField("sampled_xy")
+    msg.sampled_xy.extend(samples.tolist())
     payload = msg.SerializeToString()
     with pytest.raises(m.InvalidMessage, match="non_finite"):
-        m.validate(m.EmgRawBlock.FromString(payload), payload=payload)
+        m.validate(m.Rollouts.FromString(payload), payload=payload)

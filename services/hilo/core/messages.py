@@ -109,8 +109,15 @@ def decode(payload: bytes, encoding: str, expected: type[Message] | None = None)
     return parse(msg_type, payload)
 
 
-# Repeated float fields where non-finite values are data, not corruption: a laser beam without a return.
-_NON_FINITE_ALLOWED = {("hilo.v1.LaserScan", "ranges"), ("hilo.v1.LaserScan", "intensities")}
+# Repeated float fields where non-finite values are data, not corruption: raw sensor readings whose
+# consumer decides. A laser beam without a return; an EMG sample the device could not read, which the
+# EMG service must see to report its source's health as NAN and fall back to zero assistance (dropped
+# here, the block would vanish before anyone knew why).
+_NON_FINITE_ALLOWED = {
+    ("hilo.v1.LaserScan", "ranges"),
+    ("hilo.v1.LaserScan", "intensities"),
+    ("hilo.v1.EmgRawBlock", "samples"),
+}
 _FLOAT_TYPES = {1, 2}  # FieldDescriptor.TYPE_DOUBLE, TYPE_FLOAT
 _MESSAGE_TYPE = 11
 #: Longer repeated floats are checked in numpy (upb hands them over as an array at a fixed ~5 us),

@@ -4,8 +4,8 @@ for two channels (E_r, E_l), with %MVC and the source's health, on `emg/envelope
 Sources (`source = ...`):
 
 - `"bus"`: raw blocks on `emg/raw` from a device process or `hilo sim joint` (which publishes
-  there as an EMG device would). Blocks with non-finite samples are not dropped silently here: they
-  make the health NAN (the typed subscriber would drop them before anyone saw why).
+  there as an EMG device would). Blocks with non-finite samples are data to the bus (as beams
+  without a return are) and make the health NAN here.
 - `"file"`: replay of a real EMG recording (UCI lower-limb or BioSPPy format,
   hilo.emg.sources), paced in real time, looped or not; the blocks read go out on `emg/raw`.
 - `"serial"`: the serial ADC device (wire format in hilo.emg.sources); the blocks read go out on
@@ -89,7 +89,6 @@ class EmgService(Service):
         self.pipeline = EmgPipeline(config.pipeline)
         self._lock = threading.Lock()
         self._last_env = time.monotonic()
-        self._last_raw_stamp = 0
         self._last_pub_stamp = 0
         self.envelopes = 0
         self._thread: threading.Thread | None = None
@@ -99,7 +98,7 @@ class EmgService(Service):
         self.env_pub = self.bus.publisher(self.key(keys.EMG_ENVELOPE), frame_id="emg")
         if c.source == "bus":
             self.raw_pub = None
-            self.bus.subscribe_raw(self.key(keys.EMG_RAW), self.on_raw_sample)
+            self.bus.subscribe(self.key(keys.EMG_RAW), self.on_raw_block)
         else:
             self.raw_pub = self.bus.publisher(self.key(keys.EMG_RAW), frame_id="emg")
             target = self._run_file if c.source == "file" else self._run_serial
@@ -107,29 +106,11 @@ class EmgService(Service):
             self._thread.start()
 
     # -- sources ---------------------------------------------------------------------------------
-    def on_raw_sample(self, sample) -> None:
-        """emg/raw from a device or the simulator: decoded and checked here, so that a block with
-        NaN reaches the health monitor instead of vanishing in the typed subscriber."""
-        k = sample.key
-        self.counters.count_in(k)
-        try:
-            msg = m.decode(sample.payload, sample.encoding, m.EmgRawBlock)
-            try:
-                m.validate(msg)
-            except m.InvalidMessage as e:
-                if e.kind != "non_finite":
-                    raise
-                self.counters.drop("non_finite", "EMG samples (health: nan)", k)
-            if msg.header.source_stamp_ns < self._last_raw_stamp:
-                raise m.InvalidMessage("stamp_backwards", "emg/raw")
-            self._last_raw_stamp = msg.header.source_stamp_ns
-            n_ch = max(len(msg.channels), 1)
-            if msg.sample_rate_hz <= 0 or len(msg.samples) % n_ch:
-                raise m.InvalidMessage("out_of_range", "emg block shape")
-            block = np.asarray(msg.samples, dtype=float).reshape(-1, n_ch)
-        except m.InvalidMessage as e:
-            self.counters.drop(e.kind, e.detail, k)
-            return
+    def on_raw_block(self, msg, _key: str) -> None:
+        """emg/raw from a device or the simulator, decoded and checked by the typed subscriber (shape,
+        stamps); NaN samples pass it (`messages._NON_FINITE_ALLOWED`) and reach the health monitor."""
+        n_ch = max(len(msg.channels), 1)
+        block = np.asarray(msg.samples, dtype=float).reshape(-1, n_ch)
         self._ingest(block, msg.sample_rate_hz, msg.header.source_stamp_ns)
 
     def _guard(self, fn):
@@ -197,7 +178,7 @@ class EmgService(Service):
             except ValueError as e:  # a source that does not fit the configuration
                 self.counters.drop("bad_emg_block", str(e))
                 return
-            if publish_raw and self.raw_pub is not None and np.all(np.isfinite(block)):
+            if publish_raw and self.raw_pub is not None:  # NaN included: as the device sent it
                 raw = m.EmgRawBlock(sample_rate_hz=fs)
                 raw.channels.extend(str(i) for i in range(np.shape(block)[1] if np.ndim(block) == 2 else 1))
                 raw.samples.extend(np.asarray(block, dtype=np.float32).reshape(-1).tolist())

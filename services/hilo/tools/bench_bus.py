@@ -1,8 +1,9 @@
 """`hilo bench bus`: round-trip latency through hilo's typed layer against bare zenoh-python.
 
 The bench starts a router on an ephemeral loopback port, an echo process and a ping process. The ping
-process times round trips (put, the echo's reply received) for two payload sizes, 64 B (a Transition)
-and 16 KiB (a block of raw EMG): through `Bus.publisher` / `Bus.subscribe` with real hilo messages,
+process times round trips (put, the echo's reply received) for three payloads, 64 B (a Transition),
+16 KiB of raw EMG (its samples raw data, NaN allowed: only its shape is checked) and 16 KiB of planner
+rollouts (every float checked finite): through `Bus.publisher` / `Bus.subscribe` with real hilo messages,
 which stamp, serialise, decode and validate on both hops, and through bare zenoh-python
 (`bench_bus_bare`), with the same session config and publisher settings. The two are interleaved in
 rounds (typed/bare, then bare/typed, ...) so that the drift of a noisy shared machine falls on both
@@ -34,8 +35,10 @@ from hilo.tools.procs import free_port, terminate, wait_port
 
 log = logging.getLogger(__name__)
 
-#: Payload sizes (serialised message bytes) and their metric-name labels.
-SIZES: dict[str, int] = {"64b": 64, "16kib": 16 * 1024}
+#: Payload sizes (serialised message bytes) and their metric-name labels: a learner Transition, a raw
+#: EMG block (whose samples are raw data that may hold NaN: only their shape is checked), and planner
+#: rollouts (16 KiB of floats that validation checks for finiteness, the dearest check there is).
+SIZES: dict[str, int] = {"64b": 64, "16kib": 16 * 1024, "16kib_floats": 16 * 1024}
 MODES = ("typed", "bare")
 REPLY_TIMEOUT_S = 1.0
 
@@ -83,13 +86,45 @@ def emg_block_of_size(size: int, rng: np.random.Generator) -> m.EmgRawBlock:
     return e
 
 
+def rollouts_of_size(size: int, rng: np.random.Generator, horizon: int = 10) -> m.Rollouts:
+    """Planner Rollouts serialising to `size` bytes: as many samples of `horizon` steps (positions and
+    costs) as fit, then padding in the header's frame id."""
+    n = 1
+    while True:
+        r = m.Rollouts(n_samples=n + 1, horizon=horizon, chosen_index=0, tick_ms=4.0)
+        r.sampled_xy.extend([1.0] * (2 * (n + 1) * horizon))
+        r.costs.extend([1.0] * (n + 1))
+        r.goal_xy.extend([1.0] * (2 * horizon))
+        r.executed_xy.extend([1.0] * (2 * horizon))
+        _stamp(r)
+        if r.ByteSize() + 4 > size:
+            break
+        n += 1
+    r = m.Rollouts(n_samples=n, horizon=horizon, chosen_index=0, tick_ms=4.0)
+    _stamp(r)
+    r.sampled_xy.extend(rng.standard_normal(2 * n * horizon).astype(np.float32).tolist())
+    r.costs.extend(rng.uniform(0.0, 2.0, n).astype(np.float32).tolist())
+    r.goal_xy.extend(rng.standard_normal(2 * horizon).astype(np.float32).tolist())
+    r.executed_xy.extend(rng.standard_normal(2 * horizon).astype(np.float32).tolist())
+    while r.ByteSize() < size:
+        r.header.frame_id += "x"
+    return r
+
+
 def bench_messages(seed: int) -> dict[str, m.Message]:
     rng = np.random.default_rng(seed)
-    return {"64b": transition_of_size(SIZES["64b"], rng), "16kib": emg_block_of_size(SIZES["16kib"], rng)}
+    return {
+        "64b": transition_of_size(SIZES["64b"], rng),
+        "16kib": emg_block_of_size(SIZES["16kib"], rng),
+        "16kib_floats": rollouts_of_size(SIZES["16kib_floats"], rng),
+    }
+
+
+_TOPICS = {"64b": keys.TRANSITIONS, "16kib": keys.EMG_RAW, "16kib_floats": keys.ROLLOUTS}
 
 
 def _topic(label: str) -> str:
-    return keys.TRANSITIONS if label == "64b" else keys.EMG_RAW
+    return _TOPICS[label]
 
 
 def _key(mode: str, side: str, label: str) -> str:
@@ -106,7 +141,7 @@ def run_echo(connect: str) -> int:
     bus = Bus(cfg, robot="bench-typed-pong", service="bench_echo")
     bare = BareSession(cfg)
     for label in SIZES:
-        msg_type = m.Transition if label == "64b" else m.EmgRawBlock
+        msg_type = keys.type_for_topic(_topic(label))
         pub = bus.publisher(_key("typed", "pong", label), msg_type)
         bus.subscribe(_key("typed", "ping", label), lambda msg, _k, pub=pub: pub.put(msg), msg_type)
         bare.echo(_key("bare", "ping", label), _key("bare", "pong", label), m.encoding_of(msg_type))
@@ -288,7 +323,7 @@ def _text(metrics: Mapping[str, Any], raw: Mapping[str, Any], cfg: BenchConfig) 
     rows = []
     for label in SIZES:
         rows.append(
-            f"  {label:>6} ({raw['sizes'][label]:>5} B)  "
+            f"  {label:>12} ({raw['sizes'][label]:>5} B)  "
             f"typed p50 {metrics[f'typed_p50_{label}_us']:8.1f}  p99 {metrics[f'typed_p99_{label}_us']:8.1f}   "
             f"bare p50 {metrics[f'bare_p50_{label}_us']:8.1f}  p99 {metrics[f'bare_p99_{label}_us']:8.1f}   "
             f"ratio p50 {metrics[f'p50_{label}_ratio']:.3f}  p99 {metrics[f'p99_{label}_ratio']:.3f}"
@@ -296,14 +331,17 @@ def _text(metrics: Mapping[str, Any], raw: Mapping[str, Any], cfg: BenchConfig) 
     lines = [
         "hilo bench bus: round-trip latency (us), ping process -> echo process -> ping process, loopback",
         *rows,
-        f"  per-round p50 ratios 64b: {' '.join(f'{x:.2f}' for x in metrics['p50_64b_per_round_ratio'])}",
-        f"  per-round p50 ratios 16kib: {' '.join(f'{x:.2f}' for x in metrics['p50_16kib_per_round_ratio'])}",
+        *(
+            f"  per-round p50 ratios {label}: "
+            + " ".join(f"{x:.2f}" for x in metrics[f"p50_{label}_per_round_ratio"])
+            for label in SIZES
+        ),
         f"  lost replies: {metrics['lost_count']}, typed samples dropped: {metrics['typed_dropped_count']}",
         "",
         f"How: {cfg.round_trips} timed round trips per mode and size after {cfg.warmup} of warm-up, in "
         f"{cfg.rounds} rounds alternating typed/bare (A/B then B/A). typed = Bus.publisher/Bus.subscribe "
-        "with a Transition (64 B) or an EmgRawBlock (16 KiB), stamped, serialised, decoded and validated on "
-        "both hops; bare = zenoh-python put / subscriber callback of the same bytes, same session config, "
+        "with a Transition (64 B), an EmgRawBlock (16 KiB; raw samples, NaN allowed) or Rollouts (16 KiB of "
+        "floats checked finite), stamped, serialised, decoded and validated on both hops; bare = zenoh-python put / subscriber callback of the same bytes, same session config, "
         "express, congestion DROP. ratio = typed / bare. Timing: perf_counter_ns in the ping process, "
         "from put to the reply's callback waking the pinging thread.",
     ]
