@@ -60,7 +60,23 @@ against 5.4 for u*, mean u - u* = -0.09 N m, rms 0.28 N m. The error sits in two
 13-34 %MVC; at the end (steps 24-29, the arm at rest at the target) it holds -0.45 N m where u* goes
 to -0.1, and E_r climbs to 10-20 %MVC against it. Both are states the data cover thinly: the random
 torques N(5, 3^2) never hold the arm still at the target, and the subject's adaptation (its expected
-assist, co-contraction) is state the GP does not see."""
+assist, co-contraction) is state the GP does not see.
+
+The model, not the search or the policy class, is what falls short (measured, AMD EPYC, seeds 0-2,
+the experiment's loop with 3 unassisted episodes, then every model refitted on the 30 s of data):
+an RBF policy of the same 20 basis functions fitted by regression to u* (rms 0.05-0.06 N m) reaches
+a %MVC ratio of 0.204 / 0.216 / 0.236 (u* itself 0.205 / 0.202 / 0.198), so the class holds the
+target. The final FITC model predicts that policy's cost at 3.0 / 12.8 / 4.2 against a real 0.87 /
+0.93 / 1.01, and the learnt fifth policy's at 1.7 / 8.2 / 7.6 against a real 6.5 / 9.1 / 7.2: on
+seeds 0 and 1 it ranks the learnt policy above the ideal one, and a search started at the ideal
+(seed 0) drifted to a policy it predicted at 1.46 whose real cost was 1.61 (%MVC ratio 0.321). The
+exact GP on the same data misranks too (seeds 0 and 2; predicted 10.3 and 7.5 for the ideal). Low
+EMG all through the reach lies outside every episode so far, the model's variance there is large,
+and at a cost minimum on the edge of the data (E >= 0) variance only raises the expected
+saturating cost: the search stays on the side it has seen. Predicting E_r, E_l as absolute next
+values instead of changes (PILCO's `difi` complement; E has no inertia of its own) was worse on
+seeds 0-1 (ratios 1.77 and 2.55): far from the data such a GP reverts to E = 0, the cost's minimum,
+and the search went there."""
 
 from __future__ import annotations
 
