@@ -15,6 +15,7 @@ from hilo.models.pilco.moment_matching import (
     gp_moments_reference,
     trig_moments,
 )
+from hilo.models.pilco.prediction import augment
 from hilo.models.pilco.sparse import fitc_nlml
 
 D64 = torch.float64
@@ -214,6 +215,20 @@ def test_long_term_cost_gradient_wrt_linear_policy_parameters():
     spec, dyn, cost, m0, s0 = _small_task()
     pol = LinearPolicy(0.3 * torch.randn(1, 3, generator=G, dtype=D64), torch.zeros(1, dtype=D64), [2.0])
     _fd_check(pol, lambda: rollout(spec, m0, s0, 5, dyn, pol, cost)[0])
+
+
+def test_exploration_term_is_b_times_the_cost_sd_summed_and_has_its_gradient():
+    # PILCO's cost.expl: J = sum_t E[c_t] + b sd[c_t], each sd from the predicted state's Gaussian
+    spec, dyn, cost, m0, s0 = _small_task()
+    pol = RBFPolicy.random(5, np.zeros(3), np.eye(3), [2.0], torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        j0, ms, ss, cs = rollout(spec, m0, s0, 6, dyn, pol, cost)
+        sd = torch.stack([torch.sqrt(cost.variance(*augment(spec, ms[t], ss[t]), t)) for t in range(1, 7)])
+        j, *_ = rollout(spec, m0, s0, 6, dyn, pol, cost, exploration=-0.3)
+    assert float(sd.min()) > 1e-3  # the predicted states are uncertain: the term is not empty
+    assert float(j0) == pytest.approx(float(cs.sum()), abs=1e-12)
+    assert float(j) == pytest.approx(float(cs.sum() - 0.3 * sd.sum()), abs=1e-10)
+    _fd_check(pol, lambda: rollout(spec, m0, s0, 6, dyn, pol, cost, exploration=-0.3)[0])
 
 
 def test_rollout_covariances_symmetric_psd():

@@ -137,6 +137,14 @@ class AssistEvalConfig:
     # 0.699, cost ratio 0.407 (6 of 10 <= 0.5), against 0.481 and 0.217 (10 of 10). Not kept. No
     # restarts (the warm start alone), seeds 0-9 on the Intel Xeon: 0.596, cost ratio 0.353 (8 of 10).
     policy_restarts: int = 2
+    # PILCO's exploration term b in the search's J = sum_t E[c_t] + b sd[c_t] (PilcoConfig.exploration),
+    # against the model's reluctance to leave the data (module docstring). Measured on the AMD EPYC,
+    # final %MVC ratio mean / cost ratio mean, seeds 0-4 then 5-9: b = 0 0.659 / 0.353, 0.582 / 0.355;
+    # -0.1 0.525 / 0.267, 0.930 / 0.746; -0.2 0.469 / 0.284, 0.566 / 0.307 (cost target 10 of 10 seeds
+    # against 8); -0.3 0.761 / 0.476; -0.5 0.824 / 0.589 (seeds 0-4). Not monotone in b, and -0.1 turns
+    # from second best to worst on the second five seeds: the differences are within the seed-to-seed
+    # spread of ten seeds, so b stays 0.
+    exploration: float = 0.0
     # bounded by evaluations alone: a wall-clock limit made the result depend on the machine's load
     # (seed 0, 50 inducing inputs, with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502;
     # alone: 0.189 / 0.334)
@@ -159,7 +167,7 @@ def make_task(cfg: AssistEvalConfig, seed: int):
     steps = int(round(cfg.horizon_s / 0.1))
     pc = PilcoConfig(n_basis=cfg.n_basis, u_max=(10.0,), horizon=steps, max_exact=cfg.max_exact,
                      sparse=SparseGPConfig(n_inducing=cfg.n_inducing), optim=cfg.optim, seed=seed,
-                     policy_restarts=cfg.policy_restarts)  # fmt: skip
+                     policy_restarts=cfg.policy_restarts, exploration=cfg.exploration)  # fmt: skip
     return spec, cost, pc
 
 
@@ -216,7 +224,7 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
         interaction += steps * dt
         rows.append({"iteration": it, "data_count": fit["n"], "sparse": fit["sparse"], "model_fit_s": fit["seconds"],
                      "policy_opt_s": res.seconds, "evals_count": res.n_evals, "stop": res.reason, "accumulated_cost": c,
-                     "predicted_cost": res.value, "mvc_pct": float(mvc.mean()),
+                     "predicted_cost": agent.predicted_cost(m0, s0) if cfg.exploration else res.value, "mvc_pct": float(mvc.mean()),
                      "mvc_r_pct": float(mvc[:, 0].mean()), "mvc_l_pct": float(mvc[:, 1].mean()),
                      "final_error_rad": float(abs(xs[-1, 0] - math.pi / 2)), "interaction_s": interaction})  # fmt: skip
         log.info("iteration %d starts: %s", it, agent.last_starts)
@@ -391,6 +399,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--restarts", type=int, default=AssistEvalConfig.policy_restarts,
                     help="random policy starts besides the warm start")  # fmt: skip
+    ap.add_argument("--exploration", type=float, default=AssistEvalConfig.exploration,
+                    help="b in the policy search's J = sum E[c] + b sd[c] (< 0 explores)")  # fmt: skip
     ap.add_argument("--compile", action="store_true", help="torch.compile the GP moment matching")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("-v", "--verbose", action="store_true", help="log each policy start")
@@ -400,7 +410,8 @@ def main(argv: list[str] | None = None) -> int:
     _set_up_process(a.verbose, a.compile)
     optim = dataclasses.replace(AssistEvalConfig().optim, max_evals=a.max_evals, max_iter=a.max_evals,
                                 time_limit_s=a.time_limit)  # fmt: skip
-    cfg = AssistEvalConfig(iterations=a.iterations, policy_restarts=a.restarts, optim=optim)
+    cfg = AssistEvalConfig(iterations=a.iterations, policy_restarts=a.restarts, optim=optim,
+                           exploration=a.exploration)  # fmt: skip
     from tqdm import tqdm
 
     from hilo.core.report import emit, format_table, run_info

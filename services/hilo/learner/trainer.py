@@ -97,6 +97,7 @@ class TrainerConfig:
     #: 120 evaluations takes 12-13 s here; on a loaded robot computer this stops it in good time.
     time_limit_s: float = 30.0
     policy_restarts: int = 2  # screened random restarts when a start stalls (PilcoConfig)
+    exploration: float = 0.0  # b in the search's J = sum E[c] + b sd[c] (PilcoConfig.exploration)
     max_exact: int = 100  # FITC above this many transitions, with n_inducing shared inducing inputs
     n_inducing: int = 100
     gp_restarts: int = 2
@@ -141,6 +142,7 @@ class AssistTrainer:
             sparse=SparseGPConfig(n_inducing=c.n_inducing, **gp),
             max_exact=c.max_exact,
             policy_restarts=c.policy_restarts,
+            exploration=c.exploration,
             seed=c.seed,
             device=c.device,
         )
@@ -157,8 +159,10 @@ class AssistTrainer:
         res = self.agent.optimize_policy(m0, s0)
         t2 = time.perf_counter()
         self.iterations += 1
+        # the expected cost of the new policy, without the search's exploration term
+        predicted = self.agent.predicted_cost(m0, s0) if c.exploration else float(res.value)
         metrics = {
-            "predicted_cost": float(res.value),
+            "predicted_cost": predicted,
             "initial_cost": float(res.initial),
             "transitions_count": float(len(states)),
             "gp_fit_s": t1 - t0,
@@ -167,4 +171,4 @@ class AssistTrainer:
             "iteration_count": float(self.iterations),
             "gp_sparse_count": float(bool(fit.get("sparse", False))),
         }
-        return TrainResult(self.agent.policy_tensors(), float(res.value), float(res.initial), metrics)
+        return TrainResult(self.agent.policy_tensors(), predicted, float(res.initial), metrics)

@@ -51,6 +51,10 @@ class PilcoConfig:
     policy_restarts: int = 0
     # random draws screened per restart: forward passes only, ~1/4 of an evaluation each
     policy_screen: int = 8
+    # b in the search's objective J = sum_t E[c_t] + b sd[c_t] (PILCO's cost.expl): b < 0 draws the policy
+    # towards states the model is unsure of, where the expected saturating cost alone, at a minimum on
+    # the edge of the data, only sees risk (see hilo.evaluation.assist); 0: the expected cost alone
+    exploration: float = 0.0
     threads: int | None = 1  # torch CPU threads while fitting/planning: these small dense ops run fastest
     # on one thread (the agent test: 18 s on 2 threads vs 2.5 s on 1 on a loaded 2-core machine); None: leave
 
@@ -141,7 +145,8 @@ class Pilco:
     def objective(self, m0, s0, horizon: int | None = None) -> torch.Tensor:
         if self.dyn is None:
             raise RuntimeError("fit_dynamics() before planning")
-        j, *_ = rollout(self.spec, m0, s0, horizon or self.config.horizon, self.dyn, self.policy, self.cost)
+        j, *_ = rollout(self.spec, m0, s0, horizon or self.config.horizon, self.dyn, self.policy, self.cost,
+                        self.config.exploration)  # fmt: skip
         return j
 
     def _t(self, a) -> torch.Tensor:
@@ -170,7 +175,8 @@ class Pilco:
     def optimize_policy(
         self, m0, s0, horizon: int | None = None, optim: OptimConfig | None = None
     ) -> OptimResult:
-        """Minimise J = sum_{t=1..H} E[c(x_t)] from x_0 ~ N(m0, s0) over the policy parameters.
+        """Minimise J = sum_{t=1..H} E[c(x_t)] (+ the `exploration` term) from x_0 ~ N(m0, s0) over the
+        policy parameters.
 
         Starts from the previous policy (warm start; a random one the first time). With
         `policy_restarts` > 0, the first start is the lower predicted J of the warm start and the best
@@ -252,6 +258,10 @@ class Pilco:
             _, ms, ss, cs = rollout(self.spec, self._t(m0), self._t(s0), horizon or self.config.horizon, self.dyn,
                                     self.policy, self.cost)  # fmt: skip
         return ms.cpu().numpy(), ss.cpu().numpy(), cs.cpu().numpy()
+
+    def predicted_cost(self, m0, s0, horizon: int | None = None) -> float:
+        """sum_t E[c(x_t)] of the current policy: the search's J without its exploration term."""
+        return float(self.predict(m0, s0, horizon)[2].sum())
 
     def policy_tensors(self) -> dict[str, torch.Tensor]:
         return policy_to_tensors(self.policy, self.spec)

@@ -102,14 +102,23 @@ def step(spec: StateSpec, mz, sz, dyn: GPPosterior, policy, pol_post) -> tuple[t
 
 
 def rollout(
-    spec: StateSpec, m0, s0, horizon: int, dyn: GPPosterior, policy, cost: SaturatingCost | None = None
+    spec: StateSpec,
+    m0,
+    s0,
+    horizon: int,
+    dyn: GPPosterior,
+    policy,
+    cost: SaturatingCost | None = None,
+    exploration: float = 0.0,
 ):
-    """Returns (J, means (H+1, D), covs (H+1, D, D), expected costs (H,)) with J = sum_{t=1..H} E[c(x_t)].
-    The policy's alpha is solved once here; the dynamics posterior was factorised by the caller."""
+    """Returns (J, means (H+1, D), covs (H+1, D, D), expected costs (H,)) with J = sum_{t=1..H} E[c(x_t)]
+    + b sd[c(x_t)], b = `exploration` (PILCO's `cost.expl`: b < 0 favours what the model is unsure of,
+    b > 0 is cautious; 0: the expected cost alone). The policy's alpha is solved once here; the dynamics
+    posterior was factorised by the caller."""
     pol_post = policy.posterior()
     m, s = m0, s0
     mz, sz = augment(spec, m, s)
-    ms, ss, cs = [m], [s], []
+    ms, ss, cs, sds = [m], [s], [], []
     for t in range(1, horizon + 1):
         m, s = step(spec, mz, sz, dyn, policy, pol_post)
         mz, sz = augment(spec, m, s)
@@ -117,5 +126,8 @@ def rollout(
         ss.append(s)
         if cost is not None:
             cs.append(cost.expected(mz, sz, t))
+            if exploration:
+                sds.append(torch.sqrt(cost.variance(mz, sz, t).clamp_min(1e-12)))
     costs = torch.stack(cs) if cs else torch.zeros(0, dtype=DTYPE)
-    return costs.sum(), torch.stack(ms), torch.stack(ss), costs
+    j = costs.sum() + exploration * torch.stack(sds).sum() if sds else costs.sum()
+    return j, torch.stack(ms), torch.stack(ss), costs
