@@ -126,7 +126,11 @@ class AssistEvalConfig:
     # seeds 0-9 0.713, cost ratio 0.351). The same code on an Intel Xeon: 0.306 / 0.361 / 0.726 / 0.592 /
     # 0.540 for seeds 0-4, mean of seeds 0-9 0.481 (median 0.460), cost ratio 0.217 (10 of 10 <= 0.5).
     # On that Intel Xeon, seeds 0-9: 150 inducing inputs 0.840 (cost ratio 0.567), the exact GP
-    # throughout (max_exact 300) 0.923 (0.682). Neither kept.
+    # throughout (max_exact 300) 0.923 (0.682). Neither kept. FITC's noise collapses (its E_r, E_l noise
+    # sd fits at 0.005-0.02, against one-step errors of 0.14-0.86; the exact GP fits 0.1-0.75): a floor of
+    # 0.05 / 0.15 x the targets' std (SparseGPConfig.noise_floor_rel, 1e-3 here) gave a mean %MVC ratio
+    # of 0.576 / 0.601 on seeds 0-4 and 0.958 / 0.930 on seeds 5-9, against 0.659 and 0.582 (AMD EPYC).
+    # Not kept.
     n_inducing: int = 100
     # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts).
     # Tried on the AMD EPYC, seeds 0-4, final %MVC ratio: probing the warm start and both random ones for
