@@ -228,7 +228,7 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
         interaction += steps * dt
         rows.append({"iteration": it, "data_count": fit["n"], "sparse": fit["sparse"], "model_fit_s": fit["seconds"],
                      "policy_opt_s": res.seconds, "evals_count": res.n_evals, "stop": res.reason, "accumulated_cost": c,
-                     "predicted_cost": agent.predicted_cost(m0, s0) if cfg.exploration else res.value, "mvc_pct": float(mvc.mean()),
+                     "predicted_cost": agent.predicted_cost(m0, s0, res), "mvc_pct": float(mvc.mean()),
                      "mvc_r_pct": float(mvc[:, 0].mean()), "mvc_l_pct": float(mvc[:, 1].mean()),
                      "final_error_rad": float(abs(xs[-1, 0] - math.pi / 2)), "interaction_s": interaction})  # fmt: skip
         log.info("iteration %d starts: %s", it, agent.last_starts)

@@ -159,8 +159,7 @@ class AssistTrainer:
         res = self.agent.optimize_policy(m0, s0)
         t2 = time.perf_counter()
         self.iterations += 1
-        # the expected cost of the new policy, without the search's exploration term
-        predicted = self.agent.predicted_cost(m0, s0) if c.exploration else float(res.value)
+        predicted = self.agent.predicted_cost(m0, s0, res)  # without the search's exploration term
         metrics = {
             "predicted_cost": predicted,
             "initial_cost": float(res.initial),

@@ -89,23 +89,19 @@ def emg_block_of_size(size: int, rng: np.random.Generator) -> m.EmgRawBlock:
 def rollouts_of_size(size: int, rng: np.random.Generator, horizon: int = 10) -> m.Rollouts:
     """Planner Rollouts serialising to `size` bytes: as many samples of `horizon` steps (positions and
     costs) as fit, then padding in the header's frame id."""
-    n = 1
-    while True:
-        r = m.Rollouts(n_samples=n + 1, horizon=horizon, chosen_index=0, tick_ms=4.0)
-        r.sampled_xy.extend([1.0] * (2 * (n + 1) * horizon))
-        r.costs.extend([1.0] * (n + 1))
-        r.goal_xy.extend([1.0] * (2 * horizon))
-        r.executed_xy.extend([1.0] * (2 * horizon))
+
+    def build(n: int, values) -> m.Rollouts:  # values(k): k floats (packed: the size is value-blind)
+        r = m.Rollouts(n_samples=n, horizon=horizon, chosen_index=0, tick_ms=4.0)
         _stamp(r)
-        if r.ByteSize() + 4 > size:
-            break
+        for field, k in (("sampled_xy", 2 * n * horizon), ("costs", n), ("goal_xy", 2 * horizon),
+                         ("executed_xy", 2 * horizon)):  # fmt: skip
+            getattr(r, field).extend(values(k))
+        return r
+
+    n = 1
+    while build(n + 1, lambda k: [1.0] * k).ByteSize() + 4 <= size:
         n += 1
-    r = m.Rollouts(n_samples=n, horizon=horizon, chosen_index=0, tick_ms=4.0)
-    _stamp(r)
-    r.sampled_xy.extend(rng.standard_normal(2 * n * horizon).astype(np.float32).tolist())
-    r.costs.extend(rng.uniform(0.0, 2.0, n).astype(np.float32).tolist())
-    r.goal_xy.extend(rng.standard_normal(2 * horizon).astype(np.float32).tolist())
-    r.executed_xy.extend(rng.standard_normal(2 * horizon).astype(np.float32).tolist())
+    r = build(n, lambda k: rng.standard_normal(k).astype(np.float32).tolist())
     while r.ByteSize() < size:
         r.header.frame_id += "x"
     return r
@@ -341,7 +337,8 @@ def _text(metrics: Mapping[str, Any], raw: Mapping[str, Any], cfg: BenchConfig) 
         f"How: {cfg.round_trips} timed round trips per mode and size after {cfg.warmup} of warm-up, in "
         f"{cfg.rounds} rounds alternating typed/bare (A/B then B/A). typed = Bus.publisher/Bus.subscribe "
         "with a Transition (64 B), an EmgRawBlock (16 KiB; raw samples, NaN allowed) or Rollouts (16 KiB of "
-        "floats checked finite), stamped, serialised, decoded and validated on both hops; bare = zenoh-python put / subscriber callback of the same bytes, same session config, "
+        "floats checked finite), stamped, serialised, decoded and validated on both hops; bare = "
+        "zenoh-python put / subscriber callback of the same bytes, same session config, "
         "express, congestion DROP. ratio = typed / bare. Timing: perf_counter_ns in the ping process, "
         "from put to the reply's callback waking the pinging thread.",
     ]

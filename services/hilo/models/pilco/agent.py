@@ -259,9 +259,12 @@ class Pilco:
                                     self.policy, self.cost)  # fmt: skip
         return ms.cpu().numpy(), ss.cpu().numpy(), cs.cpu().numpy()
 
-    def predicted_cost(self, m0, s0, horizon: int | None = None) -> float:
-        """sum_t E[c(x_t)] of the current policy: the search's J without its exploration term."""
-        return float(self.predict(m0, s0, horizon)[2].sum())
+    def predicted_cost(self, m0, s0, result: OptimResult | None = None) -> float:
+        """sum_t E[c(x_t)] of the current policy: the search's J without its exploration term (`result`,
+        the search's own outcome, is that value already when there is no such term)."""
+        if result is not None and not self.config.exploration:
+            return float(result.value)
+        return float(self.predict(m0, s0)[2].sum())
 
     def policy_tensors(self) -> dict[str, torch.Tensor]:
         return policy_to_tensors(self.policy, self.spec)
