@@ -6,6 +6,7 @@ import json
 import threading
 import time
 
+import pytest
 from support import spawn, stop, wait_for
 
 from hilo.core import keys
@@ -52,6 +53,46 @@ def test_typed_pubsub_in_process_drops_bad_samples(router):
         assert d["non_finite"] == 1
         assert d["stamp_future"] == 1
         assert d["stamp_backwards"] == 1
+
+
+def test_publisher_stamps_and_a_failing_handler(router):
+    """The publisher keeps a source stamp it is given or finds, stamps its own sends, counts them in
+    seq, and refuses another type; a handler that raises is counted and the subscriber goes on."""
+    got: list[m.HumanState] = []
+    k = keys.key("t1b", keys.HUMAN)
+
+    def handler(msg, _key):
+        if msg.com.x == 13.0:
+            raise RuntimeError("handler fails on purpose")
+        got.append(msg)
+
+    with Bus(robot="t1b", service="a") as a, Bus(robot="t1b", service="b") as b:
+        b.subscribe(k, handler)
+        pub = a.publisher(k)
+        with pytest.raises(TypeError, match="hilo.v1.HumanState"):
+            pub.put(m.LaserScan())
+        # warm-up stamped at the epoch's start: the old stamps below are not backwards on the key
+        assert wait_for(lambda: (pub.put(_human(0.0), source_stamp_ns=1), bool(got))[1], timeout=5)
+        time.sleep(0.2)
+        got.clear()
+        measured = m.now_ns() - 2_000_000_000  # a measurement 2 s old, stamped by its source
+        kept = _human(1.0)
+        kept.header.source_stamp_ns = measured
+        pub.put(kept)
+        given = m.now_ns() - 1_000_000_000
+        pub.put(_human(2.0), source_stamp_ns=given)
+        pub.put(_human(13.0))
+        pub.put(_human(3.0))
+        assert wait_for(lambda: len(got) >= 3, timeout=5)
+        time.sleep(0.2)
+        assert [x.com.x for x in got] == [1.0, 2.0, 3.0]
+        assert got[0].header.source_stamp_ns == measured
+        assert got[1].header.source_stamp_ns == given
+        assert got[2].header.source_stamp_ns == got[2].header.publish_stamp_ns  # the origin
+        assert all(x.header.publish_stamp_ns > measured + 1_500_000_000 for x in got)
+        seqs = [x.header.seq for x in got]
+        assert seqs[1] == seqs[0] + 1 and seqs[2] == seqs[1] + 2  # the failed one was sent too
+        assert b.counters.dropped["handler_error"] == 1
 
 
 def test_pubsub_across_processes_with_echo(router):

@@ -81,6 +81,97 @@ def test_validation_kinds():
     assert e.value.kind == "unknown_type"
 
 
+def _valid_messages() -> dict[str, m.Message]:
+    """One message per type with a range check, valid as built: each case below breaks one field."""
+    scan = m.LaserScan(angle_increment=0.01, range_min=0.02, range_max=4.0)
+    scan.ranges.extend([1.0, 2.0])
+    forecast = m.HumanForecast(dt=0.028)
+    forecast.states.add(x=1.0)
+    forecast.states.add(x=1.1)
+    forecast.coupling.add()
+    forecast.coupling.add()
+    human = m.HumanState(confidence=0.9)
+    human.covariance.extend([0.0] * 16)
+    human.com.x, human.com.vx = 1.0, 1.0
+    emg = m.EmgRawBlock(sample_rate_hz=250.0, channels=["r", "l"])
+    emg.samples.extend([0.1, 0.2, 0.3, 0.4])
+    rollouts = m.Rollouts(n_samples=2, horizon=3)
+    rollouts.sampled_xy.extend([0.0] * 12)
+    rollouts.executed_xy.extend([0.0] * 6)
+    return {
+        "LaserScan": scan,
+        "HumanForecast": forecast,
+        "HumanState": human,
+        "VelocityCommand": m.VelocityCommand(v=1.0, w=-1.0),
+        "TorqueCommand": m.TorqueCommand(torque=9.0),
+        "EmgRawBlock": emg,
+        "Rollouts": rollouts,
+        "ModelWeights": m.ModelWeights(model="policy", sha256="0" * 64),
+    }
+
+
+def _set(path: str, value):
+    def apply(msg):
+        *parents, name = path.split(".")
+        target = msg
+        for p in parents:
+            target = getattr(target, p)
+        if isinstance(value, list):
+            field = getattr(target, name)
+            del field[:]
+            field.extend(value)
+        else:
+            setattr(target, name, value)
+
+    return apply
+
+
+def _drop_last(path: str):
+    return lambda msg: getattr(msg, path).pop()
+
+
+# (type, how to break it, the reason the drop must name): one violation per case
+_RANGE_CASES = [
+    ("LaserScan", _set("ranges", []), "scan without beams"),
+    ("LaserScan", _set("angle_increment", 0.0), "scan geometry"),
+    ("LaserScan", _set("range_max", 0.01), "scan geometry"),
+    ("LaserScan", _set("range_min", -0.1), "scan geometry"),
+    ("LaserScan", _set("ranges", [1.0, -0.5]), "negative range"),
+    ("HumanForecast", _set("dt", 0.0), "forecast without states"),
+    ("HumanForecast", _drop_last("coupling"), "coupling length differs from states"),
+    ("HumanState", _set("covariance", [0.0] * 9), "covariance must be 4x4"),
+    ("HumanState", _set("confidence", -0.1), "confidence outside [0, 1]"),
+    ("HumanState", _set("com.x", 2e3), "com"),
+    ("HumanState", _set("com.vy", -25.0), "com"),
+    ("VelocityCommand", _set("v", 12.0), "velocity command"),
+    ("VelocityCommand", _set("w", -25.0), "velocity command"),
+    ("TorqueCommand", _set("torque", -2e3), "torque command"),
+    ("EmgRawBlock", _set("sample_rate_hz", 0.0), "emg block shape"),
+    ("EmgRawBlock", _set("samples", [0.1, 0.2, 0.3]), "emg block shape"),
+    ("Rollouts", _set("sampled_xy", [0.0] * 10), "rollouts shape"),
+    ("Rollouts", _set("executed_xy", [0.0] * 4), "executed rollout shape"),
+    ("ModelWeights", _set("model", ""), "weights without model or sha256"),
+    ("ModelWeights", _set("sha256", "abc"), "weights without model or sha256"),
+]
+
+
+def test_every_range_check_passes_the_valid_and_drops_each_violation():
+    valid = _valid_messages()
+    assert {f"hilo.v1.{name}" for name in valid} == set(m.RANGE_CHECKS)  # a new check needs cases here
+    for msg in valid.values():
+        m.validate(_stamped(msg))
+        m.validate(msg, payload=msg.SerializeToString())  # the in-place path of long fields alike
+    assert {name for name, _, _ in _RANGE_CASES} == set(valid)
+    for name, breaks, reason in _RANGE_CASES:
+        msg = _valid_messages()[name]
+        breaks(msg)
+        _stamped(msg)
+        for payload in (None, msg.SerializeToString()):
+            with pytest.raises(m.InvalidMessage) as e:
+                m.validate(msg, payload=payload)
+            assert (e.value.kind, e.value.detail) == ("out_of_range", reason), (name, reason)
+
+
 @dataclass
 class _Inner:
     gain: float = 1.0

@@ -61,7 +61,9 @@ def _timing_bounds() -> tuple[float, float]:
     oversubscribed shared cores a descheduled process is late by several ms whatever the player
     does, and then only gross errors fail."""
     load_per_core = os.getloadavg()[0] / (os.cpu_count() or 1)
-    p50_ms, bound_ms = (1.0, 5.0) if load_per_core < 0.75 else (5.0, 30.0)
+    # 2 ms at p50 even so: the 1-minute load average lags a burst of other work (a median of 1.44 ms
+    # was seen against a 1 ms bound); a player that ignored the timeline errs by a whole 10-20 ms gap
+    p50_ms, bound_ms = (2.0, 10.0) if load_per_core < 0.75 else (5.0, 30.0)
     print(f"load per core {load_per_core:.2f}: timing bounds p50 {p50_ms} ms, max {bound_ms} ms")
     return p50_ms, bound_ms
 
@@ -431,6 +433,61 @@ def test_player_restamps_a_type_known_only_by_its_schema(tmp_path):
     print(f"\nplayer schedule error (no bus): p50 {statistics.median(err):.3f} ms, max {err[-1]:.3f} ms")
     p50_ms, bound_ms = _timing_bounds()
     assert statistics.median(err) < p50_ms and err[-1] < bound_ms
+
+
+@pytest.mark.parametrize("rate", [1.0, 0.0])
+def test_player_never_stamps_ahead_of_the_clock_nor_backwards(tmp_path, rate):
+    """A recorder whose stamps lead its log times (another host's clock) and go back on a key (a
+    device that reset): the replay holds each stamp at the clock and at the key's last."""
+    import threading
+
+    from hilo.tools.play import Player
+
+    path = tmp_path / "skewed.mcap"
+    t0 = m.now_ns() - 3600 * 10**9
+    lead_ns, back_ns = 50_000_000, 80_000_000
+    with McapWriter(path) as w:
+        for i in range(20):
+            lt = t0 + i * 10_000_000
+            msg = m.VelocityCommand(v=0.1)
+            msg.header.seq = i
+            msg.header.source_stamp_ns = lt + lead_ns - (back_ns if i >= 10 else 0)  # 80 ms back at i = 10
+            msg.header.publish_stamp_ns = lt + lead_ns
+            w.write_message("hilo/skew/cmd", msg, log_time_ns=lt)
+    bus = _FakeBus()
+    st = Player(bus, path, rate=rate).run(threading.Event(), show_progress=False)
+    assert st.restamped == 20
+    hs = [mcap_io.header_of(p) for _, _, _, p, _ in bus.log]
+    walls = [wall for _, wall, *_ in bus.log]
+    for h, wall in zip(hs, walls, strict=True):
+        assert 0 < h.source_stamp_ns <= h.publish_stamp_ns <= wall, (h, wall)  # not 50 ms ahead
+    src = [h.source_stamp_ns for h in hs]
+    assert all(b >= a for a, b in zip(src, src[1:], strict=False)), src  # held at the last, not sent back
+    assert [h.seq for h in hs] == list(range(20))
+
+
+def test_recorder_drops_and_counts_what_overflows_its_queue(tmp_path):
+    """Samples arriving while max_queue are already waiting for the writer are dropped and counted;
+    the queued ones are all written."""
+    from hilo.core.bus import RawSample
+    from hilo.tools.record import RecordConfig, Recorder
+
+    class _Sub:
+        def undeclare(self) -> None:
+            pass
+
+    class _Bus:
+        def subscribe_raw(self, _keyexpr, _callback):
+            return _Sub()
+
+    path = tmp_path / "overflow.mcap"
+    rec = Recorder(_Bus(), path, ["hilo/q/**"], RecordConfig(max_queue=4))
+    for i in range(10):  # the bus's callback, before the writer runs: the queue fills at 4
+        rec._on_sample(RawSample("hilo/q/note", f"sample {i}".encode(), "text/plain"))
+    rec.start()
+    st = rec.stop()
+    assert (st.written, st.dropped) == (4, 6)
+    assert [r.payload for r in iter_messages(path)] == [f"sample {i}".encode() for i in range(4)]
 
 
 # -- the API alone ------------------------------------------------------------------------------
