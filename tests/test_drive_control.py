@@ -228,3 +228,54 @@ def test_without_end_stops_the_angle_is_not_needed():
 def test_bad_end_stops_are_refused(kw):
     with pytest.raises(ValueError):
         TorqueCommandFilter(TorqueLimits(**kw))
+
+
+def test_odometry_follows_a_half_circle_to_the_exact_arc():
+    """A half circle of radius 1 m (v = 0.5, w = 0.5) in 50 steps: the midpoint rule stays on the exact
+    arc (its error is O(dth^2) per unit length, here < 1e-3 m); plain Euler (heading at the step's start)
+    ends ~R dth = 6 cm off to the side, an error a whole circle hides by summing to zero."""
+    odo = DiffDriveOdometry(G)
+    R, w = 1.0, 0.5
+    wl, wr = twist_to_wheels(R * w, w, G)
+    T = math.pi / w
+    n = 50
+    worst = 0.0
+    for k in range(n + 1):
+        t = k * T / n
+        st = odo.update(wl * t, wr * t, wl, wr, t)
+        th = w * t  # the exact arc from the origin, heading +x, turning left
+        worst = max(worst, math.hypot(st.x_m - R * math.sin(th), st.y_m - R * (1 - math.cos(th))))
+    assert worst < 1e-3
+    assert st.x_m == pytest.approx(0.0, abs=1e-3) and st.y_m == pytest.approx(2 * R, abs=1e-3)
+    assert abs(st.theta_rad) == pytest.approx(math.pi, abs=1e-9)  # pi and -pi are one heading
+
+
+def test_odometry_skips_a_sample_stamped_before_the_last():
+    """An estimate stamped before the last accepted one (a reordered or replayed frame) moves nothing;
+    the next in-order sample integrates from the last accepted positions."""
+    odo = DiffDriveOdometry(G)
+    odo.update(0.0, 0.0, 0.0, 0.0, 1.0)
+    st = odo.update(2.0, 2.0, 5.0, 5.0, 1.4)  # 0.2 m straight ahead
+    assert st.x_m == pytest.approx(0.2)
+    assert odo.update(7.0, -3.0, 9.0, -9.0, 1.3) == st and odo.skipped_count == 1  # from the past
+    st = odo.update(3.0, 3.0, 5.0, 5.0, 1.6)
+    assert st.x_m == pytest.approx(0.3) and st.y_m == 0.0 and st.theta_rad == 0.0
+    assert st.t == 1.6 and st.v_mps == pytest.approx(0.5) and odo.skipped_count == 1
+
+
+def test_bad_drive_limits_are_refused():
+    """A stale ramp braking harder than max_decel would break the limit it exists to keep."""
+    with pytest.raises(ValueError, match="stale_decel_mps2 may not exceed max_decel_mps2"):
+        DriveLimits(stale_decel_mps2=0.6, max_decel_mps2=0.5).validate()
+    with pytest.raises(ValueError, match="stale_decel_mps2"):
+        VelocityCommandFilter(G, DriveLimits(stale_decel_mps2=0.51))  # the filter validates its limits
+    DriveLimits(stale_decel_mps2=0.5, max_decel_mps2=0.5).validate()  # equal is allowed
+    with pytest.raises(ValueError, match="max_dt_s"):
+        DriveLimits(max_dt_s=0.0).validate()
+
+
+@pytest.mark.parametrize("stale_s", [0.0, -0.05, math.nan, math.inf])
+def test_bad_angle_staleness_is_refused(stale_s):
+    """No positive age bound, no fresh joint angle ever (0) or every angle fresh forever (inf)."""
+    with pytest.raises(ValueError, match="angle_stale_s must be positive"):
+        TorqueCommandFilter(TorqueLimits(angle_stale_s=stale_s))

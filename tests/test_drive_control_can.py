@@ -10,7 +10,7 @@ import random
 import can
 import pytest
 
-from hilo.algorithms.drive_control import DriveLimits, TorqueLimits, wheels_to_twist
+from hilo.algorithms.drive_control import DriveLimits, TorqueLimits, TorqueSetpoint, wheels_to_twist
 from hilo.canbus import cansimple as cs
 from hilo.canbus.actuator import CanSimpleNetwork
 from hilo.canbus.odrive_emulator import ODriveAxisConfig, ODriveEmulator
@@ -38,16 +38,19 @@ class SimRig:
             left, right = self.net.axis(nodes[0]), self.net.axis(nodes[1], direction=-1)
             self.ctl = DriveController(left, right, drive_cfg or DriveConfig())
         self.sniffed: list[tuple[float, cs.Frame]] = []
+        self.odrive_up = True  # False: the ODrives are still powering up, drive's frames go unanswered
 
     def pump(self):
         """Deliver drive's frames to the emulator, step it to now, deliver its frames to drive."""
         m = self.emu_bus.recv(0.0)
         while m is not None:
-            for f in self.emu.receive(cs.from_can_message(m), self.t):
-                self.emu_bus.send(cs.to_can_message(f))
+            if self.odrive_up:
+                for f in self.emu.receive(cs.from_can_message(m), self.t):
+                    self.emu_bus.send(cs.to_can_message(f))
             m = self.emu_bus.recv(0.0)
-        for f in self.emu.step(self.t):
-            self.emu_bus.send(cs.to_can_message(f))
+        if self.odrive_up:
+            for f in self.emu.step(self.t):
+                self.emu_bus.send(cs.to_can_message(f))
         self.net.poll()
         m = self.sniff.recv(0.0)
         while m is not None:
@@ -255,7 +258,6 @@ def test_joint_end_stop_over_can_keeps_the_torque_from_driving_the_joint_out_of_
 def test_joint_health_says_when_an_end_stop_acts_or_the_angle_is_unknown():
     from types import SimpleNamespace
 
-    from hilo.algorithms.drive_control import TorqueSetpoint
     from hilo.core import messages as m
     from hilo.drive.controller import JointStatus
     from hilo.drive.service import Drive
@@ -271,3 +273,92 @@ def test_joint_health_says_when_an_end_stop_acts_or_the_angle_is_unknown():
     )
     state, text = health(TorqueSetpoint(0.0, False, True, True))
     assert state == m.health_pb2.SERVICE_STATE_DEGRADED and "no fresh joint angle" in text
+
+
+def test_drive_started_before_the_odrives_answer_arms_them_by_retrying():
+    """drive starts while the ODrives are still powering up: its clear and arm requests at start and at
+    the first retry (0.5 s later) go unanswered. It keeps asking every 0.5 s, clearing errors first (one
+    axis comes up with a watchdog expiry latched), until each axis reports closed loop; then it stops
+    asking, and a later disarm is not undone."""
+    r = SimRig()
+    try:
+        r.ctl.start(r.t)
+        r.odrive_up = False
+        drive = lambda t: r.ctl.command(0.3, 0.0, t)  # noqa: E731
+        st = r.advance(0.7, on_tick=drive)
+        assert st[-1].armed == (False, False) and not any(ax.armed for ax in r.emu.axes.values())
+        r.emu.axis(1).error = cs.AxisError.WATCHDOG_TIMER_EXPIRED
+        r.odrive_up = True
+        st = r.advance(2.0, on_tick=drive)
+        assert st[-1].armed == (True, True) and st[-1].errors == (0, 0)
+        for ax in r.emu.axes.values():
+            assert ax.armed and ax.control_mode == cs.ControlMode.VELOCITY_CONTROL and ax.error == 0
+        assert st[-1].odometry.v_mps == pytest.approx(0.3, abs=0.01)  # and the wheels follow the commands
+        arm_t = sorted({t for t, f in r.sniffed if f.cmd == cs.Cmd.SET_AXIS_STATE})
+        # (as the sniffer saw them: the start's frames at the first pump, 1 ms later)
+        assert arm_t == pytest.approx([0.0, 0.5, 1.0], abs=0.0015)  # start, a lost retry, the one that armed
+        clear_t = sorted({t for t, f in r.sniffed if f.cmd == cs.Cmd.CLEAR_ERRORS})
+        assert clear_t == arm_t
+        r.emu.axis(0).receive(cs.encode(cs.Estop(0)), r.t)  # someone pressed an axis' estop
+        st = r.advance(3.0, on_tick=drive)
+        assert st[-1].armed == (False, True)
+        assert max(t for t, f in r.sniffed if f.cmd == cs.Cmd.SET_AXIS_STATE) == arm_t[-1]
+    finally:
+        r.close()
+
+
+def test_joint_end_stops_take_a_stale_angle_for_none():
+    """With end stops set, an encoder estimate older than angle_stale_s is no joint angle: when the
+    estimates stop the torque is cut (angle unknown) within that age, and it comes back with them."""
+    limits = TorqueLimits(min_angle_rad=-1.0, max_angle_rad=1.0, angle_stale_s=0.05)
+    r = SimRig(nodes=(4,), joint=True, axis_cfg={"viscous_nm_per_radps": 2.0},
+               joint_cfg=JointDriveConfig(limits=limits))  # fmt: skip
+    try:
+        push = lambda t: r.ctl.command(0.5, t)  # noqa: E731
+        r.advance(0.1)
+        r.ctl.start(r.t)
+        st = r.advance(0.5, on_tick=push)
+        assert st[-1].setpoint == TorqueSetpoint(0.5, False) and abs(st[-1].pos_rad) < 0.5  # in range
+        ax = r.emu.axis(4)
+        ax.config.encoder_period_s = 0.0  # the estimates stop (the heartbeats keep coming)
+        last = r.ctl.actuator.estimate().stamp_s
+        st = r.advance(0.7, on_tick=push)
+        young = [s for s in st if s.t - last <= 0.04 + 1e-9]
+        old = [s for s in st if s.t - last >= 0.06 - 1e-9]
+        assert young and all(s.setpoint == TorqueSetpoint(0.5, False) for s in young)
+        assert old and all(s.setpoint == TorqueSetpoint(0.0, False, True, True) for s in old)
+        assert ax.input_torque_nm == 0.0 and st[-1].armed
+        assert st[-1].pos_rad is not None and abs(st[-1].pos_rad) < 0.9  # the last angle, far from the stops
+        ax.config.encoder_period_s = 0.01
+        st = r.advance(0.8, on_tick=push)
+        assert st[-1].setpoint == TorqueSetpoint(0.5, False) and ax.input_torque_nm == pytest.approx(0.5)
+    finally:
+        r.close()
+
+
+def test_odometry_waits_while_one_wheels_estimates_are_stale(rig):
+    """The right ODrive's encoder estimates stop while the left's keep coming: past estimate_timeout_s
+    odometry stands still (a fresh left angle with a stale right one is a turn that never happened),
+    and it moves on, on the straight line driven, when the right's come back."""
+    rig.advance(0.2)
+    rig.ctl.start(rig.t)
+    drive = lambda t: rig.ctl.command(0.5, 0.0, t)  # noqa: E731
+    st = rig.advance(2.0, on_tick=drive)
+    assert st[-1].estimates_fresh and st[-1].odometry.v_mps == pytest.approx(0.5, abs=0.01)
+    rig.emu.axis(1).config.encoder_period_s = 0.0
+    last = rig.ctl.right.estimate().stamp_s
+    st = rig.advance(2.4, on_tick=drive)
+    stale = [s for s in st if s.t - last > rig.ctl.config.estimate_timeout_s + 1e-9]
+    assert len(stale) >= 30 and not any(s.estimates_fresh for s in stale)
+    assert all(s.odometry == stale[0].odometry for s in stale)  # frozen, though the left's stamps go on
+    assert rig.ctl.left.estimate().stamp_s > stale[0].odometry.t + 0.3
+    rig.emu.axis(1).config.encoder_period_s = 0.01
+    st = rig.advance(3.0, on_tick=drive)
+    end = st[-1]
+    assert end.estimates_fresh and end.odometry.t == pytest.approx(rig.t, abs=0.011)
+    r = rig.ctl.config.geometry.wheel_radius_m
+    travel = 0.5 * r * (rig.emu.axis(0).pos_rad - rig.emu.axis(1).pos_rad)  # the right motor is mirrored
+    # within the last estimate's 10 ms of travel, and the 1 ms by which the two wheels' estimates now
+    # differ in phase (0.5 m/s x 1 ms over the 0.5 m track: 1e-3 rad)
+    assert end.odometry.x_m == pytest.approx(travel, abs=0.01)
+    assert abs(end.odometry.theta_rad) < 3e-3 and abs(end.odometry.y_m) < 5e-3

@@ -259,3 +259,53 @@ def test_state_noise_reaches_the_policy_when_asked():
     cfg.state_noise_to_policy = True
     on = Planner(cfg, _policy(dropout=0.0)).plan(np.zeros(3), states, coupling)
     assert not np.allclose(on.sequences, on.sequences[:1])  # no dropout, no exploration: the poses differ
+
+
+@pytest.mark.parametrize(
+    ("pose", "bound"),
+    [
+        ((-100.0, 0.0, 2.5), ("v_min", "-w_max")),  # 100 m from the user, facing across their path
+        ((0.14, 0.0, 1.0), ("v_max", "-w_max")),  # on the user running at 5 m/s, turned 1 rad left
+        ((0.14, 0.0, -1.0), ("v_max", "w_max")),  # ... and 1 rad right
+    ],
+    ids=["far", "turned-left", "turned-right"],
+)
+def test_kinematic_command_stays_within_the_configured_bounds(pose, bound):
+    """Huge errors: the formation law asks for far more than the base may do (up to -150 m/s and 5 rad/s
+    here); the command, and the action it remembers, is clipped to the configured bounds."""
+    from hilo.algorithms.planner import KinematicGains, formation_control
+
+    cfg = PlannerConfig(mode="kinematic", v_min=-0.2, v_max=0.8, w_max=0.5)
+    states, coupling, pose = _walk(speed=5.0, start=(0.0, 0.0)), np.tile([0.6, 0.0], (10, 1)), np.array(pose)
+    raw_v, raw_w = formation_control(pose, states[0], 0.0, coupling[0], KinematicGains())
+    want = {"v_min": -0.2, "v_max": 0.8, "w_max": 0.5, "-w_max": -0.5}
+    v_b, w_b = want[bound[0]], want[bound[1]]
+    assert abs(raw_v) > abs(v_b) and raw_v * v_b > 0 and abs(raw_w) > 1.0 and raw_w * w_b > 0
+    planner = Planner(cfg)
+    r = planner.plan(pose, states, coupling)
+    assert (r.v, r.w) == (v_b, w_b)
+    assert np.array_equal(planner.last_action, [v_b, w_b])
+
+
+def test_sampled_actions_are_clamped_to_the_velocity_bounds():
+    """Every candidate action is clamped to v in [v_min, v_max], w in [-w_max, w_max] (bounds only: the
+    base's acceleration limits act in the rollouts, `_realised`), whatever the sampler gives: random
+    shooting around an action far out of bounds, a policy whose outputs are 50 times too large, with the
+    user 100 m away."""
+    bounds = dict(v_min=0.0, v_max=0.8, w_max=0.5)
+    u = torch.tensor([[[5.0, -7.0], [-3.0, 9.0], [0.3, 0.2]]])
+    clamped = Planner(PlannerConfig(mode="mpc", **bounds))._clamp(u)
+    assert torch.equal(clamped, torch.tensor([[[0.8, -0.5], [0.0, 0.5], [0.3, 0.2]]]))
+    torch.manual_seed(0)
+    policy = FollowPolicy(output_scale=[50.0, 50.0]).eval()
+    states, coupling = _walk(speed=5.0, start=(100.0, 30.0)), np.tile([0.6, 0.0], (10, 1))
+    for mode in ("mpc", "imitation", "policy_mpc"):
+        planner = Planner(PlannerConfig(mode=mode, **bounds), policy)
+        planner.last_action = np.array([5.0, -5.0])  # mpc's random walks start from it
+        r = planner.plan(np.zeros(3), states, coupling)
+        v, w = r.sequences[..., 0], r.sequences[..., 1]
+        assert v.min() >= 0.0 and v.max() <= 0.8 and np.abs(w).max() <= 0.5, mode
+        assert np.isclose(v, 0.8).mean() > 0.3 and np.isclose(np.abs(w), 0.5).mean() > 0.3, (
+            mode
+        )  # bounds bind
+        assert 0.0 <= r.v <= 0.8 + 1e-7 and abs(r.w) <= 0.5, mode  # (float32's 0.8)
