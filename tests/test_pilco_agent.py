@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -89,17 +90,29 @@ def test_no_nan_reaches_the_policy():
 
 
 def test_optimiser_keeps_best_finite_parameters():
-    p = torch.nn.Parameter(torch.tensor([2.0], dtype=torch.float64))
+    # J = (p - 2)^2 is NaN from p = 1 on: its minimum lies behind the wall, so every method keeps stepping
+    # into the NaN region after its best point. 12 evaluations end L-BFGS at an unevaluated line-search
+    # trial, scipy at a NaN point and Adam one step into the NaN region: only restoring the best finite
+    # parameters returns what the result reports
+    p = torch.nn.Parameter(torch.tensor([0.0], dtype=torch.float64))
+    values = []
 
-    def obj():  # NaN outside |p| < 3: a step there must not stick
-        v = (p - 1.0) ** 2
-        return v if abs(float(p.detach())) < 3 else v * float("nan")
+    def obj():
+        v = (p - 2.0) ** 2
+        v = v if float(p.detach()) < 1.0 else v * float("nan")
+        values.append(float(v.detach()))
+        return v
 
     for method in ("lbfgs", "scipy", "adam"):
-        p.data.fill_(2.0)
-        r = minimize([p], obj, OptimConfig(method=method, max_evals=60, adam_lr=0.2))
-        assert torch.isfinite(p).all() and r.value <= 1.0 + 1e-12, (method, p)
-        assert abs(float(p.detach()) - 1.0) < 0.2, (method, p)
+        values.clear()
+        p.data.fill_(0.0)
+        r = minimize([p], obj, OptimConfig(method=method, max_evals=12, adam_lr=0.2))
+        assert r.n_evals == len(values) == 12 and r.value == min(v for v in values if math.isfinite(v))
+        after_best = values[values.index(r.value) + 1 :]
+        assert any(not math.isfinite(v) for v in after_best), (method, values)  # the wall was hit after it
+        assert torch.isfinite(p).all() and 0.3 < float(p.detach()) < 1.0 and r.value < r.initial, (method, p)
+        with torch.no_grad():
+            assert float(obj()) == r.value, (method, p, r.value)  # the returned parameters are the best seen
 
 
 def test_initial_rbf_policy_spread_and_length_scale_floors():

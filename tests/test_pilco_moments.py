@@ -1,5 +1,6 @@
-"""Every moment-matching block against Monte Carlo (1e5 samples, fixed seed): means within 1 % and
-covariances within 3 % of the block's scale; outputs symmetric PSD."""
+"""Every moment-matching block, and the prediction's angle augmentation and one-step update built from
+them, against Monte Carlo (1e5 samples, fixed seed): means within 1 % and covariances within 3 % of the
+block's scale; outputs symmetric PSD."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import torch
 
 from hilo.models.pilco import ExactGP, GPTrainConfig, LinearPolicy, RBFPolicy, SparseGP, SparseGPConfig
 from hilo.models.pilco.cost import SaturatingCost
+from hilo.models.pilco.kernels import exact_posterior
 from hilo.models.pilco.moment_matching import angle_augmentation, gp_moments, trig_moments
+from hilo.models.pilco.prediction import StateSpec, augment, step
 
 D64 = torch.float64
 
@@ -57,6 +60,22 @@ def _check(m, s, mean, cov, c, x, y, extra_var=None):
     assert (mean - mean_mc).abs().max() <= 0.01 * mean_scale, (mean, mean_mc)
     assert (cov - cov_mc).abs().max() <= 0.03 * cov_scale, (cov, cov_mc)
     assert (s @ c - cio_mc).abs().max() <= 0.03 * cio_scale, (s @ c, cio_mc)
+    assert torch.allclose(cov, cov.T, atol=1e-12)
+    assert torch.linalg.eigvalsh(cov).min() >= -1e-10
+
+
+def _check_joint(mean, cov, y, extra_var=None):
+    """The full mean and covariance of y (N, K) against MC, cross blocks included (+ independent var)."""
+    mean, cov = mean.detach(), cov.detach()
+    mean_mc = y.mean(0)
+    yc = y - mean_mc
+    cov_mc = yc.T @ yc / (N_MC - 1)
+    if extra_var is not None:
+        cov_mc = cov_mc + torch.diag(extra_var.mean(0))
+    mean_scale = max(float(mean_mc.abs().max()), float(torch.sqrt(torch.diagonal(cov_mc)).max()))
+    cov_scale = float(cov_mc.abs().max())
+    assert (mean - mean_mc).abs().max() <= 0.01 * mean_scale, (mean, mean_mc)
+    assert (cov - cov_mc).abs().max() <= 0.03 * cov_scale, (cov, cov_mc)
     assert torch.allclose(cov, cov.T, atol=1e-12)
     assert torch.linalg.eigvalsh(cov).min() >= -1e-10
 
@@ -216,3 +235,50 @@ def test_fitc_with_inducing_at_data_equals_exact_gp():
     xt = torch.randn(20, 2, generator=torch.Generator().manual_seed(0), dtype=D64)
     (m1, v1), (m2, v2) = ex.mean_var(xt), sp.mean_var(xt)
     assert torch.allclose(m1, m2, atol=1e-6) and torch.allclose(v1, v2, atol=1e-6)
+
+
+@pytest.mark.parametrize("angle_idx", [(1,), (2, 0)])
+def test_augment_vs_monte_carlo(angle_idx):
+    """z = [x, sin th_1, cos th_1, ...]: its whole joint Gaussian, the cross blocks cov[x, sin/cos] too."""
+    spec = StateSpec(3, angle_idx=angle_idx)
+    m, s = _gauss(3, 19, spread=1.2)
+    mz, sz = augment(spec, m, s)
+    assert mz.shape == (spec.aug_dim,) and sz.shape == (spec.aug_dim, spec.aug_dim)
+    x = _samples(m, s)
+    th = x[:, list(angle_idx)]
+    z = torch.cat([x, torch.stack([torch.sin(th), torch.cos(th)], -1).reshape(N_MC, -1)], 1)
+    _check_joint(mz, sz, z)
+
+
+class _UnsquashedLinear:
+    """u = W x + b without the sine: (x, u) stays jointly Gaussian, so one prediction step's GP moment
+    matching is exact and the step can be held to Monte Carlo."""
+
+    def __init__(self, w, b):
+        self.w, self.b = w, b
+
+    def moments(self, m, s, post=None):
+        return self.w @ m + self.b, self.w @ s @ self.w.T, self.w.T
+
+    def __call__(self, x):
+        return x @ self.w.T + self.b
+
+
+def test_prediction_step_vs_monte_carlo():
+    """x -> u = pi(x) -> delta ~ GP(x, u) -> x' = x + delta: mean and covariance of x' (which needs
+    cov[x, delta], large here: the dynamics pull x back towards 0)."""
+    g = torch.Generator().manual_seed(21)
+    xu = torch.cat([2.0 * torch.rand(40, 2, generator=g, dtype=D64) - 1.0,
+                    1.5 * torch.randn(40, 1, generator=g, dtype=D64)], 1)  # fmt: skip
+    x0, x1, u = xu.unbind(1)
+    delta = torch.stack([-0.6 * x0 + 0.3 * torch.sin(2 * x1) + 0.2 * u, -0.5 * x1 + 0.4 * x0 * u], 1)
+    delta = delta + 0.02 * torch.randn(40, 2, generator=g, dtype=D64)
+    dyn = exact_posterior(xu, delta, torch.full((2, 3), math.log(1.2), dtype=D64), torch.zeros(2, dtype=D64),
+                          torch.full((2,), math.log(0.02**2), dtype=D64))  # fmt: skip
+    pol = _UnsquashedLinear(torch.tensor([[0.8, -0.5]], dtype=D64), torch.tensor([0.1], dtype=D64))
+    spec = StateSpec(2)
+    m, s = _gauss(2, 23, spread=0.8)
+    m_next, s_next = step(spec, *augment(spec, m, s), dyn, pol, None)
+    x = _samples(m, s)
+    mu, var = dyn.mean_var(torch.cat([x, pol(x)], 1))
+    _check_joint(m_next, s_next, x + mu, extra_var=var)  # the GP's noise-free variance, per output
