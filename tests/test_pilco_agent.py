@@ -115,6 +115,20 @@ def test_optimiser_keeps_best_finite_parameters():
             assert float(obj()) == r.value, (method, p, r.value)  # the returned parameters are the best seen
 
 
+def test_optimisers_reach_a_minimum_walled_by_nan():
+    p = torch.nn.Parameter(torch.tensor([2.0], dtype=torch.float64))
+
+    def obj():  # NaN outside |p| < 3: a step there must not stick
+        v = (p - 1.0) ** 2
+        return v if abs(float(p.detach())) < 3 else v * float("nan")
+
+    for method in ("lbfgs", "scipy", "adam"):
+        p.data.fill_(2.0)
+        r = minimize([p], obj, OptimConfig(method=method, max_evals=60, adam_lr=0.2))
+        assert torch.isfinite(p).all() and r.value <= 1.0 + 1e-12, (method, p)
+        assert abs(float(p.detach()) - 1.0) < 0.2, (method, p)
+
+
 def test_initial_rbf_policy_spread_and_length_scale_floors():
     # theta_dot barely varies in these data: without floors the policy starts as narrow as the data
     x, u, xn = _transitions(n=40)
