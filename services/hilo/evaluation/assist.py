@@ -76,7 +76,13 @@ and at a cost minimum on the edge of the data (E >= 0) variance only raises the 
 saturating cost: the search stays on the side it has seen. Predicting E_r, E_l as absolute next
 values instead of changes (PILCO's `difi` complement; E has no inertia of its own) was worse on
 seeds 0-1 (ratios 1.77 and 2.55): far from the data such a GP reverts to E = 0, the cost's minimum,
-and the search went there."""
+and the search went there. Two more models, seeds 0-4 on the AMD EPYC against the default's 0.608
+(cost ratio 0.252) in the same runs, neither kept: the GPs on sqrt(E) (the variance-stabilising
+transform for noise that grows with the signal) with the search's cost linear in E (quadratic in
+sqrt E, weights matched to the paper's at the unassisted E), mean %MVC ratio 0.922 (cost 0.657); a
+linear prior mean under the GPs (least squares on the data, the GPs on its residual; its moments are
+exact, checked against Monte Carlo), 1.138 (0.776): its first policies cost 25.7-28.9 against 11.5
+unassisted, the linear trend of the random data (u ~ N(5, 3^2)) carried far outside it."""
 
 from __future__ import annotations
 
