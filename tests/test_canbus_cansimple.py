@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.resources
-import math
 import struct
 
 import pytest
@@ -81,9 +80,3 @@ def test_short_frame_and_unknown_and_bad_ids():
         cs.arbitration_id(64, 1)
     with pytest.raises(cs.CanSimpleError):
         cs.arbitration_id(1, 32)
-
-
-def test_nonfinite_detection():
-    assert cs.is_finite_message(cs.SetInputVel(0, 1.0, 0.0))
-    assert not cs.is_finite_message(cs.SetInputVel(0, math.nan, 0.0))
-    assert not cs.is_finite_message(cs.SetInputTorque(0, math.inf))

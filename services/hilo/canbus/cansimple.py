@@ -17,7 +17,6 @@ from __future__ import annotations
 import enum
 import functools
 import importlib.resources
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -344,15 +343,6 @@ def decode(frame: Frame) -> Message | None:
     if cls is Heartbeat:
         kwargs["trajectory_done"] = bool(kwargs["trajectory_done"])
     return cls(**kwargs)
-
-
-def is_finite_message(msg: Message) -> bool:
-    """False for a setpoint carrying NaN or inf (hilo never sends one)."""
-    for field in _FIELDS.get(type(msg), {}).values():
-        v = getattr(msg, field)
-        if isinstance(v, float) and not math.isfinite(v):
-            return False
-    return True
 
 
 def to_can_message(frame: Frame) -> can.Message:
