@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.resources
 import struct
 
+import can
 import pytest
 
 from hilo.canbus import cansimple as cs
@@ -80,3 +81,17 @@ def test_short_frame_and_unknown_and_bad_ids():
         cs.arbitration_id(64, 1)
     with pytest.raises(cs.CanSimpleError):
         cs.arbitration_id(1, 32)
+
+
+def test_from_can_message_takes_only_standard_data_and_remote_frames():
+    data = struct.pack("<ff", 1.0, 0.0)
+    std = can.Message(arbitration_id=0x2D, data=data, is_extended_id=False)
+    assert cs.from_can_message(std) == cs.Frame(0x2D, data)
+    rtr = can.Message(arbitration_id=0x29, is_extended_id=False, is_remote_frame=True, dlc=8)
+    assert cs.from_can_message(rtr) == cs.Frame(0x29, b"", is_remote=True)
+    # an extended (29-bit) id is not CANSimple, even one whose low 11 bits read as Set_Input_Vel
+    ext = can.Message(arbitration_id=0x2D, data=data, is_extended_id=True)
+    assert cs.from_can_message(ext) is None
+    assert cs.from_can_message(can.Message(arbitration_id=0x1ABC002D, data=data, is_extended_id=True)) is None
+    err = can.Message(arbitration_id=0x2D, data=data, is_extended_id=False, is_error_frame=True)
+    assert cs.from_can_message(err) is None
