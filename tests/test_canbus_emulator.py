@@ -133,3 +133,94 @@ def test_multi_axis_dispatch_by_node_id():
     assert ids == {0x001, 0x009, 0x021, 0x029}
     with pytest.raises(ValueError):
         ODriveEmulator([ODriveAxisConfig(node_id=0), ODriveAxisConfig(node_id=0)])
+
+
+def test_nonfinite_torque_setpoint_is_ignored_and_the_last_one_held():
+    ax = ODriveAxisEmulator(ODriveAxisConfig(watchdog_enabled=False, viscous_nm_per_radps=0.0))
+    arm(ax, mode=cs.ControlMode.TORQUE_CONTROL)
+    send(ax, cs.SetInputTorque(0, 2.0), 0.0)
+    for bad in (math.nan, math.inf, -math.inf):
+        send(ax, cs.SetInputTorque(0, bad), 0.0)
+        assert ax.input_torque_nm == 2.0
+    ax.step(0.01)
+    assert ax.torque_nm == pytest.approx(2.0)
+    (tq,) = send(ax, cs.Request(0, cs.Cmd.GET_TORQUES), 0.01)
+    assert tq.torque_target_nm == pytest.approx(2.0) and tq.torque_estimate_nm == pytest.approx(2.0)
+
+
+def test_set_limits_ignores_nonfinite_and_negative_limits():
+    ax = ODriveAxisEmulator(ODriveAxisConfig(watchdog_enabled=False, viscous_nm_per_radps=0.0))
+    arm(ax, mode=cs.ControlMode.TORQUE_CONTROL)
+    send(ax, cs.SetLimits(0, 3.0, 10.0), 0.0)  # taken: 10 A -> 5 N m
+    assert (ax.vel_limit_revps, ax.current_limit_a, ax.torque_limit_nm) == (3.0, 10.0, 5.0)
+    for bad in (math.nan, math.inf, -1.0):
+        send(ax, cs.SetLimits(0, bad, 10.0), 0.0)
+        assert ax.vel_limit_revps == 3.0
+        send(ax, cs.SetLimits(0, 3.0, bad), 0.0)
+        assert ax.current_limit_a == 10.0 and ax.torque_limit_nm == 5.0
+    send(ax, cs.SetInputTorque(0, 100.0), 0.0)
+    ax.step(0.01)
+    assert ax.torque_nm == pytest.approx(5.0)  # still clipped to the last good limit
+    send(ax, cs.SetLimits(0, 0.0, 0.0), 0.01)  # zero is a limit, not a bad value
+    assert (ax.vel_limit_revps, ax.current_limit_a) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_torque_mode_velocity_limiter_stops_the_wheel_at_the_velocity_limit(sign):
+    cfg = ODriveAxisConfig(watchdog_enabled=False, viscous_nm_per_radps=0.0)
+    ax = ODriveAxisEmulator(cfg)
+    arm(ax, mode=cs.ControlMode.TORQUE_CONTROL)
+    send(ax, cs.SetLimits(0, 1.0, cfg.current_limit_a), 0.0)
+    send(ax, cs.SetInputTorque(0, sign * 5.0), 0.0)  # unlimited: 31 rad/s^2, 10 rev/s after 2 s
+    peak = 0.0
+    t = 0.0
+    while t < 2.0:
+        t = round(t + 0.001, 9)
+        ax.step(t)
+        peak = max(peak, sign * ax.vel_radps / TWO_PI)
+    assert peak <= 1.0 + 1e-6  # never past the limit
+    assert sign * ax.vel_radps / TWO_PI == pytest.approx(1.0, abs=0.01)  # and held there
+    assert abs(ax.torque_nm) < 0.2  # the torque faded out (no losses to make up)
+
+
+def test_anti_windup_a_freed_stalled_wheel_does_not_overshoot_far():
+    """The velocity loop's integrator is clamped to the torque limit: a wheel held still for a second
+    (the load taking the full motor torque) overshoots its setpoint by ~40 % when freed; an unclamped
+    integrator (40 N m after the stall) would take it past 2.6 rev/s."""
+    ax = ODriveAxisEmulator(ODriveAxisConfig(watchdog_enabled=False))
+    arm(ax)
+    send(ax, cs.SetInputVel(0, 1.0, 0.0), 0.0)
+    ax.external_torque_nm = -ax.torque_limit_nm  # stalled: motor at its limit, no motion
+    run(ax, 0.0, 1.0)
+    assert ax.vel_radps == 0.0 and ax.torque_nm == pytest.approx(ax.torque_limit_nm)
+    ax.external_torque_nm = 0.0  # freed
+    vels = []
+    run(ax, 1.0, 4.0, feed=lambda t: vels.append(ax.vel_radps / TWO_PI))
+    assert max(vels) < 1.5
+    assert vels[-1] == pytest.approx(1.0, abs=0.01)
+
+
+def test_clear_errors_resets_the_disarm_reason():
+    ax = ODriveAxisEmulator(ODriveAxisConfig(watchdog_enabled=False))
+    arm(ax)
+    send(ax, cs.Estop(0), 0.0)
+    (err,) = send(ax, cs.Request(0, cs.Cmd.GET_ERROR), 0.0)
+    assert err.active_errors == cs.AxisError.ESTOP_REQUESTED
+    assert err.disarm_reason == cs.AxisError.ESTOP_REQUESTED
+    send(ax, cs.ClearErrors(0), 0.0)
+    (err,) = send(ax, cs.Request(0, cs.Cmd.GET_ERROR), 0.0)
+    assert (err.active_errors, err.disarm_reason) == (0, 0)
+
+
+def test_entering_closed_loop_feeds_the_watchdog():
+    """In setpoint-only feed mode the Set_Axis_State frame does not feed it: arming long after the
+    last setpoint must still start a full timeout, not expire at once."""
+    ax = ODriveAxisEmulator(ODriveAxisConfig(watchdog_timeout_s=0.5, watchdog_feed="setpoint"))
+    send(ax, cs.SetInputVel(0, 0.0, 0.0), 0.0)
+    run(ax, 0.0, 2.0)  # idle: the watchdog does not run
+    arm(ax, 2.0)
+    run(ax, 2.0, 2.4)
+    assert ax.armed and ax.error == 0
+    run(ax, 2.4, 3.0)
+    assert not ax.armed and ax.error & cs.AxisError.WATCHDOG_TIMER_EXPIRED
+    assert 2.5 <= ax.watchdog_expired_at <= 2.5 + 0.002
