@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -145,6 +146,82 @@ def test_exit_0_not_restarted_unless_always(tmp_path):
         assert [e["state"] for e in run.of("once")] == ["starting", "exited"]
     finally:
         assert run.close() == 0
+
+
+def _quiet_launcher(manifest: Path) -> launch.Launcher:
+    return launch.Launcher(
+        launch.load_manifest(manifest),
+        display=launch.Display(tty=False, out=io.StringIO(), err=io.StringIO()),
+    )
+
+
+def test_backoff_doubles_up_to_max_s_and_a_healthy_run_resets_it(tmp_path):
+    """_on_exit in simulated time: no process is started."""
+    backoff = "[launch.backoff]\ninitial_s = 0.5\nfactor = 2.0\nmax_s = 3.0\nreset_after_s = 10.0\n"
+    sup = _quiet_launcher(_manifest(tmp_path, _service("worker", SLEEPER), launch_extra=backoff))
+    (c,) = sup.children
+    t = 100.0
+
+    def crash_after(ran_s: float) -> float:
+        nonlocal t
+        c.started_at, c.exit_code = t, 1
+        t += ran_s
+        sup._on_exit(c, t)
+        assert c.state == launch.RESTARTING and c.restart_at == t + c.backoff_s
+        t = c.restart_at
+        return c.backoff_s
+
+    assert [crash_after(1.0) for _ in range(6)] == [0.5, 1.0, 2.0, 3.0, 3.0, 3.0]  # capped at max_s
+    assert crash_after(10.0) == 0.5  # a run of reset_after_s was healthy: back to initial_s
+    assert crash_after(9.9) == 1.0  # a shorter one was not
+    assert crash_after(1.0) == 2.0
+    assert crash_after(25.0) == 0.5
+
+
+def _bounded(body: str) -> str:
+    """A child's code that exits by itself after 10 s whatever a test does."""
+    return f"import os, signal, sys, time\n{body}\nt_end = time.monotonic() + 10\nwhile time.monotonic() < t_end: time.sleep(0.05)"
+
+
+GRANDCHILD_IGNORES_TERM = _bounded(
+    "signal.signal(signal.SIGTERM, signal.SIG_IGN)\nprint('ready grandchild', os.getpid(), flush=True)"
+)
+STUBBORN = _bounded("signal.signal(signal.SIGTERM, signal.SIG_IGN)\nprint('ready stubborn', flush=True)")
+#: Dies of SIGTERM itself but leaves a grandchild in its process group that ignores it.
+LEAVES_A_STUBBORN_CHILD = _bounded(
+    f"import subprocess\nsubprocess.Popen([sys.executable, '-c', {GRANDCHILD_IGNORES_TERM!r}])"
+)
+
+
+def test_terminate_kills_whats_left_of_each_process_group_within_the_grace_period(tmp_path):
+    """A child ignoring SIGTERM is SIGKILLed at the end of the grace period, and a grandchild ignoring
+    it outlives its leader's clean exit only until the final SIGKILL to the group."""
+    services = _service("stubborn", STUBBORN) + _service("leader", LEAVES_A_STUBBORN_CHILD)
+    sup = _quiet_launcher(_manifest(tmp_path, services))
+    for c in sup.children:
+        sup._spawn(c, time.monotonic())
+    try:
+        out = sup.display.out
+        ready = wait_for(lambda: "ready stubborn" in out.getvalue() and "ready grandchild" in out.getvalue())
+        assert ready, out.getvalue()
+        t0 = time.monotonic()
+        sup._terminate(sup.children, grace_until=t0 + 0.5, kill_until=t0 + 1.0)
+        took = time.monotonic() - t0
+        stubborn, leader = sup.children
+        assert stubborn.state == leader.state == launch.STOPPED
+        assert stubborn.exit_code == 128 + signal.SIGKILL and leader.exit_code == 128 + signal.SIGTERM
+        assert took < 1.0, took
+        # every process holding a child's stdout / stderr gone: the launcher's readers see EOF
+        for c in sup.children:
+            for r in c.readers:
+                r.join(1.0)
+            assert not any(r.is_alive() for r in c.readers), f"{c.name}: part of its group is still up"
+    finally:
+        for c in sup.children:
+            try:
+                os.killpg(c.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
 
 
 def _sigterm_and_wait(run: Run) -> tuple[int, float]:
