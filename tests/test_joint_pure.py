@@ -1,6 +1,6 @@
 """Pure logic of the assisted joint's services: the emulator driven by an external simulator, the
 sim's episode protocol, the EMG pipeline (rates, NaN, flat, MVC), the learner's transition filter,
-the assist policy checks and its last good copy."""
+the assist policy checks and its last good copy, the assist service's control step (a fake bus)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from hilo.canbus import cansimple as cs
 from hilo.canbus.odrive_emulator import ODriveAxisConfig, ODriveAxisEmulator
 from hilo.emg.pipeline import EmgPipeline, MvcConfig, PipelineConfig
 from hilo.emg.sources import EmgHealth
-from hilo.learner.trainer import TransitionBuffer
+from hilo.learner.trainer import BufferConfig, TransitionBuffer
 from hilo.models import assist_policy
 from hilo.models import weights as wlib
 
@@ -137,6 +137,33 @@ def test_transition_buffer_drops_resets_and_bad_values():
     assert b.rejected == {"not_a_step": 1, "non_finite": 1, "shape": 1, "out_of_range": 1}
 
 
+def test_transition_buffer_kinematic_check_is_the_trapezoid():
+    """theta' - theta against dt (thd + thd') / 2, both ways: fast consistent steps are kept, steps
+    that a plain dt thd, or the sum instead of the difference, would take for consistent are not."""
+    b = TransitionBuffer()
+    assert b.add([0.0, 5.0, 1.5, 1.5], [5.0], [0.8, 11.0, 1.5, 1.5])  # accelerating: dt thd says 0.5
+    assert b.add([1.0, -6.0, 1.5, 1.5], [-5.0], [0.3, -8.0, 1.5, 1.5])  # backwards
+    assert not b.add([0.0, 5.0, 1.5, 1.5], [5.0], [-0.5, 5.0, 1.5, 1.5])  # moved against its velocity
+    assert not b.add([0.0, 5.0, 1.5, 1.5], [5.0], [0.5, -5.0, 1.5, 1.5])  # dt thd = 0.5: consistent alone
+    assert len(b) == 2 and b.rejected == {"not_a_step": 2}
+
+
+def test_transition_buffer_checks_the_next_state_and_the_torque_and_drops_the_oldest():
+    b = TransitionBuffer(BufferConfig(capacity=3))
+    step = ([0.1, 1.0, 1.5, 1.5], [0.2, 1.0, 1.5, 1.5])  # a consistent step
+    assert not b.add(step[0], [5.0], [0.2, 1.0, 1e3, 1.5])  # E' out of range
+    assert not b.add(step[0], [5.0], [0.2, 1.0, 1.5, -60.0])
+    assert not b.add(step[0], [np.nan], step[1])
+    assert not b.add(step[0], [np.inf], step[1])
+    assert len(b) == 0 and b.rejected == {"out_of_range": 2, "non_finite": 2}
+    for i in range(5):  # full at 3: the oldest goes
+        assert b.add([0.1 * i, 0.0, 1.5, 1.5], [float(i)], [0.1 * i, 0.0, 1.5, 1.5])
+    x, u, x1 = b.arrays()
+    assert u[:, 0].tolist() == [2.0, 3.0, 4.0] and len(b) == 3 and b.total == 5
+    np.testing.assert_allclose(x[:, 0], [0.2, 0.3, 0.4])
+    np.testing.assert_allclose(x1[:, 0], [0.2, 0.3, 0.4])
+
+
 # -- the assist policy package and its checks ---------------------------------------------------------
 
 
@@ -202,6 +229,140 @@ def test_policy_store_checks_swaps_and_persists(tmp_path):
     again = PolicyStore(PolicyStoreConfig(directory=str(tmp_path)))
     assert again.load_last_good() and again.version == 4
     assert again.controller.act(x) == pytest.approx(store.controller.act(x))
+
+
+def _linear_pkg(version, u_nm, u_max=10.0):
+    """u = u_max sin(0 . x + b): the same torque u_nm on every state."""
+    d = torch.float64
+    t = {
+        "kind_linear": torch.ones(1),
+        "weight": torch.zeros(1, 4, dtype=d),
+        "bias": torch.tensor([math.asin(u_nm / u_max)], dtype=d),
+        "u_max": torch.tensor([u_max], dtype=d),
+        "spec_state_dim": torch.tensor([4]),
+        "spec_angle_idx": torch.zeros(0, dtype=torch.int64),
+        "spec_policy_idx": torch.tensor([0, 1, 2, 3]),
+    }
+    return wlib.pack(assist_policy.MODEL, assist_policy.architecture_of(t), t, version)
+
+
+def test_policy_store_refuses_a_probe_torque_beyond_u_max():
+    """A policy whose own bound is wider than the joint's (20 N m against 10) answers the probe
+    state with 15 N m, or -15: refused, though finite and well formed."""
+    pytest.importorskip("hilo.models.pilco", reason="PILCO (branch pilco) not merged yet")
+    from hilo.assist.policy_store import PolicyStore, PolicyStoreConfig
+
+    store = PolicyStore(PolicyStoreConfig(directory=""), u_max_nm=10.0)
+    for version, u in ((1, 15.0), (2, -15.0)):
+        ok, why = store.offer(_linear_pkg(version, u, u_max=20.0))
+        assert not ok and "probe torque" in why and "outside +-10.0 N m" in why, why
+    assert store.version == -1 and store.controller is None and store.rejected == 2
+    ok, why = store.offer(_linear_pkg(3, 9.5, u_max=20.0))  # the same policy within the joint's bound
+    assert ok and store.controller.act(np.zeros(4)) == pytest.approx(9.5), why
+
+
+# -- the assist service's control step, without a bus ------------------------------------------------
+
+
+class _Pub:
+    def __init__(self):
+        self.sent: list = []
+
+    def put(self, msg, source_stamp_ns=None):
+        self.sent.append(msg)
+
+
+class _Bus:
+    """What `Assist` takes from a bus: counters, publishers that keep what they are given, and the
+    callbacks it subscribes (called by the test)."""
+
+    def __init__(self):
+        from hilo.core.health import Counters
+
+        self.counters = Counters("assist")
+        self.pubs: dict[str, _Pub] = {}
+        self.subs: dict = {}
+
+    def publisher(self, key, msg_type=None, **kw):
+        return self.pubs.setdefault(key, _Pub())
+
+    def subscribe(self, key, callback, msg_type=None, **kw):
+        self.subs[key] = callback
+
+
+@pytest.fixture
+def assist(monkeypatch):
+    """make(**config) -> (Assist started on a fake bus, clock): the service's monotonic clock is
+    clock["t"]. Exploration without spread (explore_sd_nm 0): u is the mean, clamped."""
+    from types import SimpleNamespace
+
+    from hilo.assist import service as svc_mod
+    from hilo.assist.policy_store import PolicyStoreConfig
+
+    clock = {"t": 100.0}
+    monkeypatch.setattr(svc_mod, "time", SimpleNamespace(monotonic=lambda: clock["t"]))
+
+    def make(**kw):
+        cfg = svc_mod.AssistConfig(policy=PolicyStoreConfig(directory=""), explore_sd_nm=0.0, **kw)
+        a = svc_mod.Assist(cfg, _Bus())
+        a.start()
+        return a, clock
+
+    return make
+
+
+def _at(a, clock, t, joint=None, e=(1.5, 1.5)):
+    """At time t: the joint state (theta, theta_dot) if given, then an OK envelope (one control step)."""
+    from hilo.core import keys
+    from hilo.core import messages as m
+
+    clock["t"] = 100.0 + t
+    if joint is not None:
+        a.on_joint(m.JointState(theta=joint[0], theta_dot=joint[1]), a.key(keys.JOINT))
+    env = m.EmgEnvelope(e_r=e[0], e_l=e[1], health=m.joint_pb2.EMG_HEALTH_OK)
+    a.on_envelope(env, a.key(keys.EMG_ENVELOPE))
+
+
+def _sent(a, topic):
+    from hilo.core import keys
+
+    return a.bus.pubs[a.key(getattr(keys, topic))].sent
+
+
+def test_assist_zeroes_the_torque_on_a_stale_joint_state(assist):
+    a, clock = assist()
+    _at(a, clock, 0.0, joint=(0.3, 0.1))
+    _at(a, clock, 0.05)  # the joint state 0.05 s old: fresh (joint_stale_s 0.1)
+    assert [x.torque for x in _sent(a, "TORQUE")] == [5.0, 5.0] and a.mode == "explore"
+    _at(a, clock, 0.2)  # 0.2 s old: stale
+    assert _sent(a, "TORQUE")[-1].torque == 0.0 and a.mode == "fallback_state"
+    assert len(_sent(a, "TRANSITIONS")) == 1  # only the one between the two fresh states
+    _at(a, clock, 0.3, joint=(0.32, 0.1))
+    assert _sent(a, "TORQUE")[-1].torque == 5.0 and a.mode == "explore"
+
+
+@pytest.mark.parametrize("mean", [50.0, -50.0])
+def test_assist_clamps_the_torque_to_u_max(assist, mean):
+    a, clock = assist(explore_mean_nm=mean)
+    _at(a, clock, 0.0, joint=(0.3, 0.1))
+    _at(a, clock, 0.1, joint=(0.31, 0.1))
+    assert [x.torque for x in _sent(a, "TORQUE")] == [math.copysign(10.0, mean)] * 2
+    (t,) = _sent(a, "TRANSITIONS")
+    assert list(t.action) == [math.copysign(10.0, mean)]  # the learner sees the torque applied
+
+
+def test_assist_publishes_no_transition_across_a_gap(assist):
+    """Envelopes 0.2 s apart (one lost): more than max_step_s (0.15 s), less than envelope_stale_s
+    (0.25 s, after which the tick would forget the previous step), so only the gap check stands."""
+    a, clock = assist()
+    _at(a, clock, 0.0, joint=(0.3, 0.1))
+    _at(a, clock, 0.2, joint=(0.32, 0.1))
+    assert len(_sent(a, "TORQUE")) == 2 and _sent(a, "TRANSITIONS") == []
+    _at(a, clock, 0.3, joint=(0.33, 0.1), e=(1.4, 1.3))
+    (t,) = _sent(a, "TRANSITIONS")
+    assert list(t.action) == [5.0]  # the states travel as float32
+    assert list(t.robot_state) == pytest.approx([0.32, 0.1, 1.5, 1.5], rel=1e-6)
+    assert list(t.next_state) == pytest.approx([0.33, 0.1, 1.4, 1.3], rel=1e-6)
 
 
 def test_joint_manifest_and_configs_load():

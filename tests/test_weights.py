@@ -59,3 +59,41 @@ def test_each_check_rejects(reason):
     with pytest.raises(w.WeightsRejected) as e:
         w.verify(pkg, _build, expected_model=expected, trusted_keys=trusted)
     assert e.value.reason == {"untrusted": "signature"}.get(reason, reason)
+
+
+@pytest.mark.parametrize("change", ["bytes", "model", "version"])
+def test_signature_covers_the_bytes_the_model_and_the_version(change):
+    """A signed package changed after signing so that it is consistent in itself (other bytes with
+    their own sha256, a model renamed to what the receiver expects, a newer version): it passes
+    every check but the signature, and the signature refuses it."""
+    priv, pub = w.generate_key()
+    pkg = w.sign(_pkg(), priv, "learner")
+    expected = "policy"
+    if change == "bytes":
+        torch.manual_seed(1)
+        other = w.pack("policy", {"n_in": 3, "n_out": 2}, _build({"n_in": 3, "n_out": 2}).state_dict(), 1)
+        assert other.sha256 != pkg.sha256
+        pkg.safetensors, pkg.sha256 = other.safetensors, other.sha256
+    elif change == "model":
+        pkg.model = expected = "humim"
+    else:
+        pkg.version += 1
+    w.verify(pkg, _build, expected_model=expected)  # without keys nothing else tells
+    with pytest.raises(w.WeightsRejected, match="bad signature from 'learner'") as e:
+        w.verify(pkg, _build, expected_model=expected, trusted_keys={"learner": pub})
+    assert e.value.reason == "signature"
+
+
+@pytest.mark.parametrize("change", ["missing", "extra"])
+def test_a_missing_or_an_extra_tensor_is_refused(change):
+    """The tensors must fit the architecture exactly: a missing one would leave the freshly built
+    module's initial values in use, an extra one would be ignored."""
+    tensors = dict(_build({"n_in": 3, "n_out": 2}).state_dict())
+    if change == "missing":
+        del tensors["bias"]
+    else:
+        tensors["scale"] = torch.ones(2)
+    pkg = w.pack("policy", {"n_in": 3, "n_out": 2}, tensors, 1)
+    with pytest.raises(w.WeightsRejected, match=r"weights rejected \(shape\)") as e:
+        w.verify(pkg, _build, expected_model="policy")
+    assert e.value.reason == "shape"
