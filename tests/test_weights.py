@@ -61,11 +61,11 @@ def test_each_check_rejects(reason):
     assert e.value.reason == {"untrusted": "signature"}.get(reason, reason)
 
 
-@pytest.mark.parametrize("change", ["bytes", "model", "version"])
-def test_signature_covers_the_bytes_the_model_and_the_version(change):
+@pytest.mark.parametrize("change", ["bytes", "model", "version", "architecture", "metrics"])
+def test_signature_covers_everything_that_travels_with_the_bytes(change):
     """A signed package changed after signing so that it is consistent in itself (other bytes with
-    their own sha256, a model renamed to what the receiver expects, a newer version): it passes
-    every check but the signature, and the signature refuses it."""
+    their own sha256, a model renamed to what the receiver expects, a newer version, an architecture
+    that still builds, other metrics): it passes every check but the signature, which refuses it."""
     priv, pub = w.generate_key()
     pkg = w.sign(_pkg(), priv, "learner")
     expected = "policy"
@@ -76,8 +76,12 @@ def test_signature_covers_the_bytes_the_model_and_the_version(change):
         pkg.safetensors, pkg.sha256 = other.safetensors, other.sha256
     elif change == "model":
         pkg.model = expected = "humim"
-    else:
+    elif change == "version":
         pkg.version += 1
+    elif change == "architecture":
+        pkg.architecture = {**pkg.architecture, "note": "changed after signing"}
+    else:
+        pkg.metrics = {**pkg.metrics, "predicted_cost": -1.0}
     w.verify(pkg, _build, expected_model=expected)  # without keys nothing else tells
     with pytest.raises(w.WeightsRejected, match="bad signature from 'learner'") as e:
         w.verify(pkg, _build, expected_model=expected, trusted_keys={"learner": pub})
@@ -97,3 +101,4 @@ def test_a_missing_or_an_extra_tensor_is_refused(change):
     with pytest.raises(w.WeightsRejected, match=r"weights rejected \(shape\)") as e:
         w.verify(pkg, _build, expected_model="policy")
     assert e.value.reason == "shape"
+    assert ('"bias"' if change == "missing" else '"scale"') in str(e.value)  # the message names the key

@@ -1,5 +1,5 @@
 """Model weights as they travel and rest: safetensors bytes plus model name, architecture, version,
-sha256, training metrics and an Ed25519 signature by the learner's key.
+sha256, training metrics and an Ed25519 signature by the learner's key over all of them.
 
 A receiver checks all of it before use (`verify`): the model name, the sha256 of the bytes, the
 signature when it trusts a key, that every tensor is finite, and that the tensors fit the
@@ -42,7 +42,11 @@ class WeightsPackage:
     meta: dict[str, Any] = field(default_factory=dict)  # training config, data hashes: disk only
 
     def signed_payload(self) -> bytes:
-        return f"hilo-weights|{self.model}|{self.version}|{self.sha256}".encode()
+        """What the signature covers: everything that travels with the bytes (the architecture decides
+        how the tensors are used, the metrics what a receiver is told of them), as canonical JSON."""
+        arch = json.dumps(self.architecture, sort_keys=True, separators=(",", ":"))
+        metrics = json.dumps(self.metrics, sort_keys=True, separators=(",", ":"))
+        return f"hilo-weights-v2|{self.model}|{self.version}|{self.sha256}|{arch}|{metrics}".encode()
 
 
 def pack(
@@ -144,7 +148,8 @@ def verify(
     try:
         module.load_state_dict(tensors, strict=True)
     except RuntimeError as e:
-        raise WeightsRejected("shape", str(e).splitlines()[0]) from None
+        # torch's message names the missing and unexpected keys and the mismatched shapes on its later lines
+        raise WeightsRejected("shape", " ".join(line.strip() for line in str(e).splitlines())) from None
     module.eval()
     return module
 
