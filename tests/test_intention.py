@@ -8,7 +8,7 @@ import torch
 
 from hilo.intention import data as idata
 from hilo.intention import metrics
-from hilo.intention.predictor import IntentionPredictor
+from hilo.intention.predictor import DesiredCoupling, IntentionPredictor
 from hilo.intention.train import TrainConfig, evaluate, fit, fit_normalisation
 from hilo.models import coupling as cm
 from hilo.models import humim as hm
@@ -151,6 +151,51 @@ def test_untrained_coupling_holds_and_orientation_is_relative():
     x2 = x.clone()
     x2[..., 3] += 2 * np.pi + 1.0  # another heading origin (and a wrap): same features
     assert torch.allclose(c.features(x), c.features(x2), atol=1e-5)
+
+
+def test_predictor_swap_refuses_a_humim_of_another_history_or_horizon():
+    p = IntentionPredictor(hm.HuMIM(), None)
+    s = walk(25)
+    for x in s:
+        p.update("a", x)
+    old = p.humim
+    for cfg in (hm.HuMIMConfig(history=12), hm.HuMIMConfig(horizon=5)):
+        with pytest.raises(ValueError, match="history/horizon"):
+            p.swap(humim=hm.HuMIM(cfg))
+        assert p.humim is old and (p.history, p.horizon) == (20, 10)
+    new = hm.HuMIM()
+    p.swap(humim=new)  # the same shape: swapped in, the track's history kept
+    assert p.humim is new and p.tracks == ["a"]
+    assert p.update("a", s[-1]).states.shape == (10, 4)
+
+
+def test_desired_coupling_starts_at_the_rule_and_holds_through_a_non_finite_forecast():
+    d = DesiredCoupling(default_stride_m=0.7)
+    # no stride measured yet: the default stride, the reference rollator's separation for half of it
+    assert d.features(0.0, 0.2) == pytest.approx([0.5, 0.0, 0.7, 0.2])
+    d.advance(np.tile([0.62, 0.05], (10, 1)))
+    assert d.features(1.2, 0.2) == pytest.approx([0.62, 0.05, 1.2, 0.2])  # the forecast's first step
+    # the predictor's forecast before any coupling was given is NaN: the desired value is held
+    nan = IntentionPredictor(hm.HuMIM(), None).predict(walk(5)).coupling
+    assert np.isnan(nan).all()
+    d.advance(nan)
+    later = np.tile([0.7, 0.1], (10, 1))
+    later[-1, 1] = np.inf  # finite now, not later: held as well
+    d.advance(later)
+    assert d.features(1.2, 0.2) == pytest.approx([0.62, 0.05, 1.2, 0.2])
+    d.reset()
+    assert d.features(1.0, 0.2) == pytest.approx([0.65, 0.0, 1.0, 0.2])
+
+
+def test_desired_coupling_unwraps_the_heading():
+    d = DesiredCoupling()
+    # walking in circles: the heading given wraps at +-pi, the one fed to the forecaster does not
+    true = np.concatenate([np.linspace(2.8, 2.8 + 4 * np.pi, 120), np.linspace(2.8 + 4 * np.pi, 1.0, 60)])
+    given = (true + np.pi) % (2 * np.pi) - np.pi
+    out = np.array([d.features(1.2, h)[3] for h in given])
+    assert np.allclose(out, true)
+    d.reset()  # a new user: the heading as given
+    assert d.features(1.2, given[-1])[3] == pytest.approx(given[-1])
 
 
 @pytest.mark.slow  # ~5 s on an idle core: 20 epochs of a tiny HuMIM

@@ -67,6 +67,63 @@ def test_walls_of_a_rectangle_room():
     assert np.allclose(r, [3.0, 2.0, 1.0, 2 * np.sqrt(2), 2.0])
 
 
+def test_a_circle_behind_the_ray_origin_is_not_hit():
+    # a leg behind the laser lies on the ray's line at t = -1.1 (and -0.9): no return, not a negative range
+    behind = L.Scene(circles=np.array([[-1.0, 0.0]]), radii=np.array([0.1]))
+    assert np.isinf(L.cast(np.zeros(2), np.array([0.0]), behind)).all()
+    both = L.Scene(circles=np.array([[-1.0, 0.0], [2.0, 0.0]]), radii=np.array([0.1, 0.1]))
+    assert L.cast(np.zeros(2), np.array([0.0, np.pi]), both) == pytest.approx([1.9, 0.9])
+    # in a scan: the leg in the blind sector behind the sensor leaves the beams in front without return
+    laser = L.Laser(L.LaserConfig(dropout_prob=0.0))
+    r = laser.scan((0.0, 0.0, np.pi), behind, noise=False)  # laser at the origin looking along +x
+    assert np.isinf(r).all()
+
+
+def test_wall_segments_end_where_they_end():
+    # a short board across the front (x = 1, |y| <= 0.2) before a long wall at x = 3
+    board = np.array([[[1.0, -0.2], [1.0, 0.2]]])
+    wall = np.array([[[3.0, -10.0], [3.0, 10.0]]])
+    ang = np.radians(np.linspace(-40, 40, 161))
+    r = L.cast(np.zeros(2), ang, L.Scene(segments=np.concatenate([board, wall])))
+    on_board = np.abs(np.tan(ang)) <= 0.2
+    assert 0 < on_board.sum() < len(ang)
+    assert np.allclose(r[on_board], 1.0 / np.cos(ang[on_board]))
+    assert np.allclose(r[~on_board], 3.0 / np.cos(ang[~on_board]))  # past either end of the board
+    # the board alone: a ray past its end (its line at y = 1, u = 1.5) or before its start sees nothing
+    r = L.cast(np.zeros(2), np.radians([0.0, 45.0, -45.0]), L.Scene(segments=board))
+    assert r[0] == pytest.approx(1.0) and np.isinf(r[1:]).all()
+
+
+def test_returns_closer_than_range_min_are_no_returns():
+    laser = L.Laser(L.LaserConfig(dropout_prob=0.0))
+    # a wall 10 mm in front of the laser (at the origin, looking along +x): true range 0.01 / cos(a)
+    scene = L.Scene(segments=np.array([[[0.01, -1.0], [0.01, 1.0]]]))
+    r = laser.scan((0.0, 0.0, np.pi), scene, noise=False)
+    a = laser.cfg.angles
+    truth = np.where(np.cos(a) > 0, 0.01 / np.cos(a), np.inf)
+    close = truth < laser.cfg.range_min
+    assert close.sum() > 100 and np.isnan(r[close]).all()
+    far = (truth > laser.cfg.range_min + 1e-6) & np.isfinite(truth) & (truth < 1.0)
+    assert far.sum() > 10 and np.allclose(r[far], truth[far], rtol=1e-5)
+
+
+def test_laser_mount_offset_and_yaw_in_the_world():
+    cfg = L.LaserConfig(mount_x_m=0.3, mount_y_m=0.1, mount_yaw=np.pi, dropout_prob=0.0)
+    laser = L.Laser(cfg)
+    # robot at (1, 2) heading +y: 0.3 m forward is +y, 0.1 m to its left is -x; the laser faces -y
+    x, y, th = laser.pose_in_world((1.0, 2.0, np.pi / 2))
+    assert (x, y) == pytest.approx((0.9, 2.3)) and th == pytest.approx(1.5 * np.pi)
+    # heading 0.6 rad: forward (cos, sin) 0.6, left (-sin, cos) 0.6
+    c, s = np.cos(0.6), np.sin(0.6)
+    x, y, th = laser.pose_in_world((-0.5, 0.4, 0.6))
+    assert (x, y) == pytest.approx((-0.5 + 0.3 * c - 0.1 * s, 0.4 + 0.3 * s + 0.1 * c))
+    assert th == pytest.approx(0.6 + np.pi)
+    # the scan is taken from there: a leg 1.3 m behind the robot's laser, on its boresight
+    scene = L.Scene(circles=np.array([[0.9, 1.0]]), radii=np.array([0.06]))
+    r = laser.scan((1.0, 2.0, np.pi / 2), scene, noise=False)
+    assert r[np.argmin(np.abs(cfg.angles))] == pytest.approx(1.3 - 0.06, abs=1e-6)
+
+
 def test_laser_faces_back_from_the_robot_and_marks_no_returns():
     laser = L.Laser(L.LaserConfig(dropout_prob=0.0))
     # robot at (1, 0) heading +x: its laser looks towards -x, where the leg is
@@ -141,6 +198,56 @@ def test_reference_first_order_lag():
     xy = np.cumsum(v * DT, axis=0)
     ref = R.reference_rollator(t, xy, v, 0.5)
     assert np.max(np.abs(ref.bearing)) > 0.2 and abs(ref.bearing[-1]) < 1e-3
+
+
+@pytest.mark.parametrize("omega", [0.5, -0.5])
+def test_reference_bearing_in_a_turn_by_hand(omega):
+    # 2 s straight along +x at 1 m/s, then a turn at `omega` rad/s (left for omega > 0)
+    t = DT * np.arange(300)
+    i0 = 70
+    th = omega * DT * np.maximum(np.arange(len(t)) - i0, 0)
+    v = np.stack([np.cos(th), np.sin(th)], 1)
+    xy = np.cumsum(v * DT, axis=0)
+    ref = R.reference_rollator(t, xy, v, 0.5)
+    sep = 0.5 + 0.15  # step length + 0.15 m, inside [0.45, 0.90]
+    assert np.allclose(ref.separation, sep)
+    # straight: the rollator 0.65 m ahead of the CoM along +x, bearing 0
+    assert np.allclose(ref.bearing[: i0 + 1], 0.0, atol=1e-12)
+    assert np.allclose(ref.pose[: i0 + 1, :2] - xy[: i0 + 1], [sep, 0.0], atol=1e-12)
+    # in the turn the rollator's direction psi lags the walking direction th by the first-order lag
+    # (alpha = 1 - exp(-dt / 0.3 s)) of a ramp: th - psi after k steps = omega dt (1 - a)(1 - (1 - a)^k) / a
+    a = 1 - np.exp(-DT / 0.3)
+    k = np.arange(len(t) - i0)
+    lag = omega * DT * (1 - a) * (1 - (1 - a) ** k) / a
+    bearing = -lag  # psi - th: a left turn leaves the rollator to the right of the walking direction
+    assert np.allclose(ref.bearing[i0:], bearing, atol=1e-9)
+    assert np.sign(ref.bearing[-1]) == -np.sign(omega)
+    assert abs(ref.bearing[-1]) == pytest.approx(abs(omega) * 0.3, rel=0.1)  # about omega tau
+    # the rollator is `sep` from the CoM along the walking direction turned by the bearing ...
+    psi = th[i0:] + bearing
+    d = ref.pose[i0:, :2] - xy[i0:]
+    assert np.allclose(d, sep * np.stack([np.cos(psi), np.sin(psi)], 1), atol=1e-9)
+    # ... i.e. on the outside of the turn: to the right of a left-turning user, and the reverse
+    lateral = -np.sin(th[i0:]) * d[:, 0] + np.cos(th[i0:]) * d[:, 1]
+    assert np.all(np.sign(lateral[5:]) == -np.sign(omega))
+    assert np.allclose(ref.pose[i0:, 2], psi)  # heading: walking direction + bearing
+
+
+def test_reference_holds_the_walking_direction_below_min_speed():
+    # 2 s at 1 m/s along +x, then standing, swaying sideways at 0.08 m/s (under the 0.1 m/s)
+    t = DT * np.arange(200)
+    v = np.where((t < 2.0)[:, None], [1.0, 0.0], [0.0, 0.08])
+    xy = np.cumsum(v * DT, axis=0)
+    ref = R.reference_rollator(t, xy, v, 0.5)
+    assert np.allclose(ref.pose[:, 2], 0.0, atol=1e-12) and np.allclose(ref.bearing, 0.0, atol=1e-12)
+    assert np.allclose(ref.pose[:, :2] - xy, [0.65, 0.0], atol=1e-12)  # still ahead along +x
+    # the threshold is the config's: at 0.4 m/s a 0.3 m/s walk to the left is standing too
+    v = np.where((t < 2.0)[:, None], [1.0, 0.0], [0.0, 0.3])
+    xy = np.cumsum(v * DT, axis=0)
+    ref = R.reference_rollator(t, xy, v, 0.5, R.ReferenceConfig(min_speed_mps=0.4))
+    assert np.allclose(ref.pose[:, 2], 0.0, atol=1e-12)
+    ref = R.reference_rollator(t, xy, v, 0.5)  # walking at the default threshold: the rollator turns
+    assert ref.pose[-1, 2] == pytest.approx(np.pi / 2, abs=1e-3)
 
 
 # ---- base ----
