@@ -169,6 +169,20 @@ def test_predictor_swap_refuses_a_humim_of_another_history_or_horizon():
     assert p.update("a", s[-1]).states.shape == (10, 4)
 
 
+def test_predictor_swap_refuses_a_coupling_of_another_horizon():
+    # as the constructor does: a coupling forecast of another length than the states' would make
+    # every HumanForecast invalid ("coupling length differs from states")
+    with pytest.raises(ValueError, match="horizon"):
+        IntentionPredictor(hm.HuMIM(), cm.CouplingForecaster(cm.CouplingConfig(horizon=5)))
+    old = cm.CouplingForecaster()
+    p = IntentionPredictor(hm.HuMIM(), old)
+    with pytest.raises(ValueError, match="horizon"):
+        p.swap(coupling=cm.CouplingForecaster(cm.CouplingConfig(horizon=5)))
+    assert p.coupling is old
+    st, cp = p.predict(walk(20), np.tile([0.7, 0.0, 1.3, 0.0], (20, 1)))
+    assert len(cp) == len(st) == 10
+
+
 def test_desired_coupling_starts_at_the_rule_and_holds_through_a_non_finite_forecast():
     d = DesiredCoupling(default_stride_m=0.7)
     # no stride measured yet: the default stride, the reference rollator's separation for half of it

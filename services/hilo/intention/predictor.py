@@ -92,6 +92,8 @@ class IntentionPredictor:
                 raise ValueError("new HuMIM has a different history/horizon")
             self.humim = humim.eval()
         if coupling is not None:
+            if coupling.cfg.horizon != self.horizon:
+                raise ValueError("new coupling has a different horizon")
             self.coupling = coupling.eval()
             self.c_history = coupling.cfg.history
 
