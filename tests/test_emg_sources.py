@@ -207,3 +207,78 @@ def test_mains_hum_on_a_quiet_channel_is_not_saturation():
     mon = EmgHealthMonitor(fs, 1)
     seen = {mon.update(x[i : i + 20, None], i / fs) for i in range(0, t.size, 20)}
     assert EmgHealth.SATURATED not in seen and EmgHealth.OK in seen
+
+
+def _write_biosppy(path, counts, fs_hz, bits, columns):
+    """A BioSPPy text file in the documented format: '#' header lines, then one column of counts or
+    `seq, digital, emg` with the EMG third."""
+    lines = [f"# Sampling Rate (Hz):= {fs_hz:.2f}", f"# Resolution:= {bits}"]
+    for i, c in enumerate(counts):
+        lines.append(f"{c}" if columns == 1 else f"{i % 16}\t0\t{c}")
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("bits,columns", [(10, 3), (16, 1)])
+def test_biosppy_resolution_header_scales_the_counts(tmp_path, bits, columns):
+    """The only real BioSPPy file is 12-bit: a 10- or 16-bit one converts with its own 2**bits."""
+    mid = 2 ** (bits - 1)
+    counts = [mid, mid + 1, mid - 7, 0, 2**bits - 1]
+    f = tmp_path / "emg.txt"
+    _write_biosppy(f, counts, 500.0, bits, columns)
+    rec = load_recording(f)
+    assert rec.fs_hz == 500.0 and rec.samples_mv.shape == (5, 1)
+    step = 3.3 / 2**bits / 1009 * 1000  # one count in mV at this resolution
+    np.testing.assert_allclose(rec.samples_mv[:3, 0], [0.0, step, -7 * step], rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(rec.samples_mv[:, 0], bitalino_counts_to_mv(counts, bits), rtol=1e-12)
+    assert rec.samples_mv[3, 0] == pytest.approx(-rec.rail_mv)  # count 0 is the negative rail
+
+
+def test_replay_loops_when_asked(tmp_path):
+    f = tmp_path / "emg.txt"
+    counts = np.arange(2000, 2025)
+    _write_biosppy(f, counts, 1000.0, 12, 1)
+    once = list(FileReplaySource(f, block_samples=10).blocks())
+    assert [len(b) for b in once] == [10, 10, 5]
+    x = np.concatenate(once)[:, 0]
+    src = FileReplaySource(f, block_samples=10, loop=True)
+    it = src.blocks()
+    looped = [next(it) for _ in range(7)]  # would stop after 3 without the loop
+    assert [len(b) for b in looped] == [10, 10, 5, 10, 10, 5, 10]
+    np.testing.assert_array_equal(np.concatenate(looped)[:, 0], np.concatenate([x, x, x[:10]]))
+
+
+def test_serial_source_end_of_stream_is_a_disconnect(tmp_path):
+    """A device node that reports end of stream (a FIFO whose writer went away) raises ConnectionError:
+    the service's cue to close and reopen, not silence forever."""
+    fifo = tmp_path / "emg_fifo"
+    os.mkfifo(fifo)
+    src = SerialAdcSource(str(fifo))  # not a tty: read as raw bytes
+    w = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+    try:
+        counts = np.arange(20, dtype=np.int16).reshape(10, 2)
+        os.write(w, encode_frame(7, counts, 1000))
+        got = []
+        deadline = time.monotonic() + 2
+        while not got and time.monotonic() < deadline:
+            got += src.read(0.05)
+        assert [f.seq for f in got] == [7]
+        np.testing.assert_array_equal(got[0].counts, counts)
+    finally:
+        os.close(w)
+    with pytest.raises(ConnectionError, match="end of stream"):
+        src.read(1.0)
+    src.close()
+
+
+def test_health_does_not_judge_flat_on_a_partial_window():
+    """Flat is judged on a full window only: a constant first 0.2 s is not yet FLAT."""
+    mon = EmgHealthMonitor(1000.0, 1)  # 0.5 s window: 500 samples
+    t = 0.0
+    for _ in range(20):
+        t += 0.01
+        state = mon.update(np.full((10, 1), 0.0123), t)
+    assert state is EmgHealth.NO_DATA_YET and mon.channel_state == [EmgHealth.NO_DATA_YET]
+    for _ in range(30):
+        t += 0.01
+        state = mon.update(np.full((10, 1), 0.0123), t)
+    assert state is EmgHealth.FLAT

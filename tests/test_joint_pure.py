@@ -125,6 +125,60 @@ def test_pipeline_1khz_one_channel_and_mvc_calibration(tmp_path):
     np.testing.assert_allclose(p2.calibration.e_max, e_max)
 
 
+def test_pipeline_calibrates_on_healthy_windows_only():
+    """MVC windows count only while the health is OK: a saturated start (clipping at the configured
+    rail) would otherwise set E_max from the clipped bursts."""
+    rng = np.random.default_rng(2)
+    p = EmgPipeline(
+        PipelineConfig(channels=(0, -1), rail_mv=1.0, mvc=MvcConfig(calibration_s=1.6, percentile=100.0))
+    )
+    envs, t = [], 0.0
+    for i in range(125):  # 2.5 s of 5-sample blocks at 250 Hz; the first 0.6 s clips at the rail
+        t += 0.02
+        x = np.clip(rng.normal(0, 3.0, (5, 1)), -1, 1) if i < 30 else rng.normal(0, 0.1, (5, 1))
+        envs += [(t, e) for e in p.feed(x, 250.0, t, int(t * 1e9))]
+    k = next(i for i, (tt, _) in enumerate(envs) if tt - envs[0][0] >= 1.6)  # the E that ends it
+    during = [e for _, e in envs[: k + 1]]
+    sat = [e.e[0] for e in during if e.health is EmgHealth.SATURATED]
+    ok = [e.e[0] for e in during if e.health is EmgHealth.OK]
+    assert len(sat) >= 5 and len(ok) >= 3
+    e_max = p.calibration.e_max
+    assert e_max[0] == pytest.approx(max(ok)) and e_max[0] < 0.5 * max(sat)
+    assert e_max[1] == 5.0  # the absent channel keeps its configured E_max
+
+
+def test_pipeline_uses_the_configured_rail():
+    """Noise reaching +-1 mV without piling up on one value: saturated against a configured 1 mV rail,
+    which the rail-unknown check cannot tell; a rail the source reports wins over the configured one."""
+    rng = np.random.default_rng(3)
+
+    def health(cfg, rail_mv=None):
+        p, t = EmgPipeline(cfg), 0.0
+        for _ in range(50):
+            t += 0.02
+            p.feed(rng.normal(0, 1.0, (5, 2)), 250.0, t, int(t * 1e9), rail_mv)
+        return p.health
+
+    assert health(PipelineConfig()) is EmgHealth.OK
+    assert health(PipelineConfig(rail_mv=1.0)) is EmgHealth.SATURATED
+    assert health(PipelineConfig(rail_mv=1.0), rail_mv=10.0) is EmgHealth.OK
+
+
+def test_pipeline_stamps_each_e_at_its_window_end_inside_a_block():
+    """Blocks of 7 samples at 250 Hz end off the 25-sample E windows: each E carries the stamp of its
+    window's last sample, not that of the block that completed it."""
+    rng = np.random.default_rng(4)
+    p = EmgPipeline()
+    t0_ns, dt_ns = 10**18, 4_000_000  # sample k at t0 + k * 4 ms
+    envs, n = [], 0
+    for _ in range(60):
+        n += 7
+        envs += p.feed(_emg(rng, 7), 250.0, n * 0.004, t0_ns + (n - 1) * dt_ns)  # the block's last sample
+    assert len(envs) == 60 * 7 // 25
+    want = [t0_ns + (25 * j + 24) * dt_ns for j in range(len(envs))]
+    np.testing.assert_allclose([e.stamp_ns for e in envs], want, rtol=0, atol=1)
+
+
 def test_transition_buffer_drops_resets_and_bad_values():
     b = TransitionBuffer()
     assert b.add([0.1, 1.0, 1.5, 1.5], [5.0], [0.2, 1.0, 1.4, 1.5])
