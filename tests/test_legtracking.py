@@ -269,3 +269,164 @@ def test_stride_estimate_holds_the_last_stride_and_starts_from_a_step():
             last = g.stride_length_m
         assert g.stride_estimate_m == last  # held through the failed ones
     assert abs(states[-1].stride_estimate_m - p.stride_m) < 0.05
+
+
+def test_a_scan_gap_longer_than_max_dt_starts_the_search_over():
+    """After a gap between scans longer than max_dt_s the prediction is worthless: the track is dropped
+    even though the user is in view, and found again (confirmed afresh) a few scans later. A gap just
+    under it keeps the track."""
+    cfg = TrackerConfig()
+    person = np.array([[0.8, 0.1], [0.8, -0.1]])
+    tr = PersonTracker(HOKUYO, cfg)
+    est = run_static(tr, lambda k: person, 10)
+    assert est[-1].status == "tracking"
+    t = est[-1].stamp_s + 0.9 * cfg.max_dt_s
+    e = tr.update(legs_at(HOKUYO, person, seed=50), t)
+    assert e.status == "tracking" and e.found and e.reacquisitions_count == 0
+    t += 1.2 * cfg.max_dt_s
+    e = tr.update(legs_at(HOKUYO, person, seed=51), t)
+    assert e.status == "lost" and not e.found and e.measurement is None
+    after = [tr.update(legs_at(HOKUYO, person, seed=52 + k), t + (k + 1) * 0.028) for k in range(3)]
+    assert after[-1].found and after[-1].reacquisitions_count == 1
+
+
+def test_tracking_ignores_a_gated_segment_that_is_no_leg():
+    """A flat board 0.6 m wide, 10 cm in front of the tracked legs, hides them: its segment lies within
+    both gates, but its leg probability is under leg_prob_track, so the track coasts on its prediction
+    instead of measuring the user at the board."""
+    cfg = TrackerConfig()
+    person = np.array([[0.8, 0.1], [0.8, -0.1]])
+    tr = PersonTracker(HOKUYO, cfg)
+    good = run_static(tr, lambda k: person, 10)[-1]
+    assert good.status == "tracking"
+    a = HOKUYO.angles
+    board = np.full(a.size, np.inf)
+    m = (np.abs(a) < math.pi / 2) & (np.abs(0.7 * np.tan(a)) < 0.3)
+    board[m] = 0.7 / np.cos(a[m])
+    r = np.minimum(legs_at(HOKUYO, person, seed=60, extra=[[3.0, 2.0]]), board)
+    seg = segments(HOKUYO, r)
+    near = np.hypot(*(seg.centroid - [good.x, good.y]).T) < cfg.person_gate_m
+    assert near.sum() == 1 and LegClassifier()(seg)[near][0] < cfg.leg_prob_track
+    e = tr.update(r, good.stamp_s + 0.028)
+    assert e.status == "coasting" and e.measurement is None
+    assert not e.left_leg.visible and not e.right_leg.visible
+    assert math.hypot(e.x - good.x, e.y - good.y) < 0.01
+
+
+def test_coasting_legs_move_with_the_person_not_on_their_swing():
+    """While coasting, each leg track takes the person's velocity: a leg caught mid-swing (or in stance
+    while the body moves) would otherwise run off on its own velocity."""
+    p = WalkParams(stride_m=1.0, cadence_hz=0.9)
+    dt = 0.028
+    t = np.arange(0.0, 1.5, dt)
+    a, b = walking_legs(p, t)
+    sensor = np.array([-1.0, 0.0])  # behind the user, facing their back
+    tr = PersonTracker(HOKUYO)
+    for k in range(t.size):
+        c = to_sensor(np.stack([a[k], b[k]]), sensor, np.float64(0.0))
+        e = tr.update(legs_at(HOKUYO, c, seed=k), t[k])
+    assert e.status == "tracking"
+    vp = np.array([e.vx, e.vy])
+    vl = [np.array([leg.vx, leg.vy]) for leg in (e.left_leg, e.right_leg)]
+    assert max(np.hypot(*(v - vp)) for v in vl) > 0.3  # the legs' own velocities differ from the body's
+    e = tr.update(legs_at(HOKUYO, [[3.0, 2.0]], seed=99), t[-1] + dt)  # only a pole far off: no legs
+    assert e.status == "coasting"
+    for leg in (e.left_leg, e.right_leg):
+        assert (leg.vx, leg.vy) == (e.vx, e.vy)
+
+
+def test_odometry_rotation_carries_a_walking_persons_velocity():
+    """The rollator turns on the spot (1.4 rad/s) while the user walks past at 0.8 m/s: the velocity
+    stays the world velocity, expressed in each new laser frame. Then, on one scan without the user,
+    the state is exactly the previous one carried into the new frame and predicted: x = [R (p - t),
+    R v], P = T P T^T with T = diag(R, R). (The tracker's noises are isotropic, so its P is unchanged by
+    a rotation: the covariance's rotation is checked on the filter alone, below.)"""
+    import copy
+
+    cfg = TrackerConfig()
+    tr = PersonTracker(HOKUYO, cfg)
+    v = np.array([0.0, 0.8])  # to the left in the world
+    stand = np.array([[0.9, 0.1], [0.9, -0.1]])
+    dt, yaw, err = 0.028, 0.0, []
+    for k in range(60):
+        dth = 0.04 if k else 0.0
+        yaw += dth
+        c = to_sensor(stand + v * k * dt, np.zeros(2), np.float64(yaw))
+        e = tr.update(legs_at(HOKUYO, c, seed=k), k * dt, None if k == 0 else (0.0, 0.0, dth))
+        vt = to_sensor(v, np.zeros(2), np.float64(yaw))
+        err.append(math.hypot(e.vx - vt[0], e.vy - vt[1]))
+    assert e.found and e.status == "tracking"
+    assert np.sqrt(np.mean(np.square(err[-20:]))) < 0.06, err[-20:]
+    # One coasting scan (only a pole far off) after a move of (5, -2) cm and a turn of 0.3 rad.
+    ref = copy.deepcopy(tr.person)
+    dx, dy, dth = 0.05, -0.02, 0.3
+    rot = np.array([[math.cos(dth), math.sin(dth)], [-math.sin(dth), math.cos(dth)]])
+    ref.x = np.concatenate([rot @ (ref.x[:2] - [dx, dy]), rot @ ref.x[2:]])
+    t4 = np.kron(np.eye(2), rot)
+    ref.P = t4 @ ref.P @ t4.T
+    ref.predict(dt, cfg.person_accel_psd)
+    e = tr.update(legs_at(HOKUYO, [[3.0, 2.0]], seed=99), 60 * dt, (dx, dy, dth))
+    assert e.status == "coasting"
+    assert np.allclose(tr.person.x, ref.x, atol=1e-12) and np.allclose(tr.person.P, ref.P, atol=1e-12)
+    assert np.allclose([e.vx, e.vy], ref.x[2:], atol=1e-12)
+
+
+def test_kalman_transform_rotates_position_velocity_and_covariance():
+    """CVKalman.transform into a frame moved by (dx, dy, dth), checked against the frame built by hand:
+    the new frame's x axis is the old (cos dth, sin dth). The covariance is anisotropic and correlated,
+    so that leaving it unrotated shows."""
+    from hilo.algorithms.legtracking.kalman import CVKalman, frame_change
+
+    rng = np.random.default_rng(7)
+    g = rng.normal(size=(4, 4))
+    p0 = g @ g.T + 0.1 * np.eye(4)
+    kf = CVKalman(np.array([1.2, -0.4]), 0.01, 0.25, vel=np.array([0.7, 0.3]))
+    kf.P = p0.copy()
+    x0 = kf.x.copy()
+    dx, dy, dth = 0.3, -0.1, 0.6
+    kf.transform(*frame_change((dx, dy, dth)))
+    ex, ey = np.array([math.cos(dth), math.sin(dth)]), np.array([-math.sin(dth), math.cos(dth)])
+    d = x0[:2] - [dx, dy]
+    assert np.allclose(kf.pos, [d @ ex, d @ ey], atol=1e-12)
+    assert np.allclose(kf.vel, [x0[2:] @ ex, x0[2:] @ ey], atol=1e-12)  # a velocity is not shifted
+    rot = np.stack([ex, ey])
+    t4 = np.zeros((4, 4))
+    t4[:2, :2] = t4[2:, 2:] = rot
+    assert np.allclose(kf.P, t4 @ p0 @ t4.T, atol=1e-12)
+    # The variance along the new x axis is the old variance along ex.
+    assert kf.P[0, 0] == pytest.approx(ex @ p0[:2, :2] @ ex)
+    assert kf.P[2, 2] == pytest.approx(ex @ p0[2:, 2:] @ ex)
+
+
+def test_a_non_finite_stamp_is_dropped_and_not_taken():
+    """A NaN or infinite stamp is a bad scan ("stamp_not_finite"), also on the first scan and without a
+    wall clock to compare with; the last good stamp stays the reference, and the tracker is untouched."""
+    from hilo.algorithms.legtracking import ScanValidator
+
+    person = np.array([[0.8, 0.1], [0.8, -0.1]])
+    r = legs_at(HOKUYO, person)
+    v = ScanValidator(HOKUYO)
+    assert v.check(r, math.nan) == "stamp_not_finite" and v.last_stamp is None
+    assert v.check(r, 1.0) is None
+    for t in (math.nan, math.inf, -math.inf):
+        assert v.check(r, t) == "stamp_not_finite"
+    assert v.last_stamp == 1.0
+    assert v.check(r, 1.028) is None
+    assert v.stats.by_reason == {"stamp_not_finite": 4} and v.stats.accepted_count == 2
+    tr = PersonTracker(HOKUYO)
+    good = run_static(tr, lambda k: person, 10)[-1]
+    e = tr.update(r, math.nan)
+    assert not e.scan_ok and e.drop_reason == "stamp_not_finite"
+    assert (e.x, e.y, e.status, e.stamp_s) == (good.x, good.y, good.status, good.stamp_s)
+    assert tr.update(r, good.stamp_s + 0.028).found
+
+
+def test_projector_keeps_only_returns_within_the_range_limits():
+    """Below range_min (the window, dirt on it) and at or beyond range_max, and NaN/inf: no point."""
+    geom = ScanGeometry(angle_min=-0.5, angle_increment=0.1, n_beams=9, range_min=0.05, range_max=4.0)
+    r = np.array([0.0, 0.01, 0.0499, 0.05, 1.0, 3.999, 4.0, np.nan, np.inf])
+    idx, rv, pts = ScanProjector(geom).project(r)
+    assert idx.tolist() == [3, 4, 5]
+    assert np.array_equal(rv, r[[3, 4, 5]])
+    a = geom.angles[idx]
+    assert np.allclose(pts, rv[:, None] * np.stack([np.cos(a), np.sin(a)], axis=1))
