@@ -1,0 +1,72 @@
+"""`hilo sensing`'s scan handling without a bus: the service object on a stand-in bus that records what
+it publishes, fed odometry and scans directly."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from hilo.algorithms.legtracking.synth import raycast_circles
+from hilo.core import messages as m
+from hilo.core.health import Counters
+from hilo.sensing.service import Sensing, SensingConfig
+
+
+class _Bus:
+    """What Sensing.start takes from a Bus: counters, one publisher, two subscriptions."""
+
+    def __init__(self):
+        self.counters = Counters("sensing")
+        self.sent: list[m.HumanState] = []
+
+    def publisher(self, key: str, **_kw):
+        bus = self
+
+        class _Pub:
+            def put(self, msg, source_stamp_ns=None):
+                bus.sent.append(msg)
+
+        return _Pub()
+
+    def subscribe(self, key: str, callback) -> None:
+        pass
+
+
+def _run(cfg: SensingConfig, odom_age_s: float, n: int = 25) -> list[m.HumanState]:
+    """The base drives straight on at 0.8 m/s; the user walks with it, so their legs stay put in the
+    laser frame (0.6 m behind the rollator). Each odometry arrives odom_age_s before its scan."""
+    svc = Sensing(cfg, _Bus())
+    svc.start()
+    g = svc.geometry
+    legs = np.array([[0.6, 0.1], [0.6, -0.1]])
+    rng = np.random.default_rng(0)
+    dt, v = 0.028, 0.8
+    t0 = m.now_ns() - 5_000_000_000
+    for k in range(n):
+        svc.on_odom(m.Odometry(x=v * k * dt, v=v), "odom")
+        if odom_age_s:
+            time.sleep(odom_age_s)
+        s = m.LaserScan(
+            angle_min=g.angle_min, angle_increment=g.angle_increment, range_min=0.02, range_max=4.0
+        )
+        s.ranges.extend(raycast_circles(g, legs, 0.06, 0.005, rng).tolist())
+        s.header.source_stamp_ns = t0 + round(k * dt * 1e9)
+        svc.on_scan(s, "scan")
+    assert len(svc.bus.sent) == n and not svc.counters.dropped
+    return svc.bus.sent
+
+
+def test_fresh_odometry_carries_the_tracker_and_stale_odometry_does_not():
+    """With fresh odometry the user's velocity is the world velocity (the base's, as they walk with it);
+    odometry older than odom_timeout_s at a scan is not used: the tracker is not carried, and the user,
+    still in the laser frame, reads as standing."""
+    cfg = SensingConfig()
+    cfg.odom_timeout_s = 0.02
+    fresh = _run(cfg, odom_age_s=0.0)[-1]
+    assert not fresh.lost and math.hypot(fresh.com.vx - 0.8, fresh.com.vy) < 0.1
+    stale = _run(cfg, odom_age_s=1.5 * cfg.odom_timeout_s)[-1]
+    assert not stale.lost and math.hypot(stale.com.vx, stale.com.vy) < 0.1
+    # the position is the same either way: the last odometry pose places the laser
+    assert math.hypot(stale.com.x - fresh.com.x, stale.com.y - fresh.com.y) < 0.05
