@@ -62,10 +62,12 @@ def test_fresh_odometry_carries_the_tracker_and_stale_odometry_does_not():
     """With fresh odometry the user's velocity is the world velocity (the base's, as they walk with it);
     odometry older than odom_timeout_s at a scan is not used: the tracker is not carried, and the user,
     still in the laser frame, reads as standing."""
-    cfg = SensingConfig()
-    cfg.odom_timeout_s = 0.02
-    fresh = _run(cfg, odom_age_s=0.0)[-1]
+    fresh = _run(SensingConfig(), odom_age_s=0.0)[
+        -1
+    ]  # the deployed 0.2 s: no stall of a loaded CI reaches it
     assert not fresh.lost and math.hypot(fresh.com.vx - 0.8, fresh.com.vy) < 0.1
+    cfg = SensingConfig()
+    cfg.odom_timeout_s = 0.02  # a sleep of 1.5 x this is never shorter
     stale = _run(cfg, odom_age_s=1.5 * cfg.odom_timeout_s)[-1]
     assert not stale.lost and math.hypot(stale.com.vx, stale.com.vy) < 0.1
     # the position is the same either way: the last odometry pose places the laser
