@@ -266,13 +266,16 @@ def test_a_slow_stopper_gets_its_time_before_what_it_stands_on(tmp_path):
     it must not be killed mid-ramp, and the bus must outlive it."""
     slow, base = tmp_path / "slow.txt", tmp_path / "base.txt"
     services = _service("base", _on_term(base, 0.0)) + _service("slow", _on_term(slow, 2.0), after='["base"]')
-    run = Run(_manifest(tmp_path, services, router=True))
+    # a grace of 4 s leaves the slow one's wave 3.7 s for its 2 s: under a load of 2 per core the
+    # default 2.7 s was once too little (SIGKILLed on its way out)
+    extra = "grace_s = 4.0\nstop_timeout_s = 6.0"
+    run = Run(_manifest(tmp_path, services, router=True, launch_extra=extra))
     try:
         run.wait(service="slow", state="running")
         rc, took = _sigterm_and_wait(run)
     finally:
         run.close()
-    assert rc == 0 and took < 5.0, (rc, took)
+    assert rc == 0 and took < 6.0, (rc, took)
     assert not any("SIGKILL" in ln for ln in run.lines), "".join(run.lines)
     slow_told, slow_done = map(float, slow.read_text().split())
     base_told, _ = map(float, base.read_text().split())
