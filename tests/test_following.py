@@ -141,9 +141,11 @@ def test_corrective_copies_train_only(shared_data, monkeypatch):
 @pytest.mark.slow
 def test_robot_does_not_turn_round_in_front_of_a_user_who_froze(shared_data):
     """A training track under the freezing profile, closed loop with the real perception: the robot
-    overshoots when the user stops dead (it brakes within its limit). With the deployed heading
-    corridor it waits facing the walk; without it, it turned round towards its goal behind it, spun
-    back when the user set off and lost them (3.6 m position RMSE, lost half the walk)."""
+    overshoots when the user stops dead (it brakes within its limit). With the deployed planner (the
+    stop among its candidates, the heading corridor) it waits facing the walk; with neither, it turned
+    round towards its goal behind it, spun back when the user set off and lost them (3.6 m position
+    RMSE on an Intel Xeon, 4.6 m on an AMD EPYC; the corridor alone held it on the first machine and
+    not on the second, where every sample of the policy kept turning)."""
     import dataclasses
 
     from hilo.planner import eval_following as E
@@ -153,19 +155,19 @@ def test_robot_does_not_turn_round_in_front_of_a_user_who_froze(shared_data):
     torch.set_num_threads(1)
     src = next(s for s in D.ethucy_sources("train") if s.name == "students001:ped361:f1000")
     deployed = E.deployed_planner_config(E.DEPLOYED_PLANNER)
-    assert deployed.heading_limit_rad > 0
+    assert deployed.heading_limit_rad > 0 and deployed.include_stop
+    unguarded = dataclasses.replace(deployed, heading_limit_rad=0.0, include_stop=False)
     policy, gains = load_policy(), load_kinematic_gains()
     rmse = {}
-    for limit in (deployed.heading_limit_rad, 0.0):
-        base = dataclasses.replace(deployed, heading_limit_rad=limit)
+    for name, base in (("deployed", deployed), ("unguarded", unguarded)):
         # run seed 39: the run's index in training_subset(8, 3, ethucy_every_profile=True), where the
         # failure was measured (students001 ped 361 under freezing), so this is that very run
         torch.manual_seed(39)
         run = E.closed_loop(
             src.traj, "freezing", E.make_planner("policy_mpc", policy, gains, 0, base), seed=39
         )
-        rmse[limit] = float(np.sqrt(np.mean(run.pos_err**2)))
-    assert rmse[deployed.heading_limit_rad] < 1.0 < rmse[0.0]
+        rmse[name] = float(np.sqrt(np.mean(run.pos_err**2)))
+    assert rmse["deployed"] < 1.0 < rmse["unguarded"], rmse
 
 
 def test_standins():

@@ -159,6 +159,30 @@ def test_mean_action_is_among_the_candidates():
     assert torch.allclose(s[0], torch.as_tensor(mean), atol=1e-6) and s[1:].std(dim=0).mean() > 0
 
 
+class _TurningPolicy(FollowPolicy):
+    """Every sample drives on and turns hard left, whatever it sees."""
+
+    def forward(self, x, mc_dropout=False, keep_first=False):
+        return torch.tensor([0.3, 1.0]).expand(*x.shape[:-1], 2).clone()
+
+
+def test_stop_is_among_the_candidates_when_every_sample_turns_away():
+    """A user standing at the goal's origin, the robot at its goal already turned to the corridor's
+    edge, and a policy whose every sample turns further: with include_stop the planner stops facing
+    as it does; without it, it can only pick among the turns."""
+    states = np.zeros((10, 4))  # the user stands at the origin
+    coupling = np.tile([0.6, 0.0], (10, 1))
+    pose = np.array([0.6, 0.0, 0.7])  # at the goal, 0.7 rad off the walking direction (orientation 0)
+    kw = dict(heading_limit_rad=0.8, include_mean=True)
+    r = Planner(_quiet_config(include_stop=True, **kw), _TurningPolicy()).plan(
+        pose, states, coupling, orientation=0.0
+    )
+    assert np.all(r.sequences[-1] == 0.0) and not np.allclose(r.sequences[0], 0.0)
+    assert r.chosen == len(r.costs) - 1 and (r.v, r.w) == (0.0, 0.0)
+    r = Planner(_quiet_config(**kw), _TurningPolicy()).plan(pose, states, coupling, orientation=0.0)
+    assert r.w == pytest.approx(1.0)  # nothing else on offer
+
+
 def test_warm_start_offers_the_previous_plan_shifted():
     policy = _policy()
     states, coupling = _walk(), np.tile([0.6, 0.0], (10, 1))

@@ -106,6 +106,10 @@ class PlannerConfig:
     #: Candidates besides the paper's noisy samples (policy_mpc). `include_mean`: sample 0 is the
     #: policy's mean output (dropout off, no noise), so a noise-free candidate is always on offer.
     include_mean: bool = False
+    #: `include_stop`: the last sample commands (0, 0) throughout, which the rollouts ramp at the base's
+    #: limits: stopping where it is, facing as it does, is always on offer, whatever the policy's samples
+    #: (all of them turning, when the user stands behind a robot that overshot).
+    include_stop: bool = False
     #: `warm_start`: sample 1 is the previous tick's plan shifted by one step (last step held), the
     #: usual receding-horizon incumbent: the plan changes only when a sample beats it. (Off: no gain
     #: measured on training walks, with or without the softmin.)
@@ -356,6 +360,8 @@ class Planner:
             if c.warm_start and self._prev_plan is not None and n > 1 and len(self._prev_plan) >= T:
                 prev = self._prev_plan[:T]
                 u[1] = torch.cat([prev[1:], prev[-1:]], dim=0)
+            if c.include_stop and n > 2:
+                u[-1] = 0.0
         else:  # mpc: random walks around the last action
             steps = torch.randn(n, T, 2, generator=self.gen) * torch.tensor(
                 [c.shooting_v_std, c.shooting_w_std]
