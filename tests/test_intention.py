@@ -183,6 +183,30 @@ def test_predictor_swap_refuses_a_coupling_of_another_horizon():
     assert len(cp) == len(st) == 10
 
 
+def test_a_swap_to_a_longer_coupling_history_grows_the_live_tracks_windows():
+    """A track kept 20 coupling features; the new coupling model reads 30. The track keeps its 20 and
+    grows to 30, after which its forecast is the new model's, not the held last value."""
+    torch.manual_seed(0)
+    p = IntentionPredictor(hm.HuMIM(), cm.CouplingForecaster())
+    states = walk(60)
+    feats = np.column_stack(
+        [0.7 + 0.01 * np.sin(np.arange(60)), np.zeros(60), np.full(60, 1.3), np.zeros(60)]
+    )
+    for k in range(25):
+        p.update("t", states[k], feats[k])
+    longer = cm.CouplingForecaster(cm.CouplingConfig(history=30))
+    with torch.no_grad():  # an untrained head forecasts the hold itself: give it something to say
+        for w in longer.parameters():
+            w.normal_(0.0, 0.3)
+    p.swap(coupling=longer)
+    for k in range(25, 35):
+        f = p.update("t", states[k], feats[k])
+    assert len(p._tracks["t"].coupling) == 30  # the 20 it held, then 10 more
+    expected = p.predict(states[:35], feats[:35])
+    held = np.repeat(feats[34:35, 0:2], 10, 0)
+    assert np.allclose(f.coupling, expected.coupling) and not np.allclose(f.coupling, held)
+
+
 def test_desired_coupling_starts_at_the_rule_and_holds_through_a_non_finite_forecast():
     d = DesiredCoupling(default_stride_m=0.7)
     # no stride measured yet: the default stride, the reference rollator's separation for half of it

@@ -86,7 +86,8 @@ class IntentionPredictor:
         return cls.from_packages(hp, cp)
 
     def swap(self, humim: hm.HuMIM | None = None, coupling: cm.CouplingForecaster | None = None) -> None:
-        """Swap in verified new weights (same history/horizon), keeping the tracks' histories."""
+        """Swap in verified new weights, keeping the tracks' histories: a HuMIM of the same history and
+        horizon, a coupling model of the same horizon and any history (a longer one grows the windows)."""
         if humim is not None:
             if (humim.cfg.history, humim.cfg.horizon) != (self.history, self.horizon):
                 raise ValueError("new HuMIM has a different history/horizon")
@@ -96,6 +97,10 @@ class IntentionPredictor:
                 raise ValueError("new coupling has a different horizon")
             self.coupling = coupling.eval()
             self.c_history = coupling.cfg.history
+            n = max(self.history, self.c_history)
+            for tr in self._tracks.values():  # a longer window: live tracks keep what they hold and grow
+                if tr.states.maxlen < n:
+                    tr.states, tr.coupling = deque(tr.states, maxlen=n), deque(tr.coupling, maxlen=n)
 
     # -- stateless -----------------------------------------------------------------------------
     def predict(self, state_history: np.ndarray, coupling_history: np.ndarray | None = None) -> Forecast:
