@@ -1,4 +1,5 @@
-"""Helpers for tests that start real processes: loopback only, ephemeral ports, bounded waits."""
+"""Helpers for tests that start real processes (loopback only, ephemeral ports, bounded waits), and a
+stand-in bus for tests of a service object without Zenoh."""
 
 from __future__ import annotations
 
@@ -64,3 +65,37 @@ def stop(proc: subprocess.Popen, timeout: float = 5.0) -> int:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout)
     return proc.returncode
+
+
+class StandInPublisher:
+    def __init__(self, key: str):
+        self.key = key
+        self.sent: list = []
+
+    def put(self, msg, source_stamp_ns: int | None = None) -> None:
+        self.sent.append(msg)
+
+
+class StandInBus:
+    """What a service object takes from a Bus, without Zenoh: real counters, publishers that keep what
+    they are given (one per key), and the callbacks it subscribes (the test calls them)."""
+
+    def __init__(self, service: str = ""):
+        from hilo.core.health import Counters
+
+        self.counters = Counters(service)
+        self.pubs: dict[str, StandInPublisher] = {}
+        self.subs: dict[str, Callable] = {}
+
+    def publisher(self, key: str, msg_type=None, **_kw) -> StandInPublisher:
+        return self.pubs.setdefault(key, StandInPublisher(key))
+
+    def subscribe(self, key: str, callback: Callable, msg_type=None, **_kw) -> None:
+        self.subs[key] = callback
+
+    def sent(self, topic: str) -> list:
+        """What went out on the key of `topic` (hilo/<robot>/<topic>), in order; [] before any."""
+        for key, pub in self.pubs.items():
+            if key.endswith("/" + topic):
+                return list(pub.sent)
+        return []

@@ -3,38 +3,14 @@
 from __future__ import annotations
 
 import os
-import threading
 import tty
 
 import numpy as np
-from support import wait_for
+from support import StandInBus, wait_for
 
-from hilo.core.health import Counters
+from hilo.core import keys
 from hilo.emg.service import EmgService, EmgServiceConfig, SerialSourceConfig
 from hilo.emg.sources import encode_frame
-
-
-class _Pub:
-    def __init__(self, key: str, log: list):
-        self.key, self.log = key, log
-
-    def put(self, msg, source_stamp_ns: int | None = None) -> None:
-        self.log.append((self.key, msg))
-
-
-class _Bus:
-    """What EmgService.start takes from a bus with a device source: counters and publishers."""
-
-    def __init__(self):
-        self.counters = Counters("emg")
-        self.log: list = []
-        self.lock = threading.Lock()
-
-    def publisher(self, key: str, msg_type=None, *, frame_id: str = "", **kw) -> _Pub:
-        return _Pub(key, self.log)
-
-    def raw_blocks(self) -> list:
-        return [msg for key, msg in list(self.log) if key.endswith("emg/raw")]
 
 
 def _pty():
@@ -57,7 +33,7 @@ def test_serial_loop_reopens_the_device_after_it_is_lost(tmp_path):
     link = tmp_path / "ttyEMG"
     m1, s1, name1 = _pty()
     _point(link, name1)
-    bus = _Bus()
+    bus = StandInBus("emg")
     cfg = EmgServiceConfig(source="serial", serial=SerialSourceConfig(port=str(link), reopen_s=0.05))
     svc = EmgService(cfg, bus)
     svc.start()
@@ -78,7 +54,7 @@ def test_serial_loop_reopens_the_device_after_it_is_lost(tmp_path):
 
     m2 = s2 = None
     try:
-        assert pump(m1, lambda: len(bus.raw_blocks()) >= 3), "no blocks from the first device"
+        assert pump(m1, lambda: len(bus.sent(keys.EMG_RAW)) >= 3), "no blocks from the first device"
         # unplugged: the read fails (end of stream or EIO), the loop closes the device and retries a
         # link that points nowhere
         assert bus.counters.last_error == ""
@@ -87,12 +63,12 @@ def test_serial_loop_reopens_the_device_after_it_is_lost(tmp_path):
         os.close(s1)
         assert wait_for(lambda: bus.counters.last_error.startswith(str(link)), 2), "the loss went unseen"
         assert wait_for(lambda: "No such file" in bus.counters.last_error, 2), bus.counters.last_error
-        n_before = len(bus.raw_blocks())
+        n_before = len(bus.sent(keys.EMG_RAW))
         m2, s2, name2 = _pty()
         _point(link, name2)
-        assert pump(m2, lambda: len(bus.raw_blocks()) >= n_before + 3), "the new device was not read"
+        assert pump(m2, lambda: len(bus.sent(keys.EMG_RAW)) >= n_before + 3), "the new device was not read"
         assert svc._thread is not None and svc._thread.is_alive()
-        last = bus.raw_blocks()[-1]
+        last = bus.sent(keys.EMG_RAW)[-1]
         assert last.sample_rate_hz == 1000.0 and len(last.samples) == 20
     finally:
         svc.stop()

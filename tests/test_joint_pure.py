@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from support import StandInBus
 
 from hilo.canbus import cansimple as cs
 from hilo.canbus.odrive_emulator import ODriveAxisConfig, ODriveAxisEmulator
@@ -318,32 +319,6 @@ def test_policy_store_refuses_a_probe_torque_beyond_u_max():
 # -- the assist service's control step, without a bus ------------------------------------------------
 
 
-class _Pub:
-    def __init__(self):
-        self.sent: list = []
-
-    def put(self, msg, source_stamp_ns=None):
-        self.sent.append(msg)
-
-
-class _Bus:
-    """What `Assist` takes from a bus: counters, publishers that keep what they are given, and the
-    callbacks it subscribes (called by the test)."""
-
-    def __init__(self):
-        from hilo.core.health import Counters
-
-        self.counters = Counters("assist")
-        self.pubs: dict[str, _Pub] = {}
-        self.subs: dict = {}
-
-    def publisher(self, key, msg_type=None, **kw):
-        return self.pubs.setdefault(key, _Pub())
-
-    def subscribe(self, key, callback, msg_type=None, **kw):
-        self.subs[key] = callback
-
-
 @pytest.fixture
 def assist(monkeypatch):
     """make(**config) -> (Assist started on a fake bus, clock): the service's monotonic clock is
@@ -358,7 +333,7 @@ def assist(monkeypatch):
 
     def make(**kw):
         cfg = svc_mod.AssistConfig(policy=PolicyStoreConfig(directory=""), explore_sd_nm=0.0, **kw)
-        a = svc_mod.Assist(cfg, _Bus())
+        a = svc_mod.Assist(cfg, StandInBus("assist"))
         a.start()
         return a, clock
 

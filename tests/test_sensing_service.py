@@ -7,37 +7,18 @@ import math
 import time
 
 import numpy as np
+from support import StandInBus
 
 from hilo.algorithms.legtracking.synth import raycast_circles
+from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.health import Counters
 from hilo.sensing.service import Sensing, SensingConfig
-
-
-class _Bus:
-    """What Sensing.start takes from a Bus: counters, one publisher, two subscriptions."""
-
-    def __init__(self):
-        self.counters = Counters("sensing")
-        self.sent: list[m.HumanState] = []
-
-    def publisher(self, key: str, **_kw):
-        bus = self
-
-        class _Pub:
-            def put(self, msg, source_stamp_ns=None):
-                bus.sent.append(msg)
-
-        return _Pub()
-
-    def subscribe(self, key: str, callback) -> None:
-        pass
 
 
 def _run(cfg: SensingConfig, odom_age_s: float, n: int = 25) -> list[m.HumanState]:
     """The base drives straight on at 0.8 m/s; the user walks with it, so their legs stay put in the
     laser frame (0.6 m behind the rollator). Each odometry arrives odom_age_s before its scan."""
-    svc = Sensing(cfg, _Bus())
+    svc = Sensing(cfg, StandInBus("sensing"))
     svc.start()
     g = svc.geometry
     legs = np.array([[0.6, 0.1], [0.6, -0.1]])
@@ -54,17 +35,17 @@ def _run(cfg: SensingConfig, odom_age_s: float, n: int = 25) -> list[m.HumanStat
         s.ranges.extend(raycast_circles(g, legs, 0.06, 0.005, rng).tolist())
         s.header.source_stamp_ns = t0 + round(k * dt * 1e9)
         svc.on_scan(s, "scan")
-    assert len(svc.bus.sent) == n and not svc.counters.dropped
-    return svc.bus.sent
+    sent = svc.bus.sent(keys.HUMAN)
+    assert len(sent) == n and not svc.counters.dropped
+    return sent
 
 
 def test_fresh_odometry_carries_the_tracker_and_stale_odometry_does_not():
     """With fresh odometry the user's velocity is the world velocity (the base's, as they walk with it);
     odometry older than odom_timeout_s at a scan is not used: the tracker is not carried, and the user,
     still in the laser frame, reads as standing."""
-    fresh = _run(SensingConfig(), odom_age_s=0.0)[
-        -1
-    ]  # the deployed 0.2 s: no stall of a loaded CI reaches it
+    # under the deployed 0.2 s timeout: no stall of a loaded CI reaches it
+    fresh = _run(SensingConfig(), odom_age_s=0.0)[-1]
     assert not fresh.lost and math.hypot(fresh.com.vx - 0.8, fresh.com.vy) < 0.1
     cfg = SensingConfig()
     cfg.odom_timeout_s = 0.02  # a sleep of 1.5 x this is never shorter
