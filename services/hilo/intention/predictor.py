@@ -97,10 +97,15 @@ class IntentionPredictor:
                 raise ValueError("new coupling has a different horizon")
             self.coupling = coupling.eval()
             self.c_history = coupling.cfg.history
-            n = max(self.history, self.c_history)
+            n = self._window
             for tr in self._tracks.values():  # a longer window: live tracks keep what they hold and grow
                 if tr.states.maxlen < n:
                     tr.states, tr.coupling = deque(tr.states, maxlen=n), deque(tr.coupling, maxlen=n)
+
+    @property
+    def _window(self) -> int:
+        """States and coupling features a track keeps: what the longer of the two models reads."""
+        return max(self.history, self.c_history)
 
     # -- stateless -----------------------------------------------------------------------------
     def predict(self, state_history: np.ndarray, coupling_history: np.ndarray | None = None) -> Forecast:
@@ -168,7 +173,7 @@ class IntentionPredictor:
         """Append one state (and coupling features) of `track_id` and forecast from its window."""
         tr = self._tracks.get(track_id)
         if tr is None:
-            tr = self._tracks[track_id] = _Track(max(self.history, self.c_history))
+            tr = self._tracks[track_id] = _Track(self._window)
         tr.states.append(np.asarray(state, dtype=np.float64))
         if coupling is not None:
             tr.coupling.append(np.asarray(coupling, dtype=np.float64))
