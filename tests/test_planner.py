@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -211,6 +212,30 @@ def test_rollouts_ramp_at_the_base_acceleration_limits():
     end = rollout(torch.zeros(1, 3), real[:1], 0.028)[0, -1, 0]
     assert math.isclose(float(end), 0.028 * 0.028 * 55, rel_tol=1e-4)
     assert Planner(PlannerConfig(mode="mpc"))._realised(u, np.zeros(2)) is u  # off: the bare unicycle
+
+
+def test_rollouts_brake_at_the_drives_deceleration_limit_and_set_off_at_its_acceleration():
+    """`hilo drive` brakes at 0.5 m/s^2 and sets off at 0.8 (DriveLimits): the rollouts ramp as the
+    drive does, per step, as `drive_control.slew` does; without decel_v_mps2 both ways at 0.8."""
+    from hilo.algorithms.drive_control import slew
+
+    cfg = PlannerConfig(mode="mpc", accel_v_mps2=0.8, accel_w_radps2=3.0, decel_v_mps2=0.5)
+    u = torch.zeros(3, 10, 2)
+    u[0, :, 0] = 0.0  # stop from 1.2 m/s
+    u[1, :, 0] = 1.5  # speed up from 1.2 m/s
+    u[2, :5, 0], u[2, 5:, 0] = 0.0, 1.5  # brake, then set off again
+    u[:, :, 1] = 0.5
+    real = Planner(cfg)._realised(u, np.array([1.2, 0.0]))
+    for i in range(3):
+        v = 1.2
+        for k in range(10):
+            v = slew(v, float(u[i, k, 0]), 0.8, 0.5, 0.028)
+            assert math.isclose(float(real[i, k, 0]), v, abs_tol=1e-6), (i, k)
+    assert torch.allclose(real[:, :, 1], torch.clamp(0.084 * torch.arange(1, 11.0), max=0.5), atol=1e-6)
+    assert math.isclose(float(real[0, -1, 0]), 1.2 - 0.5 * 0.28, abs_tol=1e-6)
+    symmetric = Planner(dataclasses.replace(cfg, decel_v_mps2=0.0))._realised(u, np.array([1.2, 0.0]))
+    assert math.isclose(float(symmetric[0, -1, 0]), 1.2 - 0.8 * 0.28, abs_tol=1e-6)
+    assert torch.allclose(symmetric[1], real[1])  # speeding up: the same
 
 
 def test_command_filter_is_a_first_order_lag():

@@ -127,6 +127,10 @@ class PlannerConfig:
     #: position the robot cannot reach in the 0.28 s horizon; with them the MPC sees the ramp.
     accel_v_mps2: float = 0.0
     accel_w_radps2: float = 0.0
+    #: Braking limit (|v| falling; 0: accel_v_mps2 both ways). `hilo drive` brakes more gently than it
+    #: sets off (DriveLimits: 0.8 up, 0.5 down): a rollout that brakes at 0.8 predicts the robot back
+    #: in place sooner than it gets there, and the next ticks brake on, too late and too long.
+    decel_v_mps2: float = 0.0
     v_min: float = 0.0  # m/s: a rollator in front of its user does not back into them
     v_max: float = 1.5  # m/s: the walking users of the real data reach 1.2-1.6 m/s
     w_max: float = 1.2  # rad/s
@@ -254,9 +258,21 @@ class Planner:
         )  # fmt: skip
         cur = torch.as_tensor(vw, dtype=torch.float32).expand(u.shape[0], 2)
         out = []
-        for k in range(u.shape[1]):  # over the T steps, never over samples
-            cur = cur + (u[:, k] - cur).clamp(-step, step)
-            out.append(cur)
+        if c.decel_v_mps2 <= 0:
+            for k in range(u.shape[1]):  # over the T steps, never over samples
+                cur = cur + (u[:, k] - cur).clamp(-step, step)
+                out.append(cur)
+            return torch.stack(out, dim=1)
+        up_v, down_v = float(step[0]), c.decel_v_mps2 * c.dt_s
+        v, w = cur[:, 0], cur[:, 1]
+        for k in range(u.shape[1]):
+            dv = u[:, k, 0] - v
+            braking = v * dv < 0  # |v| falls: the drive's deceleration limit, and no sign change in one step
+            lim = torch.where(braking, torch.full_like(v, down_v), torch.full_like(v, up_v))
+            nv = v + torch.maximum(torch.minimum(dv, lim), -lim)
+            v = torch.where(braking & (nv * v < 0), torch.zeros_like(nv), nv)
+            w = w + (u[:, k, 1] - w).clamp(-float(step[1]), float(step[1]))
+            out.append(torch.stack([v, w], dim=-1))
         return torch.stack(out, dim=1)
 
     def _noisy_starts(self, pose: np.ndarray, n: int) -> torch.Tensor:
