@@ -124,7 +124,10 @@ def test_laser_driver_publishes_the_sensor_scans_and_stops_it(router, device):
     assert np.isnan(r[np.abs(geom.angles) > math.radians(100.5)]).all()  # the emulator's no-echo beams
     ahead = r[np.abs(geom.angles) < math.radians(3)]  # the wall 3 m ahead, between the legs
     assert np.allclose(ahead, 3.0 / np.cos(geom.angles[np.abs(geom.angles) < math.radians(3)]), atol=0.002)
-    assert 0.45 < np.nanmin(r) < 0.62  # the nearer leg
+    # the nearer leg: its centre swings 0.5-0.7 m ahead, 0.1 m to the side, radius 0.06 m, so its
+    # surface is hypot(0.5, 0.1) - 0.06 = 0.450 m away at the nearest (the scan may catch it there)
+    # and hypot(0.6, 0.1) - 0.06 = 0.548 m where the legs cross
+    assert 0.449 <= np.nanmin(r) <= 0.549
     # every 10th scan was corrupted on the wire: dropped and counted, none published half-read
     dropped = max(h.dropped.get("scip_checksum", 0) for h in health)
     assert dropped >= sent_before // 10 - 2
