@@ -40,6 +40,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import logging
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -121,8 +122,16 @@ class WalkSource:
     name: str
     kind: str  # "walking" or "ethucy"
     split: str  # "train" or "test"
-    traj: Trajectory
+    #: The trajectory, or a function that makes it on first use: an ETH/UCY track is smoothed and
+    #: resampled only if it is walked (a tuning subset uses a few of the ~860; all of them take ~6 s).
+    trajectory: Trajectory | Callable[[], Trajectory]
     file: Path
+
+    @property
+    def traj(self) -> Trajectory:
+        if callable(self.trajectory):
+            self.trajectory = self.trajectory()
+        return self.trajectory
 
 
 @dataclass
@@ -196,7 +205,7 @@ def ethucy_sources(
                 continue
             if split in (None, s):
                 name = f"{fname.removesuffix('.txt')}:ped{tr.ped_id}:f{int(tr.frames[0])}"
-                out.append(WalkSource(name, "ethucy", s, ethucy.to_walking(tr), path))
+                out.append(WalkSource(name, "ethucy", s, functools.partial(ethucy.to_walking, tr), path))
     return out
 
 
