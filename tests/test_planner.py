@@ -25,6 +25,21 @@ def test_unicycle_straight_and_arc():
     assert torch.allclose(out[1, -1], torch.tensor([math.sin(1.0), 1 - math.cos(1.0), 1.0]), atol=1e-5)
 
 
+def test_rollout_at_once_is_the_step_by_step_integration():
+    """The cumulative-sum rollout against the loop over steps: straight steps (w = 0), steps under the
+    small-w limit, and arcs, from random poses, to float32 rounding."""
+    from hilo.algorithms.unicycle import rollout_stepwise
+
+    g = torch.Generator().manual_seed(3)
+    pose = torch.randn(64, 3, generator=g)
+    u = torch.randn(64, 10, 2, generator=g)
+    u[:8, :, 1] = 0.0
+    u[8:16, ::2, 1] = 1e-8
+    got = rollout(pose, u, 0.028)
+    assert got.shape == (64, 10, 3)
+    assert torch.allclose(got, rollout_stepwise(pose, u, 0.028), atol=2e-5)
+
+
 def test_goal_is_ahead_along_walking_direction():
     states = np.array([[0.0, 0.0, 0.0, 1.0]] * 3)  # walking along +y
     walk = walking_direction(states, 0.0, 0.1)
@@ -236,6 +251,16 @@ def test_rollouts_brake_at_the_drives_deceleration_limit_and_set_off_at_its_acce
     symmetric = Planner(dataclasses.replace(cfg, decel_v_mps2=0.0))._realised(u, np.array([1.2, 0.0]))
     assert math.isclose(float(symmetric[0, -1, 0]), 1.2 - 0.8 * 0.28, abs_tol=1e-6)
     assert torch.allclose(symmetric[1], real[1])  # speeding up: the same
+    # a planner allowed to reverse (v_min < 0): braking through zero stops there for a step first
+    back = dataclasses.replace(cfg, v_min=-0.5)
+    u2 = torch.zeros(1, 10, 2)
+    u2[0, :, 0] = -0.5
+    real2 = Planner(back)._realised(u2, np.array([0.03, 0.0]))
+    v = 0.03
+    for k in range(10):
+        v = slew(v, -0.5, 0.8, 0.5, 0.028)
+        assert math.isclose(float(real2[0, k, 0]), v, abs_tol=1e-6), k
+    assert float(real2[0, 2, 0]) == 0.0 and float(real2[0, -1, 0]) < -0.1
 
 
 def test_command_filter_is_a_first_order_lag():

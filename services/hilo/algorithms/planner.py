@@ -264,6 +264,13 @@ class Planner:
                 out.append(cur)
             return torch.stack(out, dim=1)
         up_v, down_v = float(step[0]), c.decel_v_mps2 * c.dt_s
+        if c.v_min >= 0 and vw[0] >= 0:
+            # forward only (u is clamped to v_min): braking is v falling, and no step crosses zero
+            up, down = torch.tensor([up_v, float(step[1])]), torch.tensor([down_v, float(step[1])])
+            for k in range(u.shape[1]):
+                cur = torch.clamp(u[:, k], min=cur - down, max=cur + up)
+                out.append(cur)
+            return torch.stack(out, dim=1)
         v, w = cur[:, 0], cur[:, 1]
         for k in range(u.shape[1]):
             dv = u[:, k, 0] - v
