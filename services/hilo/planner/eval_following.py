@@ -108,8 +108,8 @@ def closed_loop(
         # the planner's base model is the base it drives
         planner.config.accel_v_mps2 = world.cfg.base.a_max_mps2
         planner.config.accel_w_radps2 = world.cfg.base.alpha_max_radps2
-        if planner.config.decel_v_mps2 > 0 and world.cfg.base.d_max_mps2 is not None:
-            planner.config.decel_v_mps2 = world.cfg.base.d_max_mps2
+        if planner.config.decel_v_mps2 > 0:  # braking: the base's own limit, else its acceleration's
+            planner.config.decel_v_mps2 = world.cfg.base.d_max_mps2 or world.cfg.base.a_max_mps2
     T, dt = planner.config.horizon, world.dt
     tracker = NoisyTruthTracker(dt, seed=seed + 1)
     live = None
