@@ -25,11 +25,29 @@ def test_unicycle_straight_and_arc():
     assert torch.allclose(out[1, -1], torch.tensor([math.sin(1.0), 1 - math.cos(1.0), 1.0]), atol=1e-5)
 
 
+def _rollout_stepwise(pose: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
+    """The unicycle integrated one step after the other: the reference for `rollout`."""
+    x, y, th = pose[:, 0], pose[:, 1], pose[:, 2]
+    out = []
+    for k in range(u.shape[1]):
+        v, w = u[:, k, 0], u[:, k, 1]
+        dth = w * dt
+        small = dth.abs() < 1e-6
+        safe_w = torch.where(small, torch.ones_like(w), w)
+        sx = torch.where(
+            small, v * dt * torch.cos(th + 0.5 * dth), v / safe_w * (torch.sin(th + dth) - torch.sin(th))
+        )
+        sy = torch.where(
+            small, v * dt * torch.sin(th + 0.5 * dth), -v / safe_w * (torch.cos(th + dth) - torch.cos(th))
+        )
+        x, y, th = x + sx, y + sy, th + dth
+        out.append(torch.stack([x, y, th], dim=-1))
+    return torch.stack(out, dim=1)
+
+
 def test_rollout_at_once_is_the_step_by_step_integration():
     """The cumulative-sum rollout against the loop over steps: straight steps (w = 0), steps under the
     small-w limit, and arcs, from random poses, to float32 rounding."""
-    from hilo.algorithms.unicycle import rollout_stepwise
-
     g = torch.Generator().manual_seed(3)
     pose = torch.randn(64, 3, generator=g)
     u = torch.randn(64, 10, 2, generator=g)
@@ -37,7 +55,7 @@ def test_rollout_at_once_is_the_step_by_step_integration():
     u[8:16, ::2, 1] = 1e-8
     got = rollout(pose, u, 0.028)
     assert got.shape == (64, 10, 3)
-    assert torch.allclose(got, rollout_stepwise(pose, u, 0.028), atol=2e-5)
+    assert torch.allclose(got, _rollout_stepwise(pose, u, 0.028), atol=2e-5)
 
 
 def test_goal_is_ahead_along_walking_direction():
@@ -240,12 +258,17 @@ def test_rollouts_brake_at_the_drives_deceleration_limit_and_set_off_at_its_acce
     u[1, :, 0] = 1.5  # speed up from 1.2 m/s
     u[2, :5, 0], u[2, 5:, 0] = 0.0, 1.5  # brake, then set off again
     u[:, :, 1] = 0.5
+
+    def drive_ramp(v, targets):  # the drive's own limiter, step by step
+        out = []
+        for target in targets:
+            v = slew(v, float(target), 0.8, 0.5, 0.028)
+            out.append(v)
+        return torch.tensor(out)
+
     real = Planner(cfg)._realised(u, np.array([1.2, 0.0]))
     for i in range(3):
-        v = 1.2
-        for k in range(10):
-            v = slew(v, float(u[i, k, 0]), 0.8, 0.5, 0.028)
-            assert math.isclose(float(real[i, k, 0]), v, abs_tol=1e-6), (i, k)
+        assert torch.allclose(real[i, :, 0], drive_ramp(1.2, u[i, :, 0]), atol=1e-6), i
     assert torch.allclose(real[:, :, 1], torch.clamp(0.084 * torch.arange(1, 11.0), max=0.5), atol=1e-6)
     assert math.isclose(float(real[0, -1, 0]), 1.2 - 0.5 * 0.28, abs_tol=1e-6)
     symmetric = Planner(dataclasses.replace(cfg, decel_v_mps2=0.0))._realised(u, np.array([1.2, 0.0]))
@@ -256,10 +279,7 @@ def test_rollouts_brake_at_the_drives_deceleration_limit_and_set_off_at_its_acce
     u2 = torch.zeros(1, 10, 2)
     u2[0, :, 0] = -0.5
     real2 = Planner(back)._realised(u2, np.array([0.03, 0.0]))
-    v = 0.03
-    for k in range(10):
-        v = slew(v, -0.5, 0.8, 0.5, 0.028)
-        assert math.isclose(float(real2[0, k, 0]), v, abs_tol=1e-6), k
+    assert torch.allclose(real2[0, :, 0], drive_ramp(0.03, u2[0, :, 0]), atol=1e-6)
     assert float(real2[0, 2, 0]) == 0.0 and float(real2[0, -1, 0]) < -0.1
 
 

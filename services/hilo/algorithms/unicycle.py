@@ -23,23 +23,3 @@ def rollout(pose: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
     x = pose[:, 0:1] + torch.cumsum(sx, dim=1)
     y = pose[:, 1:2] + torch.cumsum(sy, dim=1)
     return torch.stack([x, y, th_end], dim=-1)
-
-
-def rollout_stepwise(pose: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
-    """`rollout` one step after the other (the reference it is tested against)."""
-    x, y, th = pose[:, 0], pose[:, 1], pose[:, 2]
-    out = []
-    for k in range(u.shape[1]):
-        v, w = u[:, k, 0], u[:, k, 1]
-        dth = w * dt
-        small = dth.abs() < 1e-6
-        safe_w = torch.where(small, torch.ones_like(w), w)
-        sx = torch.where(
-            small, v * dt * torch.cos(th + 0.5 * dth), v / safe_w * (torch.sin(th + dth) - torch.sin(th))
-        )
-        sy = torch.where(
-            small, v * dt * torch.sin(th + 0.5 * dth), -v / safe_w * (torch.cos(th + dth) - torch.cos(th))
-        )
-        x, y, th = x + sx, y + sy, th + dth
-        out.append(torch.stack([x, y, th], dim=-1))
-    return torch.stack(out, dim=1)
