@@ -264,6 +264,25 @@ def test_eval_following_pools_seeds_and_lists_each(shared_data, json_line):
     assert one["metrics"]["kinematic"]["position_rmse_m"] == pytest.approx(s0)
 
 
+def test_eval_following_scores_against_the_sway_free_reference_when_asked(shared_data, json_line):
+    """`--sway-free-reference`: the same closed loops scored against the reference rollator that
+    follows the progression, not the sway; the ataxic profile's sway turned the committed one, so its
+    turn-rate error drops, and the run record names the reference scored against."""
+    from hilo.data.paths import data_path
+    from hilo.planner.eval_following import main
+
+    walking = data_path("walking", "pelvis_csv")
+    args = ["--walking", str(walking), "--profile", "ataxic", "--modes", "kinematic", "--max-seconds", "3"]
+    assert main([*args, "--json"]) == 0
+    swayed = json_line()
+    assert main([*args, "--sway-free-reference", "--json"]) == 0
+    free = json_line()
+    assert swayed["run"]["config"]["reference"]["walk_cutoff_hz"] == 0.0
+    assert free["run"]["config"]["reference"]["walk_cutoff_hz"] == pytest.approx(0.3)
+    w = [r["metrics"]["kinematic"]["angular_velocity_rmse_radps"] for r in (swayed, free)]
+    assert w[1] < 0.8 * w[0]
+
+
 def test_a_policy_mpc_run_does_not_depend_on_what_ran_before(shared_data):
     """MC dropout draws from torch's generator: evaluate() seeds it per run, so a run gives the same
     result whatever consumed random numbers before it."""

@@ -250,6 +250,34 @@ def test_reference_holds_the_walking_direction_below_min_speed():
     assert ref.pose[-1, 2] == pytest.approx(np.pi / 2, abs=1e-3)
 
 
+def test_sway_free_reference_turns_with_the_path_not_the_sway():
+    """With ReferenceConfig.walk_cutoff_hz the walking direction is the progression: a slow walk (0.5
+    m/s along +x) swaying 6 cm sideways once per stride (0.6 Hz), as the ataxic profile does, keeps
+    the rollator ahead facing +x, where the velocity's own direction (+-0.42 rad) swings it +-0.28 rad;
+    a real turn still turns it; a user who stops and sways in place does not."""
+    sway_free = R.ReferenceConfig(walk_cutoff_hz=0.3)
+    t = DT * np.arange(400)
+    xy = np.stack([0.5 * t, 0.06 * np.sin(2 * np.pi * 0.6 * t)], 1)
+    v = np.gradient(xy, DT, axis=0)
+    inner = slice(40, -40)  # away from the ends, where a part of a sway cycle sets the direction (0.3 rad)
+    ref = R.reference_rollator(t, xy, v, 0.4, sway_free)
+    assert np.max(np.abs(ref.pose[inner, 2])) < 0.05 and np.max(np.abs(ref.w[inner])) < 0.2
+    swayed = R.reference_rollator(t, xy, v, 0.4)
+    assert np.max(np.abs(swayed.pose[inner, 2])) > 0.25 and np.max(np.abs(swayed.w[inner])) > 1.0
+    # a quarter turn at 0.5 rad/s after 3 s, at 1 m/s
+    th = np.clip((t - 3.0) * 0.5, 0.0, np.pi / 2)
+    v = np.stack([np.cos(th), np.sin(th)], 1)
+    ref = R.reference_rollator(t, np.cumsum(v * DT, axis=0), v, 0.5, sway_free)
+    assert ref.pose[-1, 2] == pytest.approx(np.pi / 2, abs=1e-3) and abs(ref.bearing[-1]) < 1e-3
+    assert np.max(np.abs(ref.bearing)) > 0.1  # the hands' lag in the turn
+    # 2 s at 1 m/s, then standing and swaying sideways at 0.08 m/s (under min_speed_mps): the zero-phase
+    # filter blends the sway into the last 0.6 s before the stop (0.08 rad), then the direction is held
+    t = DT * np.arange(200)
+    v = np.where((t < 2.0)[:, None], [1.0, 0.0], [0.0, 0.08])
+    ref = R.reference_rollator(t, np.cumsum(v * DT, axis=0), v, 0.5, sway_free)
+    assert np.all(np.abs(ref.pose[:, 2]) < 0.1) and np.allclose(ref.pose[150:, 2], ref.pose[-1, 2], atol=1e-3)
+
+
 # ---- base ----
 
 

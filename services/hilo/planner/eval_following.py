@@ -38,6 +38,7 @@ import torch
 from hilo.algorithms.planner import MODES, KinematicGains, Planner, PlannerConfig
 from hilo.algorithms.walker_world.base import BaseConfig
 from hilo.algorithms.walker_world.profiles import PROFILES, ProfileConfig
+from hilo.algorithms.walker_world.reference import SWAY_FREE_CUTOFF_HZ, ReferenceConfig
 from hilo.algorithms.walker_world.user import user_from_trajectory
 from hilo.algorithms.walker_world.world import WalkerWorld, WorldConfig
 from hilo.planner import demonstrations as D
@@ -85,12 +86,14 @@ def closed_loop(
     v_max: float = EVAL_V_MAX_MPS,
     perception: str = "real",
     stop: tuple[float, float] | None = None,
+    reference: ReferenceConfig | None = None,
 ) -> Run:
     """One walk under one profile with one planner. `perception="real"`: the planner sees the leg
     tracker's estimate on the simulated scans and the intention models' forecasts (odometry exact);
     "standin": the noisy-truth tracker and constant-velocity forecast of `standins`. While the
     tracker has lost the user, the base gets `hilo planner`'s smooth stop, as live (`stop`: its
-    deceleration and turn-rate decay; default: the deployed service's)."""
+    deceleration and turn-rate decay; default: the deployed service's). `reference`: the ground truth's
+    reference rollator (default: the committed one, which the policy's demonstrations follow)."""
     stop_decel, stop_decay = stop if stop is not None else deployed_stop()
     user = user_from_trajectory(traj, profile=ProfileConfig(name=profile, seed=seed))
     if max_s is not None and user.t[-1] > max_s:
@@ -102,7 +105,8 @@ def closed_loop(
             user.heading[:n],
         )
         user.legs, user.feet = user.legs[:n], user.feet[:n]
-    world = WalkerWorld(user, base="unicycle", cfg=WorldConfig(seed=seed, base=deployed_base_config(v_max)))
+    wcfg = WorldConfig(seed=seed, base=deployed_base_config(v_max), reference=reference or ReferenceConfig())
+    world = WalkerWorld(user, base="unicycle", cfg=wcfg)
     planner.config.v_max = v_max
     if planner.config.accel_v_mps2 > 0 or planner.config.accel_w_radps2 > 0:
         # the planner's base model is the base it drives
@@ -221,7 +225,17 @@ SEED_STRIDE = 1000  # more walks than this in one evaluation would make two seed
 
 
 def evaluate(
-    sources, profiles, modes, policy, gains, seed=0, max_s=None, progress=True, perception="real", base=None
+    sources,
+    profiles,
+    modes,
+    policy,
+    gains,
+    seed=0,
+    max_s=None,
+    progress=True,
+    perception="real",
+    base=None,
+    reference=None,
 ):
     """{mode: {profile: [Run, ...]}} over all sources. Walk i runs with seed `seed * SEED_STRIDE + i` (the
     profile's draws, the tracker's, the planner's and torch's), so that runs of different seeds never
@@ -236,7 +250,15 @@ def evaluate(
         # the MC-dropout masks: a run's result does not depend on the runs before it
         torch.manual_seed(run_seed)
         out[mode][prof].append(
-            closed_loop(sources[i].traj, prof, planner, seed=run_seed, max_s=max_s, perception=perception)
+            closed_loop(
+                sources[i].traj,
+                prof,
+                planner,
+                seed=run_seed,
+                max_s=max_s,
+                perception=perception,
+                reference=reference,
+            )
         )
     return out
 
@@ -464,6 +486,13 @@ def main(argv: list[str] | None = None) -> int:
         help="the planner's settings, as `hilo planner` reads them (default: the simulated walker's); "
         "'' for PlannerConfig's defaults",
     )
+    ap.add_argument(
+        "--sway-free-reference",
+        action="store_true",
+        help="score against the reference rollator whose walking direction is the progression, free of "
+        f"the pelvis's sway (ReferenceConfig.walk_cutoff_hz {SWAY_FREE_CUTOFF_HZ} Hz), not the committed "
+        "one the policy imitates",
+    )
     ap.add_argument("--seed", type=int, default=0, help="first seed; it also picks the ETH/UCY tracks")
     ap.add_argument(
         "--seeds",
@@ -537,10 +566,11 @@ def main(argv: list[str] | None = None) -> int:
     gains = load_kinematic_gains()
     t0 = time.monotonic()
     res: dict = {m: {p: [] for p in profiles} for m in args.modes}
+    reference = ReferenceConfig(walk_cutoff_hz=SWAY_FREE_CUTOFF_HZ if args.sway_free_reference else 0.0)
     per_seed = {}
     for seed in seeds:
         r = evaluate(sources, profiles, args.modes, policy, gains, seed, args.max_seconds,
-                     perception=args.perception, base=base)  # fmt: skip
+                     perception=args.perception, base=base, reference=reference)  # fmt: skip
         per_seed[seed] = pooled_rmse(r, profiles)
         for m in args.modes:
             for p in profiles:
@@ -578,6 +608,10 @@ def main(argv: list[str] | None = None) -> int:
         f"the base's other limits those of `hilo drive` ({DEPLOYED_DRIVE.name})",
         f"kinematic gains: {asdict(gains)}",
         f"planner settings: {args.planner_config or 'PlannerConfig defaults'}",
+        f"reference rollator: {asdict(reference)}"
+        + (
+            " (sway-free: not the one the policy's demonstrations follow)" if args.sway_free_reference else ""
+        ),
         "",
         "RMSE against the reference rollator, pooled over all ticks"
         + (" of every seed:" if len(seeds) > 1 else ":"),
@@ -598,6 +632,7 @@ def main(argv: list[str] | None = None) -> int:
             "max_seconds": args.max_seconds,
             "planner": asdict(dataclasses.replace(base, kinematic=gains)),
             "planner_config": str(args.planner_config or ""),
+            "reference": asdict(reference),
             "input": flags,
             "faster_than_real_time": True,
         },

@@ -17,6 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from hilo.algorithms.walker_world.geometry import heading_from_velocity, wrap
+from hilo.data.trajectory import lowpass
+
+#: The cutoff of the sway-free reference (ReferenceConfig.walk_cutoff_hz; `hilo eval following
+#: --sway-free-reference`)
+SWAY_FREE_CUTOFF_HZ = 0.3
 
 
 @dataclass
@@ -27,6 +32,19 @@ class ReferenceConfig:
     tau_s: float = 0.3  # hands on handles: the frame follows the body within ~a third of a step
     min_speed_mps: float = 0.1  # below this the walking direction is held (standstill)
     default_step_m: float = 0.35  # step length before the first measured stride
+    # The walking direction: the CoM velocity's own direction (0, the committed reference), or that
+    # velocity low-passed (zero-phase, 2nd-order Butterworth) at this cutoff below the stride frequency
+    # (0.3 Hz: the slowest simulated users stride at ~0.5 Hz), the direction of progression. The
+    # pelvis sways sideways once per stride, and the instantaneous direction swings the rollator round
+    # its user: on the 5 held-out walking trials under the ataxic profile (6 cm sway) its bearing
+    # reached 2.65 rad and its turn rate 1.07 rad/s rms (0.33 on the normal walks, which go straight);
+    # at 0.3 Hz 0.19 rad and 0.16 rad/s (normal: 0.10), while on 12 held-out ETH/UCY tracks, which
+    # turn, the normal profile's rollator moved by 2 cm rms. Not the default: a policy retrained on
+    # it lost its users on ETH/UCY training tracks (see `hilo eval following --sway-free-reference`
+    # and the planner's notes). Within ~0.5 s of a walk's ends the filter sees part of a sway cycle
+    # only (a 6 cm sway at 0.5 m/s can set it 0.3 rad off), and across a freeze it blends in the
+    # direction walked after it.
+    walk_cutoff_hz: float = 0.0
 
 
 @dataclass
@@ -49,6 +67,19 @@ def ideal_separation(step_length_m, cfg: ReferenceConfig | None = None):
     return np.clip(np.asarray(step_length_m, dtype=float) + cfg.offset_m, cfg.min_sep_m, cfg.max_sep_m)
 
 
+def walking_direction(t: np.ndarray, com_v: np.ndarray, cfg: ReferenceConfig | None = None) -> np.ndarray:
+    """The user's direction of progression (N,), unwrapped, held through standstill (see ReferenceConfig)."""
+    cfg = cfg or ReferenceConfig()
+    v = np.asarray(com_v, dtype=float)
+    if cfg.walk_cutoff_hz <= 0 or len(t) < 3:
+        return heading_from_velocity(v, min_speed=cfg.min_speed_mps)
+    smooth = lowpass(v, 1.0 / float(np.median(np.diff(t))), cfg.walk_cutoff_hz, order=2)
+    # standing is the user's own speed, not the smoothed one: a user who stops and sways in place
+    # would otherwise turn the smoothed velocity towards the sway while it decays
+    moving = np.hypot(v[:, 0], v[:, 1]) >= cfg.min_speed_mps
+    return heading_from_velocity(np.where(moving[:, None], smooth, 0.0), min_speed=cfg.min_speed_mps)
+
+
 def reference_rollator(
     t: np.ndarray,
     com: np.ndarray,
@@ -58,7 +89,7 @@ def reference_rollator(
 ) -> ReferencePath:
     cfg = cfg or ReferenceConfig()
     n = len(t)
-    walk = heading_from_velocity(com_v, min_speed=cfg.min_speed_mps)
+    walk = walking_direction(t, com_v, cfg)
     step = np.broadcast_to(np.asarray(step_length, dtype=float), (n,))
     ideal = ideal_separation(step, cfg)
     sep = np.empty(n)
