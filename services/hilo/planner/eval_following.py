@@ -92,8 +92,9 @@ def closed_loop(
     tracker's estimate on the simulated scans and the intention models' forecasts (odometry exact);
     "standin": the noisy-truth tracker and constant-velocity forecast of `standins`. While the
     tracker has lost the user, the base gets `hilo planner`'s smooth stop, as live (`stop`: its
-    deceleration and turn-rate decay; default: the deployed service's). `reference`: the ground truth's
-    reference rollator (default: the committed one, which the policy's demonstrations follow)."""
+    deceleration and turn-rate decay; default: the deployed service's). `reference`: the world's
+    reference rollator, the ground truth and the robot's start (default: the committed one, which the
+    policy's demonstrations follow)."""
     stop_decel, stop_decay = stop if stop is not None else deployed_stop()
     user = user_from_trajectory(traj, profile=ProfileConfig(name=profile, seed=seed))
     if max_s is not None and user.t[-1] > max_s:
@@ -489,9 +490,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--sway-free-reference",
         action="store_true",
-        help="score against the reference rollator whose walking direction is the progression, free of "
-        f"the pelvis's sway (ReferenceConfig.walk_cutoff_hz {SWAY_FREE_CUTOFF_HZ} Hz), not the committed "
-        "one the policy imitates",
+        help="score against (and start the robot on) the reference rollator whose walking direction is "
+        f"the progression, free of the pelvis's sway (ReferenceConfig.walk_cutoff_hz {SWAY_FREE_CUTOFF_HZ} "
+        "Hz), not the committed one the policy imitates",
     )
     ap.add_argument("--seed", type=int, default=0, help="first seed; it also picks the ETH/UCY tracks")
     ap.add_argument(
