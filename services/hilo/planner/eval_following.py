@@ -567,7 +567,9 @@ def main(argv: list[str] | None = None) -> int:
     gains = load_kinematic_gains()
     t0 = time.monotonic()
     res: dict = {m: {p: [] for p in profiles} for m in args.modes}
-    reference = ReferenceConfig(walk_cutoff_hz=SWAY_FREE_CUTOFF_HZ if args.sway_free_reference else 0.0)
+    reference = (
+        ReferenceConfig(walk_cutoff_hz=SWAY_FREE_CUTOFF_HZ) if args.sway_free_reference else ReferenceConfig()
+    )
     per_seed = {}
     for seed in seeds:
         r = evaluate(sources, profiles, args.modes, policy, gains, seed, args.max_seconds,
