@@ -3,6 +3,8 @@ short closed loop on a held-out trial."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -115,6 +117,70 @@ def test_corrective_windows_return_to_the_reference_with_its_own_lag(shared_data
     xshift = X[m : 2 * m, 0, 0] - X0[:, 0, 0]  # ~ -along (for small turns)
     dv = Y[m : 2 * m, 0, 0] - Y0[:, 0, 0]
     assert np.corrcoef(xshift, dv)[0, 1] > 0.95
+
+
+def test_tracking_labels_steer_a_sideways_offset_back_onto_the_reference():
+    """Kanayama labels on a reference walking straight along x at 1 m/s then turning at 0.4 rad/s:
+    a robot started 0.2 m to the left turns right, one started 0.1 m behind speeds up, one turned
+    left turns right; rolled out with their own labels all three end on the reference, and the
+    labels stay within the planner's bounds."""
+    dt, n = 0.028, 260
+    w_ref = np.where(np.arange(n) < 100, 0.0, 0.4)
+    th = np.concatenate([[0.0], np.cumsum(w_ref[:-1] * dt)])
+    xy = np.zeros((n, 2))
+    for k in range(1, n):
+        mid = th[k - 1] + 0.5 * w_ref[k - 1] * dt
+        xy[k] = xy[k - 1] + dt * np.array([np.cos(mid), np.sin(mid)])
+    ref = np.column_stack([xy, th])
+    vw = np.column_stack([np.ones(n), w_ref])
+    starts = np.zeros(3, dtype=int)
+    pose0 = np.array([[0.0, 0.2, 0.0], [-0.1, 0.0, 0.0], [0.0, 0.0, 0.3]])
+    horizon = 240
+    Y = D.tracking_labels(pose0, ref, vw, starts, horizon, dt, (1.5, 4.0, 4.0))
+    assert Y.shape == (3, horizon, 2)
+    assert Y[0, 0, 1] < -0.5 and Y[2, 0, 1] < -0.5  # left of the path / turned left: turn right
+    assert Y[1, 0, 0] > 1.1  # behind: faster than the reference's 1 m/s
+    assert abs(Y[1, 0, 1]) < 1e-9  # straight behind: no turn
+    lo, hi = D.LABEL_V_RANGE
+    assert (Y[..., 0] >= lo).all() and (Y[..., 0] <= hi).all() and (np.abs(Y[..., 1]) <= D.LABEL_W_MAX).all()
+    x = pose0.copy()
+    for k in range(horizon):
+        v, w = Y[:, k, 0], Y[:, k, 1]
+        mid = x[:, 2] + 0.5 * w * dt
+        x[:, 0] += v * dt * np.cos(mid)
+        x[:, 1] += v * dt * np.sin(mid)
+        x[:, 2] += w * dt
+    err = x - ref[horizon]
+    assert np.abs(err[:, :2]).max() < 0.02 and np.abs(err[:, 2]).max() < 0.05
+
+
+def test_corrective_copies_with_a_sideways_offset_see_the_user_shifted_and_are_tracking_labelled(shared_data):
+    d = _demo("sample_03__gait-raw")
+    X0, Y0 = D.windows(d, 10, 1)
+    cfg = D.DemoConfig(
+        corrective_copies=1,
+        corrective_along_std_m=0.0,
+        corrective_heading_std_rad=0.0,
+        corrective_lateral_std_m=0.2,
+        corrective_label="tracking",
+    )
+    X, Y = D.windows(d, 10, 1, cfg, seed=5)
+    m = len(X0)
+    assert np.array_equal(X[:m], X0) and np.array_equal(Y[:m], Y0)
+    lateral = X0[:, 0, 1] - X[m:, 0, 1]  # the robot moved left by d: the user appears d to its right
+    assert lateral.std() > 0.1
+    # the first step's label is the law itself: no along or heading error, e_y = -offset, so
+    # v = v_r and w = w_r - v_r k_y offset (left of the path: turn right), within the bounds
+    k_y = cfg.corrective_gains[1]
+    v_r, w_r = Y0[:, 0, 0].astype(float), Y0[:, 0, 1].astype(float)
+    assert np.allclose(Y[m:, 0, 0], np.clip(v_r, *D.LABEL_V_RANGE), atol=1e-5)
+    w_law = np.clip(w_r - v_r * k_y * lateral, -D.LABEL_W_MAX, D.LABEL_W_MAX)
+    assert np.allclose(Y[m:, 0, 1], w_law, atol=1e-4)
+    assert (
+        np.sign(Y[m:, 0, 1] - w_r)[np.abs(lateral) > 0.05] == -np.sign(lateral[np.abs(lateral) > 0.05])
+    ).mean() > 0.9
+    with pytest.raises(ValueError, match="tracking"):
+        D.windows(d, 10, 1, dataclasses.replace(cfg, corrective_label="lag"), seed=5)
 
 
 def test_corrective_copies_train_only(shared_data, monkeypatch):

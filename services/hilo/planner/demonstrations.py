@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hilo.algorithms.planner import to_robot_frame
+from hilo.algorithms.planner import PlannerConfig, to_robot_frame
 from hilo.algorithms.walker_world.profiles import PROFILES, ProfileConfig
 from hilo.algorithms.walker_world.reference import ReferenceConfig, ReferencePath, reference_for_user
 from hilo.algorithms.walker_world.user import UserMotion, user_from_trajectory
@@ -112,6 +112,30 @@ class DemoConfig:
     corrective_copies: int = 0
     corrective_along_std_m: float = 0.3
     corrective_heading_std_rad: float = 0.05
+    #: Sideways offset of the corrective copies' pose (0: along and heading only, as measured above).
+    corrective_lateral_std_m: float = 0.0
+    #: How a corrective copy is labelled: "lag", the reference's own first-order return (above), or
+    #: "tracking", the (v, w) of a unicycle that starts at the offset pose and tracks the reference's
+    #: poses over the window under Kanayama's law (Kanayama et al. 1990): in the robot frame, with
+    #: errors (e_x, e_y, e_th) to the reference pose, v = v_r cos e_th + k_x e_x,
+    #: w = w_r + v_r (k_y e_y + k_th sin e_th), clipped to the planner's bounds. A unicycle cannot
+    #: step sideways: only such a law says how a sideways offset is undone (turn towards the path, then
+    #: back), which the lag's formula cannot. Measured 2026-12-21 (AMD EPYC) against the sway-free
+    #: reference (ReferenceConfig.walk_cutoff_hz 0.3, the coupling model retrained on it), on the
+    #: `--tune-mpc` subset's training walks and tracks, seed 0, the deployed planner; position RMSE
+    #: walking / ETH/UCY, policy_mpc then imitation:
+    #: - the committed policy (its demonstrations follow the committed reference): 0.127 / 0.280,
+    #:   imitation 0.200 / 0.387 (policy_mpc's w 0.251 / 0.274 rad/s);
+    #: - retrained on the sway-free reference without copies: ETH/UCY 0.91, imitation 1.32 (it hardly
+    #:   turned: see ReferenceConfig.walk_cutoff_hz);
+    #: - retrained with one "tracking" copy per window (along 0.1 m, lateral 0.15 m, heading 0.15 rad,
+    #:   test L1 0.086): 0.140 / 0.326, imitation 0.158 / 0.723 (w 0.203 / 0.247 rad/s).
+    #: The tracking copies teach the policy to turn back to its user, but it still follows worse than
+    #: the committed one: not deployed.
+    corrective_label: str = "lag"
+    #: (k_x 1/s, k_y 1/m^2, k_th 1/m): k_x the kinematic baseline's separation gain; k_y and k_th put
+    #: the lateral error's response at natural frequency 2 v_r rad/s, critically damped.
+    corrective_gains: tuple[float, float, float] = (1.5, 4.0, 4.0)
     noise: EstimateNoise = field(default_factory=EstimateNoise)  # input="standin" only
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     seed: int = 0
@@ -296,6 +320,10 @@ def windows(
         X[i] = to_robot_frame(demo.views[t], demo.ref.pose[t])
         Y[i] = vw[t : t + horizon]
     if copies:
+        if cfg.corrective_label not in ("lag", "tracking"):
+            raise ValueError(f"corrective label {cfg.corrective_label!r} unknown (lag or tracking)")
+        if cfg.corrective_label == "lag" and cfg.corrective_lateral_std_m > 0:
+            raise ValueError("a sideways offset needs corrective_label 'tracking': the lag cannot undo it")
         rng = np.random.default_rng(seed)
         dt = float(np.median(np.diff(demo.user.t)))
         tau = cfg.reference.tau_s
@@ -303,6 +331,17 @@ def windows(
         for c in range(copies):
             along = rng.normal(0.0, cfg.corrective_along_std_m, m)
             dth = rng.normal(0.0, cfg.corrective_heading_std_rad, m)
+            if cfg.corrective_label == "tracking":
+                lat = rng.normal(0.0, cfg.corrective_lateral_std_m, m)
+                th = demo.ref.pose[starts, 2]
+                pose0 = demo.ref.pose[starts].copy()
+                pose0[:, 0] += along * np.cos(th) - lat * np.sin(th)
+                pose0[:, 1] += along * np.sin(th) + lat * np.cos(th)
+                pose0[:, 2] += dth
+                rows = slice((1 + c) * m, (2 + c) * m)
+                X[rows] = [to_robot_frame(demo.views[t], p) for t, p in zip(starts, pose0, strict=True)]
+                Y[rows] = tracking_labels(pose0, demo.ref.pose, vw, starts, horizon, dt, cfg.corrective_gains)
+                continue
             for i, t in enumerate(starts):
                 x, y, th = demo.ref.pose[t]
                 pose = np.array([x + along[i] * np.cos(th), y + along[i] * np.sin(th), th + dth[i]])
@@ -312,6 +351,42 @@ def windows(
                 Y[j, :, 0] = vw[t : t + horizon, 0] * np.cos(th_k) - a_k / tau
                 Y[j, :, 1] = vw[t : t + horizon, 1] - th_k / tau
     return X, Y
+
+
+#: The labels' bounds: the planner's own (PlannerConfig's v_min, v_max, w_max).
+LABEL_V_RANGE = (PlannerConfig.v_min, PlannerConfig.v_max)
+LABEL_W_MAX = PlannerConfig.w_max
+
+
+def tracking_labels(
+    pose0: np.ndarray,
+    ref_pose: np.ndarray,
+    ref_vw: np.ndarray,
+    starts: np.ndarray,
+    horizon: int,
+    dt: float,
+    gains: tuple[float, float, float],
+) -> np.ndarray:
+    """(M, T, 2): the (v, w) of M unicycles started at `pose0` (M, 3) at ticks `starts`, each tracking
+    the reference poses `ref_pose[starts + k]` (k < T) under Kanayama's law (see DemoConfig)."""
+    kx, ky, kth = gains
+    x = np.array(pose0, dtype=float)
+    out = np.empty((len(x), horizon, 2))
+    for k in range(horizon):
+        r = ref_pose[starts + k]
+        vr, wr = ref_vw[starts + k, 0], ref_vw[starts + k, 1]
+        dx, dy = r[:, 0] - x[:, 0], r[:, 1] - x[:, 1]
+        c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+        ex, ey = c * dx + s * dy, -s * dx + c * dy
+        eth = (r[:, 2] - x[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        v = np.clip(vr * np.cos(eth) + kx * ex, *LABEL_V_RANGE)
+        w = np.clip(wr + vr * (ky * ey + kth * np.sin(eth)), -LABEL_W_MAX, LABEL_W_MAX)
+        out[:, k, 0], out[:, k, 1] = v, w
+        mid = x[:, 2] + 0.5 * w * dt  # midpoint heading: exact enough over one 28 ms tick
+        x[:, 0] += v * dt * np.cos(mid)
+        x[:, 1] += v * dt * np.sin(mid)
+        x[:, 2] += w * dt
+    return out
 
 
 @dataclass

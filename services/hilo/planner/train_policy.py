@@ -327,6 +327,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--corrective-along-std", type=float, default=D.DemoConfig.corrective_along_std_m)
     ap.add_argument("--corrective-heading-std", type=float, default=D.DemoConfig.corrective_heading_std_rad)
+    ap.add_argument("--corrective-lateral-std", type=float, default=D.DemoConfig.corrective_lateral_std_m)
+    ap.add_argument(
+        "--corrective-label",
+        choices=("lag", "tracking"),
+        default=D.DemoConfig.corrective_label,
+        help="how corrective copies are labelled (DemoConfig.corrective_label)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-save", action="store_true")
     args = ap.parse_args(argv)
@@ -342,6 +349,8 @@ def main(argv: list[str] | None = None) -> int:
         corrective_copies=args.corrective_copies,
         corrective_along_std_m=args.corrective_along_std,
         corrective_heading_std_rad=args.corrective_heading_std,
+        corrective_lateral_std_m=args.corrective_lateral_std,
+        corrective_label=args.corrective_label,
     )
     tr, te = load_demos(cfg, args.cache)
     print(
