@@ -345,10 +345,13 @@ def test_kill9_leaves_a_readable_file_and_repair_makes_it_whole(router, tmp_path
     )
     assert 0 <= lost <= rate_hz * 1.0  # at most ~1 s (chunks close every 0.5 s)
 
-    # `hilo record --repair` rewrites it whole.
+    # `hilo record --repair` rewrites it whole, and keeps the original beside it.
+    killed = out.read_bytes()
     proc = spawn(["record", "--repair", str(out), "--json"])
     o, e = proc.communicate(timeout=30)
     assert proc.returncode == 0, e
+    assert json.loads(o.splitlines()[-1])["backup"] == str(out) + ".bak"
+    assert (tmp_path / "killed.mcap.bak").read_bytes() == killed
     summary = read_summary(out)
     assert summary is not None and summary.statistics.message_count == len(got)
     assert [r.payload for r in iter_messages(out)] == got
@@ -488,6 +491,79 @@ def test_recorder_drops_and_counts_what_overflows_its_queue(tmp_path):
     st = rec.stop()
     assert (st.written, st.dropped) == (4, 6)
     assert [r.payload for r in iter_messages(path)] == [f"sample {i}".encode() for i in range(4)]
+
+
+# -- repair: what it must not destroy ----------------------------------------------------------
+
+
+def _recording(path: Path, n: int = 300) -> bytes:
+    with McapWriter(path, chunk_size=2048) as w:
+        for i in range(n):
+            msg = m.JointState(theta=0.01 * i)
+            msg.header.seq = i
+            w.write_message("hilo/arm1/joint", msg, log_time_ns=1_000_000 + i)
+    return path.read_bytes()
+
+
+def test_repair_replaces_nothing_it_cannot_read_and_leaves_no_temporary_file(tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    for path, why in ((text, "magic"), (empty, "ends before its first record")):
+        before = path.read_bytes()
+        with pytest.raises(mcap_io.NotMcapError, match=why):
+            mcap_io.repair(path)
+        assert path.read_bytes() == before
+    with pytest.raises(FileNotFoundError):
+        mcap_io.repair(tmp_path / "missing.mcap")
+    with pytest.raises(IsADirectoryError):
+        mcap_io.repair(tmp_path)
+    with pytest.raises(mcap_io.NotMcapError):  # nor into a destination
+        mcap_io.repair(text, tmp_path / "copy.mcap")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.mcap", "notes.mcap"]
+
+
+def test_repair_leaves_a_complete_file_and_keeps_every_original_it_replaces(tmp_path):
+    whole = tmp_path / "whole.mcap"
+    data = _recording(whole)
+    res = mcap_io.repair(whole)
+    assert res["was_complete"] and not res["replaced"] and res["backup"] is None
+    assert whole.read_bytes() == data
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["whole.mcap"]
+
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    os.chmod(cut, 0o640)
+    res = mcap_io.repair(cut)
+    assert res["replaced"] and not res["was_complete"] and res["backup"] == str(cut) + ".bak"
+    assert (tmp_path / "cut.mcap.bak").read_bytes() == data[: len(data) // 2]
+    assert read_summary(cut).statistics.message_count == res["messages"] > 0
+    assert os.stat(cut).st_mode & 0o777 == 0o640  # the original's permissions, not the temporary's
+    # Cut again and repaired again: the first backup stays, the second original goes beside it.
+    repaired = cut.read_bytes()
+    cut.write_bytes(repaired[: len(repaired) // 2])
+    assert mcap_io.repair(cut)["backup"] == str(cut) + ".bak.1"
+    assert (tmp_path / "cut.mcap.bak").read_bytes() == data[: len(data) // 2]
+    assert (tmp_path / "cut.mcap.bak.1").read_bytes() == repaired[: len(repaired) // 2]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "cut.mcap",
+        "cut.mcap.bak",
+        "cut.mcap.bak.1",
+        "whole.mcap",
+    ]
+
+
+def test_record_repair_says_why_in_one_line_and_exits_non_zero(tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n")
+    for path, why in ((text, "is not an MCAP file"), (tmp_path / "missing.mcap", "No such file")):
+        proc = spawn(["record", "--repair", str(path)])
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 1, (out, err)
+        assert len(err.strip().splitlines()) == 1 and why in err and "Traceback" not in err, err
+    assert text.read_text() == "not a recording\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.mcap"]
 
 
 # -- the API alone ------------------------------------------------------------------------------

@@ -12,7 +12,8 @@ Layout of a file written here:
   has a hilo header, else log_time; the MCAP sequence is the header's seq (mod 2^32);
 - zstd chunks, closed by size and at least every `flush_period_s`, so a writer killed with SIGKILL
   loses at most that much: `iter_messages` reads a file sequentially and stops cleanly at a
-  truncated tail, and `repair` rewrites such a file whole, with summary and indexes.
+  truncated tail, and `repair` rewrites such a file whole, with summary and indexes (keeping the
+  original beside it as FILE.bak).
 
 Imports nothing of Zenoh unless a key filter is used (key expressions follow Zenoh's rules)."""
 
@@ -20,6 +21,9 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
+import stat
+import tempfile
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -48,6 +52,10 @@ LIBRARY = "hilo"
 #: Zenoh encodings of schemaless channels that have a well-known MCAP message encoding.
 _WELL_KNOWN = {"application/json": "json", "text/json": "json", "application/cbor": "cbor"}
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+class NotMcapError(ValueError):
+    """A file of which not even the MCAP magic and first record could be read: it is not a recording."""
 
 
 class RecordedMessage(NamedTuple):
@@ -247,43 +255,72 @@ class McapWriter:
 @dataclass
 class ReadResult:
     """How a sequential read ended: `complete` once the footer was read, else `error` says where the
-    readable part stopped (a truncated or corrupt tail)."""
+    readable part stopped (a truncated or corrupt tail). `started`: the magic and the first record
+    were read, i.e. the file is MCAP at all (a text file, an empty file are not)."""
 
     complete: bool = False
     error: str = ""
     records: int = 0
+    started: bool = False
 
 
 def iter_records(path: str | Path, result: ReadResult | None = None) -> Iterator[Any]:
     """Schema, Channel, Message, Metadata and Attachment records in file order, from the chunks too.
 
     Tolerates a truncated or corrupt tail: stops at the last whole chunk (its CRC checked) and
-    notes why in `result`."""
-    result = result if result is not None else ReadResult()
+    notes why in `result`. OSError (no such file, a directory) is raised as it is."""
     with open(path, "rb") as f:
-        reader = StreamReader(f, emit_chunks=True, validate_crcs=False)
-        it = reader.records
-        while True:
+        yield from _iter_records_from(f, result)
+
+
+def _iter_records_from(f: IO[bytes], result: ReadResult | None = None) -> Iterator[Any]:
+    result = result if result is not None else ReadResult()
+    reader = StreamReader(f, emit_chunks=True, validate_crcs=False)
+    it = reader.records
+    while True:
+        try:
+            rec = next(it)
+        except StopIteration:
+            result.complete = reader._footer is not None  # noqa: SLF001 (no public accessor)
+            return
+        except Exception as e:  # truncated tail: EndOfFile, struct.error, bad magic, ...
+            result.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+            return
+        result.started = True
+        if isinstance(rec, Chunk):
             try:
-                rec = next(it)
-            except StopIteration:
-                result.complete = reader._footer is not None  # noqa: SLF001 (no public accessor)
+                inner = breakup_chunk(rec, validate_crc=True)
+            except Exception as e:  # a chunk cut short or damaged: nothing after it is trusted
+                result.error = f"bad chunk: {type(e).__name__}: {e}"
                 return
-            except Exception as e:  # truncated tail: EndOfFile, struct.error, bad magic, ...
-                result.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
-                return
-            if isinstance(rec, Chunk):
-                try:
-                    inner = breakup_chunk(rec, validate_crc=True)
-                except Exception as e:  # a chunk cut short or damaged: nothing after it is trusted
-                    result.error = f"bad chunk: {type(e).__name__}: {e}"
-                    return
-                for r in inner:
-                    result.records += 1
-                    yield r
-            elif isinstance(rec, Schema | Channel | McapMessage | Metadata | Attachment):
+            for r in inner:
                 result.records += 1
-                yield rec
+                yield r
+        elif isinstance(rec, Schema | Channel | McapMessage | Metadata | Attachment):
+            result.records += 1
+            yield rec
+
+
+def _not_mcap(path: str | Path, result: ReadResult) -> NotMcapError:
+    if result.error.startswith("InvalidMagic"):
+        why = "it does not start with MCAP's magic bytes"
+    elif result.error.startswith("EndOfFile") or not result.error:
+        why = "it ends before its first record"
+    else:
+        why = result.error
+    return NotMcapError(f"{path} is not an MCAP file: {why}")
+
+
+def check_mcap(path: str | Path) -> None:
+    """Raise NotMcapError unless the file starts with MCAP's magic and a readable first record (a
+    file cut short after that passes: it plays and repairs up to its last whole chunk); OSError
+    where it cannot be opened (no such file, a directory, no permission)."""
+    result = ReadResult()
+    with open(path, "rb") as f:
+        for _ in _iter_records_from(f, result):
+            break
+    if not result.started:
+        raise _not_mcap(path, result)
 
 
 def _key_filter(keys: str | Iterable[str] | None):
@@ -371,46 +408,88 @@ def info(path: str | Path) -> FileInfo:
     return fi
 
 
+def _backup(src: Path) -> Path:
+    """A copy of src under the first free name of FILE.bak, FILE.bak.1, ... (never over an older
+    backup): a hard link where the file system has them, else a copy."""
+    for i in range(1000):
+        bak = src.with_name(src.name + ".bak" + (f".{i}" if i else ""))
+        try:
+            os.link(src, bak)
+            return bak
+        except FileExistsError:
+            continue
+        except OSError:  # no hard links here: copy, created exclusively
+            try:
+                with open(src, "rb") as fi, open(bak, "xb") as fo:
+                    shutil.copyfileobj(fi, fo)
+                return bak
+            except FileExistsError:
+                continue
+    raise OSError(f"no free backup name for {src} ({src.name}.bak ... .bak.999 all exist)")
+
+
 def repair(src: str | Path, dst: str | Path | None = None, chunk_size: int = 1 << 20) -> dict[str, Any]:
     """Rewrite a (possibly truncated) recording whole: every readable record, in order, with a valid
-    summary and indexes. In place when dst is None (through a temporary file and an atomic rename)."""
+    summary and indexes, into dst, or in place when dst is None: through a temporary file and an
+    atomic rename, the original kept as FILE.bak (see `_backup`). In place, a file that was already
+    complete is left as it is.
+
+    Raises NotMcapError where not even the first record could be read (nothing is written, nothing
+    replaced), OSError where src cannot be opened (before anything is created)."""
     src = Path(src)
-    out = Path(dst) if dst is not None else src.with_name(src.name + ".repair.tmp")
+    in_place = dst is None or Path(dst).resolve() == src.resolve()
+    target = src if in_place else Path(dst)
     result = ReadResult()
     n_msgs = 0
-    with open(out, "wb") as f:
-        w = _RawWriter(f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        w.start(profile="", library=LIBRARY + " repair")
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        for rec in iter_records(src, result):
-            if isinstance(rec, McapMessage):
-                cid = channel_ids.get(rec.channel_id)
-                if cid is None:
-                    continue
-                w.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
-                n_msgs += 1
-            elif isinstance(rec, Schema):
-                if rec.id not in schema_ids:
-                    schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-            elif isinstance(rec, Channel):
-                if rec.id not in channel_ids:
-                    sid = schema_ids.get(rec.schema_id, 0) if rec.schema_id else 0
-                    channel_ids[rec.id] = w.register_channel(
-                        rec.topic, rec.message_encoding, sid, dict(rec.metadata)
-                    )
-            elif isinstance(rec, Metadata):
-                w.add_metadata(rec.name, dict(rec.metadata))
-            elif isinstance(rec, Attachment):
-                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-        w.finish()
-    if dst is None:
-        os.replace(out, src)
-        out = src
+    channel_ids: dict[int, int] = {}
+    with open(src, "rb") as fin:  # first: a missing or unreadable source creates nothing
+        fd, tmp_name = tempfile.mkstemp(prefix=target.name + ".", suffix=".repair.tmp", dir=target.parent)
+        tmp = Path(tmp_name)
+        try:
+            os.chmod(tmp, stat.S_IMODE(os.fstat(fin.fileno()).st_mode))  # mkstemp's is 0600
+            with os.fdopen(fd, "wb") as f:
+                w = _RawWriter(f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+                w.start(profile="", library=LIBRARY + " repair")
+                schema_ids: dict[int, int] = {}
+                for rec in _iter_records_from(fin, result):
+                    if isinstance(rec, McapMessage):
+                        cid = channel_ids.get(rec.channel_id)
+                        if cid is None:
+                            continue
+                        w.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+                        n_msgs += 1
+                    elif isinstance(rec, Schema):
+                        if rec.id not in schema_ids:
+                            schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                    elif isinstance(rec, Channel):
+                        if rec.id not in channel_ids:
+                            sid = schema_ids.get(rec.schema_id, 0) if rec.schema_id else 0
+                            channel_ids[rec.id] = w.register_channel(
+                                rec.topic, rec.message_encoding, sid, dict(rec.metadata)
+                            )
+                    elif isinstance(rec, Metadata):
+                        w.add_metadata(rec.name, dict(rec.metadata))
+                    elif isinstance(rec, Attachment):
+                        w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+                w.finish()
+                f.flush()
+                os.fsync(f.fileno())
+            if not result.started:
+                raise _not_mcap(src, result)
+            backup = None
+            replaced = not (in_place and result.complete)
+            if replaced:
+                if in_place:
+                    backup = _backup(src)
+                os.replace(tmp, target)
+        finally:
+            tmp.unlink(missing_ok=True)  # gone by now where it replaced the target
     return {
-        "path": str(out),
+        "path": str(target),
         "messages": n_msgs,
         "channels": len(channel_ids),
         "was_complete": result.complete,
         "tail": result.error,
+        "replaced": replaced,
+        "backup": str(backup) if backup is not None else None,
     }

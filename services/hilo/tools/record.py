@@ -6,7 +6,8 @@ into zstd chunks, closed by size and at least every `flush_period_s`, so a recor
 SIGKILL leaves a file readable up to its last flushed chunk. SIGINT/SIGTERM (or the end of
 --duration) drain the queue and close the file with its summary and indexes.
 
-`hilo record --repair FILE` rewrites a file cut short (by kill -9, power loss) whole."""
+`hilo record --repair FILE` rewrites a file cut short (by kill -9, power loss) whole, keeping the
+original as FILE.bak; a complete file, or one that is not MCAP at all, is left as it is."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from pathlib import Path
 
 from hilo.core import messages as m
 from hilo.core.bus import Bus, BusConfig, RawSample
-from hilo.tools.mcap_io import McapWriter, repair
+from hilo.tools.mcap_io import McapWriter, NotMcapError, repair
 
 log = logging.getLogger(__name__)
 
@@ -185,7 +186,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("keyexprs", nargs="*", metavar="KEYEXPR", help="e.g. 'hilo/walker1/**'")
     p.add_argument("-o", "--output", help="MCAP file to write")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
-    p.add_argument("--repair", metavar="FILE", help="rewrite a file cut short whole, then exit")
+    p.add_argument(
+        "--repair",
+        metavar="FILE",
+        help="rewrite a file cut short whole (the original kept as FILE.bak), then exit",
+    )
     p.add_argument("--flush-period", type=float, default=RecordConfig.flush_period_s, help="seconds")
     p.add_argument("--chunk-size", type=int, default=RecordConfig.chunk_size, help="bytes")
     p.add_argument("--max-queue", type=int, default=RecordConfig.max_queue, help="samples")
@@ -200,11 +205,22 @@ def main(argv: list[str] | None = None) -> int:
         stream=sys.stderr,
     )
     if args.repair:
-        res = repair(args.repair)
-        print(
-            f"repaired {res['path']}: {res['messages']} messages on {res['channels']} channels"
-            + ("" if res["was_complete"] else f" (file was cut short: {res['tail']})")
-        )
+        try:
+            res = repair(args.repair)
+        except NotMcapError as e:
+            print(f"hilo record: cannot repair: {e}; left as it is", file=sys.stderr)
+            return 1
+        except OSError as e:
+            print(f"hilo record: cannot repair {args.repair}: {e.strerror or e}", file=sys.stderr)
+            return 1
+        if not res["replaced"]:
+            print(f"{res['path']} is complete ({res['messages']} messages): nothing to repair, left as it is")
+        else:
+            print(
+                f"repaired {res['path']}: {res['messages']} messages on {res['channels']} channels"
+                + ("" if res["was_complete"] else f" (file was cut short: {res['tail']})")
+                + f"; the original is kept as {res['backup']}"
+            )
         if args.json:
             print(json.dumps(res))
         return 0
