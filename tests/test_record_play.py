@@ -369,6 +369,46 @@ def test_record_duration_stops_by_itself(router, tmp_path):
     assert s is not None and s.statistics.message_count == 0
 
 
+def _one_line_error(proc, rc: int, *needles: str) -> str:
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == rc, (proc.returncode, out, err)
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert all(n in err for n in needles), err
+    return err
+
+
+def test_record_refuses_an_existing_file_unless_force(router, tmp_path):
+    old = tmp_path / "old.mcap"
+    data = _recording(old)
+    _one_line_error(
+        spawn(["record", "-o", str(old), "hilo/nobody/**", "--duration", "0.3"]), 2, "exists", "--force"
+    )
+    assert old.read_bytes() == data  # untouched
+    proc = spawn(["record", "-o", str(old), "hilo/nobody/**", "--duration", "0.3", "--force"])
+    o, e = proc.communicate(timeout=20)
+    assert proc.returncode == 0, e
+    assert read_summary(old).statistics.message_count == 0  # overwritten, as asked
+    help_text = spawn(["record", "--help"]).communicate(timeout=20)[0]
+    assert "--force" in help_text
+
+
+def test_record_opens_its_file_before_the_bus_and_says_what_is_wrong_with_it(tmp_path):
+    """No router here: with a Zenoh config that does not exist, only the file's error can show up
+    first, and where the file is fine but the bus is not, no file is left behind."""
+    no_bus = ["--zenoh-config", str(tmp_path / "no-such-zenoh.json5"), "--duration", "0.3"]
+    _one_line_error(spawn(["record", "-o", str(tmp_path), "hilo/x/**", *no_bus]), 2, "is a directory")
+    unwritable = tmp_path / "ro"
+    unwritable.mkdir(mode=0o555)
+    if os.geteuid() == 0:  # root writes into a mode-555 directory; nobody creates files in /sys
+        unwritable = Path("/sys")
+    target = unwritable / "rec.mcap"
+    _one_line_error(spawn(["record", "-o", str(target), "hilo/x/**", *no_bus]), 2, "Permission denied")
+    assert not target.exists()
+    fresh = tmp_path / "fresh.mcap"
+    _one_line_error(spawn(["record", "-o", str(fresh), "hilo/x/**", *no_bus]), 1, "cannot open the bus")
+    assert not fresh.exists()
+
+
 class _FakePub:
     def __init__(self, key: str, log: list):
         self.key, self._log = key, log

@@ -131,6 +131,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    # Every run records afresh: the last run's recording is removed here, on purpose, because `hilo
+    # record` refuses to overwrite a file (and without --force a recorder restarted mid-walk fails
+    # instead of writing over what this walk recorded).
+    (out / "demo.mcap").unlink(missing_ok=True)
     manifest = demo_manifest(out, args.robot, record=True, hz_period_s=args.hz_period)
     print(f"hilo demo: launching {manifest} (the walk lasts about a minute; Ctrl-C stops it)", flush=True)
     launch = subprocess.run(

@@ -139,9 +139,11 @@ class McapWriter:
         flush_period_s: float | None = None,
         metadata: dict[str, str] | None = None,
         library: str = LIBRARY,
+        overwrite: bool = True,
     ):
+        """overwrite=False: FileExistsError where path exists (created exclusively, no race)."""
         self.path = Path(path)
-        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        self._file: IO[bytes] = open(self.path, "wb" if overwrite else "xb")  # noqa: SIM115 (closed in close())
         self._w = _RawWriter(
             self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression], enable_crcs=True
         )

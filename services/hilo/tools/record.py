@@ -6,6 +6,9 @@ into zstd chunks, closed by size and at least every `flush_period_s`, so a recor
 SIGKILL leaves a file readable up to its last flushed chunk. SIGINT/SIGTERM (or the end of
 --duration) drain the queue and close the file with its summary and indexes.
 
+An existing FILE is refused (exit 2) unless --force; the file is opened before the bus, so a path
+that cannot be written fails at once, in one line (exit 2: under `hilo launch`, not restarted).
+
 `hilo record --repair FILE` rewrites a file cut short (by kill -9, power loss) whole, keeping the
 original as FILE.bak; a complete file, or one that is not MCAP at all, is left as it is."""
 
@@ -56,10 +59,34 @@ class RecordStats:
         return self.written / self.duration_s if self.duration_s > 0 else 0.0
 
 
-class Recorder:
-    """Subscribes raw to key expressions and writes every sample to one MCAP file."""
+def open_recording(
+    path: str | Path, keyexprs: list[str], config: RecordConfig, overwrite: bool = True
+) -> McapWriter:
+    """The recorder's MCAP file, its header and metadata on disk at once (even an early kill leaves a
+    valid file). overwrite=False: FileExistsError where path exists."""
+    w = McapWriter(
+        path,
+        chunk_size=config.chunk_size,
+        flush_period_s=config.flush_period_s,
+        metadata={"tool": "hilo record", "keyexprs": ",".join(keyexprs), "started_ns": str(m.now_ns())},
+        overwrite=overwrite,
+    )
+    w.flush()
+    return w
 
-    def __init__(self, bus: Bus, path: str | Path, keyexprs: list[str], config: RecordConfig | None = None):
+
+class Recorder:
+    """Subscribes raw to key expressions and writes every sample to one MCAP file (`writer`: that
+    file already opened by `open_recording`, else start() opens it, overwriting)."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        path: str | Path,
+        keyexprs: list[str],
+        config: RecordConfig | None = None,
+        writer: McapWriter | None = None,
+    ):
         self.bus = bus
         self.path = Path(path)
         self.keyexprs = list(keyexprs)
@@ -69,7 +96,7 @@ class Recorder:
         self._drop_lock = threading.Lock()
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
-        self._writer: McapWriter | None = None
+        self._writer: McapWriter | None = writer
         self._subs: list = []
         self.stats = RecordStats()
         self.error = ""
@@ -85,17 +112,8 @@ class Recorder:
                 self._dropped += 1
 
     def start(self) -> None:
-        self._writer = McapWriter(
-            self.path,
-            chunk_size=self.config.chunk_size,
-            flush_period_s=self.config.flush_period_s,
-            metadata={
-                "tool": "hilo record",
-                "keyexprs": ",".join(self.keyexprs),
-                "started_ns": str(m.now_ns()),
-            },
-        )
-        self._writer.flush()  # header and metadata on disk at once: even an early kill leaves a valid file
+        if self._writer is None:
+            self._writer = open_recording(self.path, self.keyexprs, self.config)
         self._t_start = time.monotonic()
         self._thread = threading.Thread(target=self._write_loop, name="mcap-writer", daemon=True)
         self._thread.start()
@@ -184,7 +202,8 @@ def _summary_line(path: Path, st: RecordStats) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="hilo record", description=__doc__.split("\n\n")[0])
     p.add_argument("keyexprs", nargs="*", metavar="KEYEXPR", help="e.g. 'hilo/walker1/**'")
-    p.add_argument("-o", "--output", help="MCAP file to write")
+    p.add_argument("-o", "--output", help="MCAP file to write (an existing one is refused without --force)")
+    p.add_argument("--force", action="store_true", help="overwrite the -o file if it exists")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument(
         "--repair",
@@ -227,9 +246,13 @@ def main(argv: list[str] | None = None) -> int:
     if not args.output or not args.keyexprs:
         p.error("need -o FILE.mcap and at least one KEYEXPR (or --repair FILE)")
 
-    out_dir = Path(args.output).resolve().parent
+    out = Path(args.output)
+    out_dir = out.resolve().parent
     if not out_dir.is_dir():
         p.error(f"{out_dir} is not a directory")
+    if out.is_dir():
+        print(f"hilo record: cannot write {out}: it is a directory", file=sys.stderr)
+        return 2
     from hilo.core.bus import keyexpr_intersects
 
     try:
@@ -246,10 +269,25 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%s: closing %s", signal.Signals(signum).name, args.output)
         stop.set()
 
+    # The file before the bus: a path that cannot be written fails here, before anything is subscribed.
+    try:
+        writer = open_recording(out, args.keyexprs, cfg, overwrite=args.force)
+    except FileExistsError:
+        print(f"hilo record: {out} exists; pass --force to overwrite it", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"hilo record: cannot write {out}: {e.strerror or e}", file=sys.stderr)
+        return 2
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    bus = Bus(BusConfig(zenoh_config=args.zenoh_config, connect=list(args.connect)), service="record")
-    rec = Recorder(bus, args.output, args.keyexprs, cfg)
+    try:
+        bus = Bus(BusConfig(zenoh_config=args.zenoh_config, connect=list(args.connect)), service="record")
+    except Exception as e:  # a bad Zenoh config or endpoint: nothing was recorded, leave no file
+        writer.close()
+        out.unlink(missing_ok=True)
+        print(f"hilo record: cannot open the bus: {e}", file=sys.stderr)
+        return 1
+    rec = Recorder(bus, out, args.keyexprs, cfg, writer=writer)
     try:
         rec.start()
         print(f"recording {' '.join(args.keyexprs)} -> {args.output}", file=sys.stderr, flush=True)
