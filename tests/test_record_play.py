@@ -478,6 +478,44 @@ def test_player_restamps_a_type_known_only_by_its_schema(tmp_path):
     assert statistics.median(err) < p50_ms and err[-1] < bound_ms
 
 
+def test_play_refuses_what_is_no_recording_and_plays_what_was_cut_short(router, tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    for path, why in (
+        (text, "is not an MCAP file"),
+        (empty, "is not an MCAP file"),
+        (tmp_path, "is a directory"),
+        (tmp_path / "missing.mcap", "does not exist"),
+    ):
+        _one_line_error(spawn(["play", str(path), "--wait-subscribers", "0", "--no-progress"]), 2, why)
+    # A recording cut short still plays, up to its last whole chunk, and exits 0.
+    data = _recording(tmp_path / "whole.mcap")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    readable = len(list(iter_messages(cut)))
+    assert 0 < readable < 300
+    with Bus(service="sink") as bus:
+        sink = _Sink(bus, "hilo/arm1/**")
+        proc = spawn(["play", str(cut), "--rate", "0", "--wait-subscribers", "5", "--no-progress"])
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert wait_for(lambda: len(sink.got) >= readable, timeout=5)
+    assert f"played {readable} messages" in out and "cut short" in err
+
+
+def test_player_raises_on_a_file_that_is_no_recording(tmp_path):
+    import threading
+
+    from hilo.tools.play import Player
+
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n")
+    with pytest.raises(mcap_io.NotMcapError, match="not an MCAP file"):
+        Player(_FakeBus(), text, rate=0.0).run(threading.Event(), show_progress=False)
+
+
 @pytest.mark.parametrize("rate", [1.0, 0.0])
 def test_player_never_stamps_ahead_of_the_clock_nor_backwards(tmp_path, rate):
     """A recorder whose stamps lead its log times (another host's clock) and go back on a key (a

@@ -303,7 +303,8 @@ def _iter_records_from(f: IO[bytes], result: ReadResult | None = None) -> Iterat
             yield rec
 
 
-def _not_mcap(path: str | Path, result: ReadResult) -> NotMcapError:
+def not_mcap(path: str | Path, result: ReadResult) -> NotMcapError:
+    """The error for a read that did not get past the magic and first record (`result.started` False)."""
     if result.error.startswith("InvalidMagic"):
         why = "it does not start with MCAP's magic bytes"
     elif result.error.startswith("EndOfFile") or not result.error:
@@ -322,7 +323,7 @@ def check_mcap(path: str | Path) -> None:
         for _ in _iter_records_from(f, result):
             break
     if not result.started:
-        raise _not_mcap(path, result)
+        raise not_mcap(path, result)
 
 
 def _key_filter(keys: str | Iterable[str] | None):
@@ -477,7 +478,7 @@ def repair(src: str | Path, dst: str | Path | None = None, chunk_size: int = 1 <
                 f.flush()
                 os.fsync(f.fileno())
             if not result.started:
-                raise _not_mcap(src, result)
+                raise not_mcap(src, result)
             backup = None
             replaced = not (in_place and result.complete)
             if replaced:

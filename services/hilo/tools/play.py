@@ -32,7 +32,15 @@ from tqdm import tqdm
 
 from hilo.core import messages as m
 from hilo.core.bus import Bus, BusConfig, RawPublisher, keyexpr_intersects
-from hilo.tools.mcap_io import Entry, ReadResult, iter_entries, read_summary
+from hilo.tools.mcap_io import (
+    Entry,
+    NotMcapError,
+    ReadResult,
+    check_mcap,
+    iter_entries,
+    not_mcap,
+    read_summary,
+)
 
 log = logging.getLogger(__name__)
 
@@ -281,6 +289,8 @@ class Player:
             st.keys.add(out_key)
             if progress is not None:
                 progress.update(1)
+        if not result.started:  # not a recording cut short: no recording at all
+            raise not_mcap(self.path, result)
         if result.error and not self._warned_tail:
             self._warned_tail = True
             log.warning("%s is cut short (%s): played up to its last whole chunk", self.path, result.error)
@@ -349,8 +359,21 @@ def main(argv: list[str] | None = None) -> int:
             p.error(str(e))
     if args.rate < 0:
         p.error("--rate must be >= 0")
-    if not Path(args.file).exists():
-        p.error(f"{args.file} does not exist")
+    # Before the bus: a file that is no recording at all is an error (exit 2), not "0 messages played";
+    # one cut short plays up to its last whole chunk.
+    path = Path(args.file)
+    if not path.is_file():
+        what = "is a directory" if path.is_dir() else "is not a file" if path.exists() else "does not exist"
+        print(f"hilo play: {args.file} {what}", file=sys.stderr)
+        return 2
+    try:
+        check_mcap(path)
+    except NotMcapError as e:
+        print(f"hilo play: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"hilo play: cannot read {args.file}: {e.strerror or e}", file=sys.stderr)
+        return 2
     if args.keep_stamps and (args.loop or args.rate != 1.0):
         log.warning("--keep-stamps with --loop or rate != 1: stamps will not follow the clock")
     stop = threading.Event()
