@@ -17,6 +17,13 @@ DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 MANIFESTS = sorted(DEPLOY.glob("*.toml"))
 
 
+@pytest.fixture(autouse=True)
+def _in_the_repo_root(monkeypatch):
+    """The manifests name their files relative to the repo root, where `hilo launch` runs them (and
+    where load_manifest checks that they exist)."""
+    monkeypatch.chdir(DEPLOY.parent)
+
+
 def _service_class(command: list[str]) -> type[Service] | None:
     """The Service subclass behind a manifest command (`["drive", "--config", ...]`), if it is one."""
     found = cli.lookup(command)

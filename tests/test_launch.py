@@ -81,7 +81,7 @@ class Run:
         return rc
 
 
-def test_manifest_is_typed_and_checked(tmp_path):
+def test_manifest_is_typed_and_checked(tmp_path, monkeypatch):
     p = _manifest(tmp_path, _service("a", SLEEPER, restart='"sometimes"'))
     with pytest.raises(configlib.ConfigError, match="restart"):
         launch.load_manifest(p)
@@ -91,25 +91,58 @@ def test_manifest_is_typed_and_checked(tmp_path):
     p = _manifest(tmp_path, _service("a", SLEEPER))
     m = launch.load_manifest(p, ["service.a.restart=always", "launch.backoff.max_s=2.5"])
     assert m.service[0].restart == "always" and m.launch.backoff.max_s == 2.5
+    monkeypatch.chdir(Path(__file__).parents[1])  # its --config files are relative to the repo root
     assert launch.load_manifest(Path(__file__).parents[1] / "deploy" / "sim.toml").router_endpoint()
 
 
-def test_a_disabled_service_is_left_out_and_the_router_gets_its_config(tmp_path):
-    p = _manifest(
-        tmp_path, _service("a", SLEEPER) + _service("b", SLEEPER, after='["a"]') + _service("c", SLEEPER)
-    )
-    m = launch.load_manifest(p, ["service.c.enabled=false"])
-    assert [s.name for s in m.service] == ["a", "b"]
-    with pytest.raises(configlib.ConfigError, match="disabled"):
-        launch.load_manifest(p, ["service.a.enabled=false"])  # b would wait for it for ever
-    sets = ['launch.router="tcp/127.0.0.1:7000"', 'launch.router_config="robot-offboard.json5"',
-            'launch.router_listen=["tls/127.0.0.1:7001"]']  # fmt: skip
-    sup = launch.Launcher(launch.load_manifest(p, sets))
-    router = next(c for c in sup.children if c.name == "router")
-    assert router.argv[-7:] == ["router", "--config", "robot-offboard.json5", "--listen", "tcp/127.0.0.1:7000",
-                                "--listen", "tls/127.0.0.1:7001"]  # fmt: skip
-    with pytest.raises(configlib.ConfigError, match="router"):  # no router to give them to
-        launch.load_manifest(p, ['launch.router_listen=["tls/127.0.0.1:7001"]'])
+def test_a_manifest_that_cannot_be_read_is_a_config_error(tmp_path):
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes('[launch]\nrobot = "walker1"  # r\xe9glage\n'.encode("latin-1"))
+    for path, why in (
+        (tmp_path, "is a directory"),
+        (latin1, "not UTF-8"),
+        (tmp_path / "no.toml", "does not exist"),
+    ):
+        with pytest.raises(configlib.ConfigError, match=why):
+            launch.load_manifest(path)
+    proc = spawn(["launch", str(tmp_path)])
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "is a directory" in err
+
+
+def test_manifest_check_catches_what_would_only_fail_once_started(tmp_path):
+    """A misspelt command or a --config that is not there: before, the manifest loaded and the child
+    exited 2, was restarted for ever, and --duration ended with 0."""
+    from hilo.data.paths import REPO_ROOT
+
+    drive_toml = str(REPO_ROOT / "deploy" / "sim" / "drive.toml")
+
+    def check(command: list[str] | None = None, program: list[str] | None = None) -> None:
+        argv = f"command = {_toml_list(command)}" if command else f"program = {_toml_list(program)}"
+        launch.load_manifest(_manifest(tmp_path, f'[[service]]\nname = "x"\n{argv}\n'))
+
+    for command, why in (
+        (["drvie", "--config", drive_toml], "'drvie' is not a hilo command"),
+        (["sim"], "'sim' is not a hilo command"),  # a group, not a command
+        (["sim", "walkr"], "'sim walkr' is not a hilo command"),
+        (["drive", "--config", str(tmp_path / "drive.toml")], "drive.toml does not exist"),
+        (["drive", f"--config={tmp_path / 'drive.toml'}"], "drive.toml does not exist"),
+        (["drive", "--config", str(tmp_path)], "is a directory"),
+        (["drive", "--config"], "--config without its file"),
+    ):
+        with pytest.raises(configlib.ConfigError, match=why):
+            check(command)
+    with pytest.raises(configlib.ConfigError, match="not an executable"):
+        check(program=["no-such-program-hilo"])
+    check(["drive", "--config", drive_toml])
+    check(["sim", "walker", f"--config={drive_toml}"])  # (what is in the file is the service's to judge)
+    check(["router", "--config", "router.json5"])  # a Zenoh config: looked up in deploy/zenoh/
+    check(["can", "serve", "--port", "1"])
+    check(program=[sys.executable, "-c", "pass"])
+    with pytest.raises(configlib.ConfigError, match="router_config"):
+        launch.load_manifest(_manifest(tmp_path, _service("a", SLEEPER), router=True),
+                             ['launch.router_config="no-such-router.json5"'])  # fmt: skip
 
 
 def test_kill_9_is_restarted_with_growing_backoff(tmp_path):

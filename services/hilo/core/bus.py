@@ -75,10 +75,17 @@ class BusConfig:
     mode: str = ""
 
 
-def zenoh_config(cfg: BusConfig, use_env: bool = True) -> zenoh.Config:
-    path = Path(cfg.zenoh_config)
+def resolve_zenoh_config(name: str | Path) -> Path:
+    """Where a Zenoh config file is read from: the path itself if absolute or present, else in
+    deploy/zenoh/ (it may not exist there either)."""
+    path = Path(name)
     if not path.is_absolute() and not path.exists():
         path = DEPLOY_ZENOH / path
+    return path
+
+
+def zenoh_config(cfg: BusConfig, use_env: bool = True) -> zenoh.Config:
+    path = resolve_zenoh_config(cfg.zenoh_config)
     if not path.exists():
         raise FileNotFoundError(f"Zenoh config {cfg.zenoh_config} not found (looked in {DEPLOY_ZENOH})")
     zc = zenoh.Config.from_file(str(path))

@@ -141,16 +141,28 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str = "", base: Any = N
     return cls(**kwargs)
 
 
+def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
+    """A TOML file's table; ConfigError (one line, naming the file) where it is missing, not a file,
+    unreadable, not UTF-8 or not TOML."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {p} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{what} {p} is a directory, not a file") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{what} {p} is not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except OSError as e:
+        raise ConfigError(f"{what} {p}: {e.strerror or e}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: {e}") from None
+
+
 def load(cls: type[T], path: str | Path | None = None, sets: list[str] | None = None) -> T:
-    data: dict[str, Any] = {}
-    if path:
-        p = Path(path)
-        if not p.exists():
-            raise ConfigError(f"config file {p} does not exist")
-        try:
-            data = tomllib.loads(p.read_text())
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{p}: {e}") from None
+    data: dict[str, Any] = read_toml(path) if path else {}
     apply_overrides(data, sets or [])
     return from_dict(cls, data)
 

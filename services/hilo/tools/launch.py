@@ -6,6 +6,10 @@ crashed child is restarted with capped exponential backoff; one that exits 0 onl
 `restart = "always"`. Ctrl-C / SIGTERM stops everything within `stop_timeout_s`: SIGTERM to each
 child's process group, SIGKILL after the grace period.
 
+The manifest is checked before anything starts: each `command` must name a hilo subcommand (as
+`hilo --help` lists them), each `program` an executable, and a `--config FILE` a service names must
+exist (relative to where `hilo launch` runs, as the child will read it).
+
 State is shown as a live table on stderr when it is a terminal, as key=value log lines otherwise
 (one per state change, and the whole table every `status_log_period_s`). The children's stdout goes
 to the launcher's stdout (an evaluator's table and JSON line come out as if run directly); their
@@ -41,7 +45,6 @@ import subprocess
 import sys
 import threading
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -154,13 +157,7 @@ def _apply_service_sets(data: dict[str, Any], sets: list[str]) -> list[str]:
 
 
 def load_manifest(path: str | Path, sets: list[str] | None = None) -> Manifest:
-    p = Path(path)
-    if not p.exists():
-        raise configlib.ConfigError(f"manifest {p} does not exist")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise configlib.ConfigError(f"{p}: {e}") from None
+    data = configlib.read_toml(path, "manifest")
     rest = _apply_service_sets(data, list(sets or []))
     configlib.apply_overrides(data, rest)
     man = configlib.from_dict(Manifest, data)
@@ -174,6 +171,56 @@ def load_manifest(path: str | Path, sets: list[str] | None = None) -> Manifest:
     return man
 
 
+def _config_arg(argv: list[str]) -> str | None:
+    """The FILE of `--config FILE` / `--config=FILE` in a command's argv (the last one wins, as
+    argparse has it), else None; ConfigError for a --config without its file."""
+    found = None
+    for i, a in enumerate(argv):
+        if a == "--config":
+            if i + 1 >= len(argv) or argv[i + 1].startswith("-"):
+                raise configlib.ConfigError("--config without its file")
+            found = argv[i + 1]
+        elif a.startswith("--config="):
+            found = a.partition("=")[2]
+    return found
+
+
+def _check_runnable(s: ServiceSpec) -> None:
+    """What would make the child exit with a usage error at once, or not start at all: caught here,
+    before anything starts, instead of a service restarted for ever."""
+    if s.program:
+        exe = s.program[0]
+        if shutil.which(exe) is None:
+            raise configlib.ConfigError(f"service {s.name}: program {exe!r} is not an executable found here")
+        return
+    from hilo import (
+        cli,
+    )  # the table `hilo` itself dispatches with (the launcher runs its children through it)
+
+    found = cli.lookup(s.command)
+    if found is None:
+        group = any(n.startswith(s.command[0] + " ") for n in cli.COMMANDS)  # `sim walker`, `eval ...`
+        tried = " ".join(s.command[: 2 if group else 1])
+        raise configlib.ConfigError(
+            f"service {s.name}: {tried!r} is not a hilo command (`hilo --help` lists them)"
+        )
+    try:
+        config = _config_arg(s.command)
+    except configlib.ConfigError as e:
+        raise configlib.ConfigError(f"service {s.name}: {e}") from None
+    if config is None:
+        return
+    if found[0] == "router":  # a Zenoh config, looked up in deploy/zenoh/ too
+        from hilo.core.bus import resolve_zenoh_config
+
+        path = resolve_zenoh_config(config)
+    else:
+        path = Path(config)
+    if not path.is_file():
+        why = "is a directory" if path.is_dir() else "does not exist"
+        raise configlib.ConfigError(f"service {s.name}: --config {config} {why} (from {Path.cwd()})")
+
+
 def _check_manifest(man: Manifest) -> None:
     names = [s.name for s in man.service]
     for s in man.service:
@@ -181,6 +228,7 @@ def _check_manifest(man: Manifest) -> None:
             raise configlib.ConfigError(f"service name {s.name!r}: letters, digits, '_' or '-'")
         if bool(s.command) == bool(s.program):
             raise configlib.ConfigError(f"service {s.name}: give exactly one of command, program")
+        _check_runnable(s)
         for a in s.after:
             if a not in names and not (a == ROUTER_NAME and man.router_endpoint()):
                 raise configlib.ConfigError(f"service {s.name}: after {a!r}, which is not in the manifest")
@@ -194,6 +242,11 @@ def _check_manifest(man: Manifest) -> None:
         raise configlib.ConfigError(
             "launch.router_config / router_listen need launch.router (this launch has none)"
         )
+    if man.router_endpoint():
+        from hilo.core.bus import resolve_zenoh_config
+
+        if not resolve_zenoh_config(man.launch.router_config).is_file():
+            raise configlib.ConfigError(f"launch.router_config {man.launch.router_config} does not exist")
     if not 0 < man.launch.grace_s < man.launch.stop_timeout_s:
         raise configlib.ConfigError("launch.grace_s must be > 0 and < launch.stop_timeout_s")
     # A cycle in `after` would leave its services waiting for ever.
