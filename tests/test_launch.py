@@ -145,6 +145,82 @@ def test_manifest_check_catches_what_would_only_fail_once_started(tmp_path):
                              ['launch.router_config="no-such-router.json5"'])  # fmt: skip
 
 
+def test_exit_2_is_a_failure_not_restarted_whatever_the_policy(tmp_path):
+    """_on_exit in simulated time: no process is started."""
+    services = "".join(_service(n, SLEEPER, restart=f'"{n}"') for n in ("never", "on-failure", "always"))
+    services += _service("later", SLEEPER, after='["on-failure"]') + _service(
+        "last", SLEEPER, after='["later"]'
+    )
+    manifest = _manifest(tmp_path, services, launch_extra="[launch.backoff]\ninitial_s = 0.1\n")
+    sup = _quiet_launcher(manifest)
+    for c in sup.children[:3]:
+        c.started_at, c.exit_code = 100.0, 2
+        sup._on_exit(c, 100.5)
+        assert c.state == launch.FAILED and c.restarts == 0
+    assert not sup.stop_event.is_set()  # the others go on
+    err = sup.display.err.getvalue()
+    assert "on-failure failed with exit status 2" in err and "last, later wait for it" in err
+    # exit 1, or any other crash, is still restarted
+    c = sup.children[1]
+    c.state, c.exit_code = launch.RUNNING, 1
+    sup._on_exit(c, 101.0)
+    assert c.state == launch.RESTARTING
+    # --exit-with a service that now can never start: everything stops
+    sup = launch.Launcher(launch.load_manifest(manifest), exit_with="last",
+                          display=launch.Display(tty=False, out=io.StringIO(), err=io.StringIO()))  # fmt: skip
+    c = sup.children[1]
+    c.started_at, c.exit_code = 100.0, 2
+    sup._on_exit(c, 100.5)
+    assert sup.stop_event.is_set() and "last cannot start" in sup.stop_reason
+
+
+def test_a_child_with_a_usage_error_shows_failed_and_the_launcher_exits_non_zero(tmp_path):
+    """A real hilo service given a configuration it refuses (an unknown key), and a program exiting 2
+    as argparse does: neither is restarted, and --duration ends the launch with 1, not 0."""
+    bad = tmp_path / "drive.toml"
+    bad.write_text("no_such_key = 1\n")
+    usage = "import sys\nprint('usage: p [-h]\\np: error: bad argument', file=sys.stderr)\nsys.exit(2)"
+    services = (
+        f'[[service]]\nname = "drive"\ncommand = {_toml_list(["drive", "--config", str(bad)])}\n'
+        + _service("argparse", usage)
+        + _service("keeper", SLEEPER)
+    )
+    run = Run(
+        _manifest(tmp_path, services, launch_extra="[launch.backoff]\ninitial_s = 0.1\n"), "--duration", "6"
+    )
+    try:
+        drive = run.wait(service="drive", state="failed", timeout=15)
+        assert drive["code"] == "2" and drive["restarts"] == "0"
+        assert run.wait(service="argparse", state="failed")["code"] == "2"
+        rc = run.proc.wait(15)
+    finally:
+        run.close()
+    assert rc == 1
+    assert not [e for e in run.events if e["service"] in ("drive", "argparse") and e["state"] == "restarting"]
+    text = "".join(run.lines)
+    assert "drive failed with exit status 2" in text and "bad configuration" in text, text
+    assert "argparse failed with exit status 2" in text and "error: bad argument" in text, text
+    assert "Traceback" not in text
+
+
+def test_a_disabled_service_is_left_out_and_the_router_gets_its_config(tmp_path):
+    p = _manifest(
+        tmp_path, _service("a", SLEEPER) + _service("b", SLEEPER, after='["a"]') + _service("c", SLEEPER)
+    )
+    m = launch.load_manifest(p, ["service.c.enabled=false"])
+    assert [s.name for s in m.service] == ["a", "b"]
+    with pytest.raises(configlib.ConfigError, match="disabled"):
+        launch.load_manifest(p, ["service.a.enabled=false"])  # b would wait for it for ever
+    sets = ['launch.router="tcp/127.0.0.1:7000"', 'launch.router_config="robot-offboard.json5"',
+            'launch.router_listen=["tls/127.0.0.1:7001"]']  # fmt: skip
+    sup = launch.Launcher(launch.load_manifest(p, sets))
+    router = next(c for c in sup.children if c.name == "router")
+    assert router.argv[-7:] == ["router", "--config", "robot-offboard.json5", "--listen", "tcp/127.0.0.1:7000",
+                                "--listen", "tls/127.0.0.1:7001"]  # fmt: skip
+    with pytest.raises(configlib.ConfigError, match="router"):  # no router to give them to
+        launch.load_manifest(p, ['launch.router_listen=["tls/127.0.0.1:7001"]'])
+
+
 def test_kill_9_is_restarted_with_growing_backoff(tmp_path):
     backoff = "[launch.backoff]\ninitial_s = 0.3\nfactor = 2.0\nmax_s = 5.0\n"
     run = Run(_manifest(tmp_path, _service("worker", SLEEPER), launch_extra=backoff))

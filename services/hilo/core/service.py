@@ -104,7 +104,9 @@ def load_service_config(cls: type[Service], argv: list[str] | None) -> ServiceCo
     try:
         return configlib.load(cls.config_type, args.config, sets + args.sets)
     except configlib.ConfigError as e:
-        raise SystemExit(f"hilo {cls.name}: bad configuration: {e}") from None
+        # 2, as argparse exits on a usage error: `hilo launch` does not restart what cannot start
+        print(f"hilo {cls.name}: bad configuration: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def run(cls: type[Service], argv: list[str] | None = None, config: ServiceConfig | None = None) -> int:

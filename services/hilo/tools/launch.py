@@ -3,8 +3,10 @@
 The router first (when the manifest names one), then every service once the ones it comes `after` are
 running; each child in its own process group, with HILO_ZENOH_CONNECT pointing it at the router. A
 crashed child is restarted with capped exponential backoff; one that exits 0 only with
-`restart = "always"`. Ctrl-C / SIGTERM stops everything within `stop_timeout_s`: SIGTERM to each
-child's process group, SIGKILL after the grace period.
+`restart = "always"`. One that exits 2, a usage or configuration error that no restart mends, is
+not restarted, whatever its `restart`: it shows as failed, what waits for it stays waiting, and the
+launcher exits non-zero in the end. Ctrl-C / SIGTERM stops everything within `stop_timeout_s`:
+SIGTERM to each child's process group, SIGKILL after the grace period.
 
 The manifest is checked before anything starts: each `command` must name a hilo subcommand (as
 `hilo --help` lists them), each `program` an executable, and a `--config FILE` a service names must
@@ -262,9 +264,12 @@ def _check_manifest(man: Manifest) -> None:
 
 
 # -- children -----------------------------------------------------------------------------------
-STARTING, RUNNING, EXITED, RESTARTING, STOPPED, WAITING = (
-    "starting", "running", "exited", "restarting", "stopped", "waiting",
+STARTING, RUNNING, EXITED, RESTARTING, STOPPED, WAITING, FAILED = (
+    "starting", "running", "exited", "restarting", "stopped", "waiting", "failed",
 )  # fmt: skip
+#: The exit status of a usage or configuration error (argparse's, a service's bad --config, `hilo`'s
+#: unknown command): the same argv fails the same way again, so it is not restarted.
+USAGE_ERROR = 2
 
 
 class Child:
@@ -554,6 +559,9 @@ class Launcher:
             self.request_stop(f"{c.name} exited with {code}")
             self.exit_code = code
             return
+        if code == USAGE_ERROR:
+            self._failed(c, now)
+            return
         policy = c.spec.restart
         if policy == "always" or (policy == "on-failure" and code != 0):
             b = self.cfg.backoff
@@ -564,6 +572,36 @@ class Launcher:
         else:
             c.state = EXITED
         self._changed(c, now)
+
+    def _failed(self, c: Child, now: float) -> None:
+        """A child that exited with a usage or configuration error: not restarted, said so once with its
+        last line (the error), and what waits for it named; when that includes --exit-with's child,
+        everything stops, for it can never start."""
+        c.state = FAILED
+        for t in c.readers:  # its last stderr line is the error: read it to the end first
+            t.join(0.5)
+        blocked = self._waiting_on(c.name)
+        self._changed(c, now)
+        why = f": {c.last_line}" if c.last_line else ""
+        also = f"; {', '.join(sorted(blocked))} wait for it and will not start" if blocked else ""
+        self.display.event(
+            f"{c.name} failed with exit status {c.exit_code} (a usage or configuration error), "
+            f"not restarted{why}{also}"
+        )
+        if self.exit_with is not None and self.exit_with in blocked:
+            self.request_stop(f"{self.exit_with} cannot start: {c.name} failed")
+
+    def _waiting_on(self, name: str) -> set[str]:
+        """The services that come after `name`, directly or through others."""
+        out: set[str] = set()
+        todo = [name]
+        while todo:
+            n = todo.pop()
+            for x in self.children:
+                if n in x.spec.after and x.name not in out:
+                    out.add(x.name)
+                    todo.append(x.name)
+        return out
 
     def step(self, now: float) -> None:
         """One pass of supervision: reap, restart, start what may start, promote to running."""
@@ -598,7 +636,7 @@ class Launcher:
         return {
             "name": c.name,
             "pid": str(c.pid or "-") if c.state in (STARTING, RUNNING) else "-",
-            "state": c.state if c.state != EXITED else f"exited({c.exit_code})",
+            "state": f"{c.state}({c.exit_code})" if c.state in (EXITED, FAILED) else c.state,
             "restarts": str(c.restarts),
             "uptime": f"{c.uptime(now):.1f}s",
             "alive": "-" if alive is None else ("yes" if alive else "no"),
@@ -615,7 +653,7 @@ class Launcher:
             f"uptime_s={c.uptime(now):.1f}",
             f"alive={'-' if alive is None else ('yes' if alive else 'no')}",
         ]
-        if c.state in (EXITED, RESTARTING, STOPPED):
+        if c.state in (EXITED, FAILED, RESTARTING, STOPPED):
             parts.append(f"code={c.exit_code} ran_s={c.ran_s:.1f}")
         if c.state == RESTARTING:
             parts.append(f"backoff_s={c.backoff_s:.3f}")
@@ -741,10 +779,15 @@ class Launcher:
                 self.stop_event.wait(0.05)
         finally:
             self.stop_all()
+        failed = [c.name for c in self.children if c.state == FAILED]
+        if failed:
+            self.display.event(f"failed (not restarted): {', '.join(failed)}")
         if self.exit_code is not None:
-            return self.exit_code
-        failed = [c for c in self.children if c.state == EXITED and c.exit_code]
-        return 1 if failed and self.stop_reason == "every child exited" else 0
+            return self.exit_code or (1 if failed else 0)
+        if failed:
+            return 1
+        exited = [c for c in self.children if c.state == EXITED and c.exit_code]
+        return 1 if exited and self.stop_reason == "every child exited" else 0
 
 
 def _signal_group(c: Child, sig: int) -> None:
