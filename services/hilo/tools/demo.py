@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         for b in bad:
             print(f"  {b}", file=sys.stderr)
         return 2
-    out = Path(args.out)
+    out = Path(args.out).resolve()  # the launch below runs in the repo root: the same file for both
     out.mkdir(parents=True, exist_ok=True)
     # Every run records afresh: the last run's recording is removed here, on purpose, because `hilo
     # record` refuses to overwrite a file (and without --force a recorder restarted mid-walk fails
