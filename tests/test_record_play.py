@@ -155,7 +155,7 @@ def test_record_sigterm_then_play_keep_stamps(router, tmp_path):
     # Replay byte for byte at rate 1: same payloads, same order, same timing.
     with Bus(service="sink") as bus:
         sink = _Sink(bus, "hilo/rp1/**")
-        _play([str(out), "--keep-stamps"])
+        _play([str(out), "--keep-stamps", "--allow-commands"])  # the cmd samples too: all of it
         assert wait_for(lambda: len(sink.got) >= len(sent), timeout=5)
     assert [(k, p, e) for _, _, k, p, e in sink.got] == sent
     arr = [t for t, *_ in sink.got]
@@ -225,7 +225,7 @@ def test_play_restamps_on_the_scaled_timeline(router, offline_file):
     with Bus(service="sink") as bus:
         sink = _Sink(bus, "hilo/**")
         t_start = time.monotonic()
-        out = _play([str(path), "--rate", "2"])
+        out = _play([str(path), "--rate", "2", "--allow-commands"])  # hilo/w1/cmd restamped too
         took = time.monotonic() - t_start
         assert wait_for(lambda: len(sink.got) >= 3 * N_PER_KEY + 1, timeout=5)
     assert "restamped 150" in out and "unchanged 1" in out
@@ -249,7 +249,8 @@ def test_play_loop_restamps_every_pass(router, offline_file):
     path, _ = offline_file
     with Bus(service="sink") as bus:
         sink = _Sink(bus, "hilo/w1/cmd")
-        proc = spawn(["play", str(path), "--rate", "5", "--loop", "--wait-subscribers", "5", "--no-progress"])
+        play = ["play", str(path), "--rate", "5", "--loop", "--allow-commands"]  # hilo/w1/cmd: a command
+        proc = spawn([*play, "--wait-subscribers", "5", "--no-progress"])
         seq0 = lambda: sum(1 for _, wall, k, p, e in sink.got if m.decode(p, e).header.seq == 0)  # noqa: E731
         assert wait_for(lambda: seq0() >= 3, timeout=20), proc.stderr.read()
         assert stop(proc, timeout=10) == 0
@@ -262,6 +263,50 @@ def test_play_loop_restamps_every_pass(router, offline_file):
     for s in starts[1:]:
         assert hs[s].source_stamp_ns > hs[s - 1].source_stamp_ns
         assert hs[s].seq == 0 and hs[s - 1].seq == N_PER_KEY - 1
+
+
+def test_play_leaves_actuator_commands_out_unless_allowed(router, offline_file):
+    """Restamped as fresh, a recorded `cmd` or `torque` would move a live robot: by default they are
+    skipped, said once with the count; --allow-commands plays them."""
+    path, _ = offline_file
+    with Bus(service="sink") as bus:
+        sink = _Sink(bus, "hilo/**")
+        proc = spawn(["play", str(path), "--rate", "0", "--wait-subscribers", "5", "--no-progress"])
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert wait_for(lambda: len(sink.got) >= 2 * N_PER_KEY + 1, timeout=5)
+        time.sleep(0.2)
+    assert {k for _, _, k, _, _ in sink.got} == {"hilo/w1/human", "hilo/w10/human", "hilo/w1/note"}
+    assert f"played {2 * N_PER_KEY + 1} messages" in out
+    said = [ln for ln in err.splitlines() if "actuator commands" in ln]
+    assert said == [
+        f"hilo play: skipped {N_PER_KEY} actuator commands on hilo/w1/cmd (--allow-commands plays them)"
+    ]
+    assert "--allow-commands" in spawn(["play", "--help"]).communicate(timeout=20)[0]
+
+
+def test_player_judges_commands_by_the_key_they_go_out_on(tmp_path):
+    import threading
+
+    from hilo.tools.play import Player
+
+    path = tmp_path / "cmds.mcap"
+    with McapWriter(path) as w:
+        for i in range(10):
+            w.write_message("hilo/w1/cmd", m.VelocityCommand(v=0.1), log_time_ns=10**9 + i)
+            w.write_message("hilo/a1/torque", m.TorqueCommand(), log_time_ns=10**9 + i)
+            w.write_message("hilo/a1/joint", m.JointState(), log_time_ns=10**9 + i)
+    for remaps, allow, played in (
+        ([], False, {"hilo/a1/joint"}),
+        ([("hilo/w1", "hilo/w2")], False, {"hilo/a1/joint"}),  # still a command key after --remap
+        ([], True, {"hilo/w1/cmd", "hilo/a1/torque", "hilo/a1/joint"}),
+    ):
+        bus = _FakeBus()
+        player = Player(bus, path, rate=0.0, remaps=remaps, allow_commands=allow)
+        assert player.planned_keys() == sorted(played) and player.planned_count() == 10 * len(played)
+        st = player.run(threading.Event(), show_progress=False)
+        assert {k for _, _, k, _, _ in bus.log} == played and st.played == 10 * len(played)
+        assert st.skipped_commands == 30 - 10 * len(played)
 
 
 def test_play_start_keys_remap(router, offline_file):
@@ -536,7 +581,7 @@ def test_player_never_stamps_ahead_of_the_clock_nor_backwards(tmp_path, rate):
             msg.header.publish_stamp_ns = lt + lead_ns
             w.write_message("hilo/skew/cmd", msg, log_time_ns=lt)
     bus = _FakeBus()
-    st = Player(bus, path, rate=rate).run(threading.Event(), show_progress=False)
+    st = Player(bus, path, rate=rate, allow_commands=True).run(threading.Event(), show_progress=False)
     assert st.restamped == 20
     hs = [mcap_io.header_of(p) for _, _, _, p, _ in bus.log]
     walls = [wall for _, wall, *_ in bus.log]

@@ -47,6 +47,10 @@ TOPIC_TYPES: dict[str, type[Message]] = {
 
 MODELS = ("humim", "coupling", "policy", "assist_policy")
 
+#: Topics that command actuators: `drive` turns what arrives on them into motor commands. A replay
+#: leaves them out unless asked (`hilo play --allow-commands`).
+ACTUATOR_COMMANDS = (CMD, TORQUE)
+
 _CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 
@@ -114,3 +118,12 @@ def type_for_key(k: str) -> type[Message] | None:
     except ValueError:
         return None
     return type_for_topic(topic)
+
+
+def is_actuator_command(k: str) -> bool:
+    """Whether a concrete key is one that `drive` acts on (`hilo/<robot>/cmd`, `hilo/<robot>/torque`)."""
+    try:
+        _, topic = split(k)
+    except ValueError:
+        return False
+    return topic in ACTUATOR_COMMANDS

@@ -1,4 +1,4 @@
-"""`hilo play FILE.mcap [--rate R] [--loop] [--keys KEYEXPR] [--start S] [--remap FROM=TO] [--keep-stamps]`
+"""`hilo play FILE.mcap [--rate R] [--loop] [--keys KEYEXPR] [--start S] [--remap FROM=TO] [--keep-stamps] [--allow-commands]`
 
 Republishes a recording with its original timing (log times) scaled by R, on the monotonic clock
 (sleep until shortly before each message, then busy-wait the rest); `--rate 0` publishes as fast as
@@ -13,7 +13,12 @@ so freshness checks and latencies read true downstream. At `--rate 0` there is n
 keeps its offset to its message's log time, from the moment it is published. Messages are decoded
 with their schema, restamped and re-encoded with the schema's encoding; those without a schema or a
 header are republished unchanged. `--keep-stamps` republishes payloads byte for byte (meant for
-rate 1 without --loop)."""
+rate 1 without --loop).
+
+Actuator commands (`hilo/<robot>/cmd`, `hilo/<robot>/torque`, keys.ACTUATOR_COMMANDS: what `drive`
+acts on), judged by the key they would go out on after --remap, are skipped, since restamped as fresh
+they would move a live robot; the count skipped is said once on stderr. `--allow-commands` plays
+them too."""
 
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ from pathlib import Path
 from google.protobuf.message import Message
 from tqdm import tqdm
 
+from hilo.core import keys as keylib
 from hilo.core import messages as m
 from hilo.core.bus import Bus, BusConfig, RawPublisher, keyexpr_intersects
 from hilo.tools.mcap_io import (
@@ -95,6 +101,9 @@ class PlayStats:
     max_late_ms: float = 0.0
     late_count: int = 0  # published more than 1 ms after its time
     keys: set[str] = field(default_factory=set)
+    #: Actuator commands left out (no --allow-commands), and the keys they would have gone out on.
+    skipped_commands: int = 0
+    skipped_command_keys: set[str] = field(default_factory=set)
     elapsed_s: float = 0.0
 
 
@@ -111,6 +120,7 @@ class Player:
         keep_stamps: bool = False,
         loop: bool = False,
         spin_s: float = SPIN_S,
+        allow_commands: bool = False,
     ):
         if rate < 0:
             raise ValueError("rate must be >= 0")
@@ -123,10 +133,12 @@ class Player:
         self.keep_stamps = keep_stamps
         self.loop = loop
         self.spin_s = spin_s
+        self.allow_commands = allow_commands
         self.stats = PlayStats()
         self._pubs: dict[str, RawPublisher] = {}
         self._decoders: dict[int, tuple[Callable[[bytes], Message] | None, str]] = {}
         self._keep: dict[int, bool] = {}
+        self._skip_command: dict[int, bool] = {}
         self._out_key: dict[int, str] = {}
         self._last: dict[tuple[str, int], int] = {}
         self._warned_tail = False
@@ -137,6 +149,10 @@ class Player:
     # -- what a channel becomes ---------------------------------------------------------------
     def _matches(self, key: str) -> bool:
         return not self.keys or any(keyexpr_intersects(k, key) for k in self.keys)
+
+    def _withheld(self, out_key: str) -> bool:
+        """An actuator command that this replay leaves out (no allow_commands)."""
+        return not self.allow_commands and keylib.is_actuator_command(out_key)
 
     def publisher(self, key: str) -> RawPublisher:
         pub = self._pubs.get(key)
@@ -171,7 +187,8 @@ class Player:
             topics = {c.topic for c in s.channels.values()}
         else:
             topics = {e.key for e in iter_entries(self.path)}
-        return sorted({remap_key(t, self.remaps) for t in topics if self._matches(t)})
+        out = {remap_key(t, self.remaps) for t in topics if self._matches(t)}
+        return sorted(k for k in out if not self._withheld(k))
 
     def planned_count(self) -> int | None:
         s = read_summary(self.path)
@@ -179,7 +196,11 @@ class Player:
             return None
         counts = s.statistics.channel_message_counts
         return sum(
-            n for cid, n in counts.items() if cid in s.channels and self._matches(s.channels[cid].topic)
+            n
+            for cid, n in counts.items()
+            if cid in s.channels
+            and self._matches(s.channels[cid].topic)
+            and not self._withheld(remap_key(s.channels[cid].topic, self.remaps))
         )
 
     def wait_for_subscribers(self, timeout_s: float, stop: threading.Event | None = None) -> bool:
@@ -250,9 +271,14 @@ class Player:
             if keep is None:
                 keep = self._keep[cid] = self._matches(e.key)
                 self._out_key[cid] = remap_key(e.key, self.remaps)
+                self._skip_command[cid] = self._withheld(self._out_key[cid])
             if not keep:
                 continue
             out_key = self._out_key[cid]
+            if self._skip_command[cid]:
+                st.skipped_commands += 1
+                st.skipped_command_keys.add(out_key)
+                continue
             # First-use costs (declaring a publisher, building a decoder) before the clock runs.
             pub = self.publisher(out_key)
             if not self.keep_stamps:
@@ -332,6 +358,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--remap", action="append", default=[], metavar="FROM=TO", help="replace a key prefix")
     p.add_argument("--keep-stamps", action="store_true", help="republish payloads byte for byte")
     p.add_argument(
+        "--allow-commands",
+        action="store_true",
+        help="also play actuator commands (hilo/<robot>/cmd, torque), which are skipped by default: "
+        "restamped as fresh, drive would act on them",
+    )
+    p.add_argument(
         "--wait-subscribers",
         type=float,
         default=1.0,
@@ -394,12 +426,19 @@ def main(argv: list[str] | None = None) -> int:
             remaps=remaps,
             keep_stamps=args.keep_stamps,
             loop=args.loop,
+            allow_commands=args.allow_commands,
         )
         if args.wait_subscribers > 0 and not player.wait_for_subscribers(args.wait_subscribers, stop):
             log.info("no subscriber after %.1f s; playing anyway", args.wait_subscribers)
         print(f"playing {args.file} at rate {args.rate:g}", file=sys.stderr, flush=True)
         st = player.run(stop, show_progress=not args.no_progress)
         time.sleep(0.1)  # let the last samples leave before the session closes
+    if st.skipped_commands:
+        print(
+            f"hilo play: skipped {st.skipped_commands} actuator commands on "
+            f"{', '.join(sorted(st.skipped_command_keys))} (--allow-commands plays them)",
+            file=sys.stderr,
+        )
     print(
         f"played {st.played} messages on {len(st.keys)} keys in {st.elapsed_s:.2f} s, {st.passes} "
         f"pass(es); restamped {st.restamped}, unchanged {st.unchanged}, undecodable {st.undecodable}; "
