@@ -18,6 +18,7 @@ from hilo.emg.sources import EmgHealth
 from hilo.learner.trainer import BufferConfig, TransitionBuffer
 from hilo.models import assist_policy
 from hilo.models import weights as wlib
+from hilo.models.pilco import StateController
 
 
 def test_emulator_external_dynamics_reports_the_simulators_state():
@@ -257,12 +258,11 @@ def test_policy_package_shapes_are_checked():
 
 
 def test_policy_store_checks_swaps_and_persists(tmp_path):
-    pytest.importorskip("hilo.models.pilco", reason="PILCO (branch pilco) not merged yet")
     from hilo.assist.policy_store import PolicyStore, PolicyStoreConfig
 
     store = PolicyStore(PolicyStoreConfig(directory=str(tmp_path)))
     ok, _ = store.offer(_pkg(1))
-    assert ok and store.version == 1
+    assert ok and store.version == 1 and isinstance(store.controller, StateController)  # PILCO's own
     x = np.array([0.3, 0.5, 1.5, 1.0])
     u1 = store.controller.act(x)
     assert math.isfinite(u1) and abs(u1) <= 10.0
@@ -304,7 +304,6 @@ def _linear_pkg(version, u_nm, u_max=10.0):
 def test_policy_store_refuses_a_probe_torque_beyond_u_max():
     """A policy whose own bound is wider than the joint's (20 N m against 10) answers the probe
     state with 15 N m, or -15: refused, though finite and well formed."""
-    pytest.importorskip("hilo.models.pilco", reason="PILCO (branch pilco) not merged yet")
     from hilo.assist.policy_store import PolicyStore, PolicyStoreConfig
 
     store = PolicyStore(PolicyStoreConfig(directory=""), u_max_nm=10.0)
@@ -313,7 +312,8 @@ def test_policy_store_refuses_a_probe_torque_beyond_u_max():
         assert not ok and "probe torque" in why and "outside +-10.0 N m" in why, why
     assert store.version == -1 and store.controller is None and store.rejected == 2
     ok, why = store.offer(_linear_pkg(3, 9.5, u_max=20.0))  # the same policy within the joint's bound
-    assert ok and store.controller.act(np.zeros(4)) == pytest.approx(9.5), why
+    assert ok and isinstance(store.controller, StateController), why
+    assert store.controller.act(np.zeros(4)) == pytest.approx(9.5)
 
 
 # -- the assist service's control step, without a bus ------------------------------------------------

@@ -23,6 +23,7 @@ from hilo.core.bus import Bus
 from hilo.emg.sources import encode_frame
 from hilo.models import assist_policy
 from hilo.models import weights as wlib
+from hilo.models.pilco import controller_from_tensors
 from hilo.models.weights_msg import to_message
 
 PY = sys.executable
@@ -173,13 +174,13 @@ def _linear_policy(version: int, u_nm: float) -> wlib.WeightsPackage:
         "spec_angle_idx": torch.zeros(0, dtype=torch.int64),
         "spec_policy_idx": torch.tensor([0, 1, 2, 3]),
     }
+    assert controller_from_tensors(t).act(np.zeros(4)) == pytest.approx(u_nm)  # PILCO's controller agrees
     return wlib.pack(
         assist_policy.MODEL, assist_policy.architecture_of(t), t, version, {"predicted_cost": 0.5}
     )
 
 
 def test_assist_falls_back_on_broken_emg_and_swaps_policies_live(router, tmp_path):
-    pytest.importorskip("hilo.models.pilco", reason="PILCO (branch pilco) not merged yet")
     procs = [
         svc("hilo.emg.service", "deploy/joint/emg.toml"),
         svc("hilo.assist.service", "deploy/joint/assist.toml", f'policy.directory="{tmp_path}"'),
@@ -290,7 +291,6 @@ def test_assist_falls_back_on_broken_emg_and_swaps_policies_live(router, tmp_pat
 
 @pytest.mark.slow
 def test_joint_end_to_end_torque_reaches_the_axis_and_the_arm_moves(router, can_port, tmp_path):
-    pytest.importorskip("hilo.models.pilco", reason="PILCO (branch pilco) not merged yet")
     can = f"can.port={can_port}"
     with Bus(robot=ROBOT, service="test") as bus:
         c = Collector(bus)

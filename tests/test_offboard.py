@@ -5,6 +5,7 @@ from deploy/tls/make_certs.sh, and deploy/offboard.toml's learner connecting thr
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import time
@@ -28,6 +29,9 @@ def link(tmp_path, monkeypatch):
     """(robot tcp endpoint, the offboard session's config file, tmp_path) with the router running."""
     monkeypatch.delenv(ENV_CONNECT, raising=False)  # every session here names its own endpoints
     if shutil.which("openssl") is None:
+        # as the shared_data fixture: skipped on a user's machine, a failure under CI, which has openssl
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("CI must have the openssl command (deploy/tls/make_certs.sh needs it)")
         pytest.skip("make_certs.sh needs the openssl command")
     tls = tmp_path / "tls"
     subprocess.run(["sh", str(REPO / "deploy/tls/make_certs.sh"), str(tls), "127.0.0.1"], check=True,
