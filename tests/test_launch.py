@@ -81,7 +81,7 @@ class Run:
         return rc
 
 
-def test_manifest_is_typed_and_checked(tmp_path):
+def test_manifest_is_typed_and_checked(tmp_path, monkeypatch):
     p = _manifest(tmp_path, _service("a", SLEEPER, restart='"sometimes"'))
     with pytest.raises(configlib.ConfigError, match="restart"):
         launch.load_manifest(p)
@@ -91,7 +91,116 @@ def test_manifest_is_typed_and_checked(tmp_path):
     p = _manifest(tmp_path, _service("a", SLEEPER))
     m = launch.load_manifest(p, ["service.a.restart=always", "launch.backoff.max_s=2.5"])
     assert m.service[0].restart == "always" and m.launch.backoff.max_s == 2.5
+    monkeypatch.chdir(Path(__file__).parents[1])  # its --config files are relative to the repo root
     assert launch.load_manifest(Path(__file__).parents[1] / "deploy" / "sim.toml").router_endpoint()
+
+
+def test_a_manifest_that_cannot_be_read_is_a_config_error(tmp_path):
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes('[launch]\nrobot = "walker1"  # r\xe9glage\n'.encode("latin-1"))
+    for path, why in (
+        (tmp_path, "is a directory"),
+        (latin1, "not UTF-8"),
+        (tmp_path / "no.toml", "does not exist"),
+    ):
+        with pytest.raises(configlib.ConfigError, match=why):
+            launch.load_manifest(path)
+    proc = spawn(["launch", str(tmp_path)])
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "is a directory" in err
+
+
+def test_manifest_check_catches_what_would_only_fail_once_started(tmp_path):
+    """A misspelt command or a --config that is not there: before, the manifest loaded and the child
+    exited 2, was restarted for ever, and --duration ended with 0."""
+    from hilo.data.paths import REPO_ROOT
+
+    drive_toml = str(REPO_ROOT / "deploy" / "sim" / "drive.toml")
+
+    def check(command: list[str] | None = None, program: list[str] | None = None) -> None:
+        argv = f"command = {_toml_list(command)}" if command else f"program = {_toml_list(program)}"
+        launch.load_manifest(_manifest(tmp_path, f'[[service]]\nname = "x"\n{argv}\n'))
+
+    for command, why in (
+        (["drvie", "--config", drive_toml], "'drvie' is not a hilo command"),
+        (["sim"], "'sim' is not a hilo command"),  # a group, not a command
+        (["sim", "walkr"], "'sim walkr' is not a hilo command"),
+        (["drive", "--config", str(tmp_path / "drive.toml")], "drive.toml does not exist"),
+        (["drive", f"--config={tmp_path / 'drive.toml'}"], "drive.toml does not exist"),
+        (["drive", "--config", str(tmp_path)], "is a directory"),
+        (["drive", "--config"], "--config without its file"),
+    ):
+        with pytest.raises(configlib.ConfigError, match=why):
+            check(command)
+    with pytest.raises(configlib.ConfigError, match="not an executable"):
+        check(program=["no-such-program-hilo"])
+    check(["drive", "--config", drive_toml])
+    check(["sim", "walker", f"--config={drive_toml}"])  # (what is in the file is the service's to judge)
+    check(["router", "--config", "router.json5"])  # a Zenoh config: looked up in deploy/zenoh/
+    check(["can", "serve", "--port", "1"])
+    check(program=[sys.executable, "-c", "pass"])
+    with pytest.raises(configlib.ConfigError, match="router_config"):
+        launch.load_manifest(_manifest(tmp_path, _service("a", SLEEPER), router=True),
+                             ['launch.router_config="no-such-router.json5"'])  # fmt: skip
+
+
+def test_exit_2_is_a_failure_not_restarted_whatever_the_policy(tmp_path):
+    """_on_exit in simulated time: no process is started."""
+    services = "".join(_service(n, SLEEPER, restart=f'"{n}"') for n in ("never", "on-failure", "always"))
+    services += _service("later", SLEEPER, after='["on-failure"]') + _service(
+        "last", SLEEPER, after='["later"]'
+    )
+    manifest = _manifest(tmp_path, services, launch_extra="[launch.backoff]\ninitial_s = 0.1\n")
+    sup = _quiet_launcher(manifest)
+    for c in sup.children[:3]:
+        c.started_at, c.exit_code = 100.0, 2
+        sup._on_exit(c, 100.5)
+        assert c.state == launch.FAILED and c.restarts == 0
+    assert not sup.stop_event.is_set()  # the others go on
+    err = sup.display.err.getvalue()
+    assert "on-failure failed with exit status 2" in err and "last, later wait for it" in err
+    # exit 1, or any other crash, is still restarted
+    c = sup.children[1]
+    c.state, c.exit_code = launch.RUNNING, 1
+    sup._on_exit(c, 101.0)
+    assert c.state == launch.RESTARTING
+    # --exit-with a service that now can never start: everything stops
+    sup = launch.Launcher(launch.load_manifest(manifest), exit_with="last",
+                          display=launch.Display(tty=False, out=io.StringIO(), err=io.StringIO()))  # fmt: skip
+    c = sup.children[1]
+    c.started_at, c.exit_code = 100.0, 2
+    sup._on_exit(c, 100.5)
+    assert sup.stop_event.is_set() and "last cannot start" in sup.stop_reason
+
+
+def test_a_child_with_a_usage_error_shows_failed_and_the_launcher_exits_non_zero(tmp_path):
+    """A real hilo service given a configuration it refuses (an unknown key), and a program exiting 2
+    as argparse does: neither is restarted, and --duration ends the launch with 1, not 0."""
+    bad = tmp_path / "drive.toml"
+    bad.write_text("no_such_key = 1\n")
+    usage = "import sys\nprint('usage: p [-h]\\np: error: bad argument', file=sys.stderr)\nsys.exit(2)"
+    services = (
+        f'[[service]]\nname = "drive"\ncommand = {_toml_list(["drive", "--config", str(bad)])}\n'
+        + _service("argparse", usage)
+        + _service("keeper", SLEEPER)
+    )
+    run = Run(
+        _manifest(tmp_path, services, launch_extra="[launch.backoff]\ninitial_s = 0.1\n"), "--duration", "6"
+    )
+    try:
+        drive = run.wait(service="drive", state="failed", timeout=15)
+        assert drive["code"] == "2" and drive["restarts"] == "0"
+        assert run.wait(service="argparse", state="failed")["code"] == "2"
+        rc = run.proc.wait(15)
+    finally:
+        run.close()
+    assert rc == 1
+    assert not [e for e in run.events if e["service"] in ("drive", "argparse") and e["state"] == "restarting"]
+    text = "".join(run.lines)
+    assert "drive failed with exit status 2" in text and "bad configuration" in text, text
+    assert "argparse failed with exit status 2" in text and "error: bad argument" in text, text
+    assert "Traceback" not in text
 
 
 def test_a_disabled_service_is_left_out_and_the_router_gets_its_config(tmp_path):

@@ -155,7 +155,7 @@ def test_record_sigterm_then_play_keep_stamps(router, tmp_path):
     # Replay byte for byte at rate 1: same payloads, same order, same timing.
     with Bus(service="sink") as bus:
         sink = _Sink(bus, "hilo/rp1/**")
-        _play([str(out), "--keep-stamps"])
+        _play([str(out), "--keep-stamps", "--allow-commands"])  # the cmd samples too: all of it
         assert wait_for(lambda: len(sink.got) >= len(sent), timeout=5)
     assert [(k, p, e) for _, _, k, p, e in sink.got] == sent
     arr = [t for t, *_ in sink.got]
@@ -225,7 +225,7 @@ def test_play_restamps_on_the_scaled_timeline(router, offline_file):
     with Bus(service="sink") as bus:
         sink = _Sink(bus, "hilo/**")
         t_start = time.monotonic()
-        out = _play([str(path), "--rate", "2"])
+        out = _play([str(path), "--rate", "2", "--allow-commands"])  # hilo/w1/cmd restamped too
         took = time.monotonic() - t_start
         assert wait_for(lambda: len(sink.got) >= 3 * N_PER_KEY + 1, timeout=5)
     assert "restamped 150" in out and "unchanged 1" in out
@@ -249,7 +249,8 @@ def test_play_loop_restamps_every_pass(router, offline_file):
     path, _ = offline_file
     with Bus(service="sink") as bus:
         sink = _Sink(bus, "hilo/w1/cmd")
-        proc = spawn(["play", str(path), "--rate", "5", "--loop", "--wait-subscribers", "5", "--no-progress"])
+        play = ["play", str(path), "--rate", "5", "--loop", "--allow-commands"]  # hilo/w1/cmd: a command
+        proc = spawn([*play, "--wait-subscribers", "5", "--no-progress"])
         seq0 = lambda: sum(1 for _, wall, k, p, e in sink.got if m.decode(p, e).header.seq == 0)  # noqa: E731
         assert wait_for(lambda: seq0() >= 3, timeout=20), proc.stderr.read()
         assert stop(proc, timeout=10) == 0
@@ -262,6 +263,50 @@ def test_play_loop_restamps_every_pass(router, offline_file):
     for s in starts[1:]:
         assert hs[s].source_stamp_ns > hs[s - 1].source_stamp_ns
         assert hs[s].seq == 0 and hs[s - 1].seq == N_PER_KEY - 1
+
+
+def test_play_leaves_actuator_commands_out_unless_allowed(router, offline_file):
+    """Restamped as fresh, a recorded `cmd` or `torque` would move a live robot: by default they are
+    skipped, said once with the count; --allow-commands plays them."""
+    path, _ = offline_file
+    with Bus(service="sink") as bus:
+        sink = _Sink(bus, "hilo/**")
+        proc = spawn(["play", str(path), "--rate", "0", "--wait-subscribers", "5", "--no-progress"])
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert wait_for(lambda: len(sink.got) >= 2 * N_PER_KEY + 1, timeout=5)
+        time.sleep(0.2)
+    assert {k for _, _, k, _, _ in sink.got} == {"hilo/w1/human", "hilo/w10/human", "hilo/w1/note"}
+    assert f"played {2 * N_PER_KEY + 1} messages" in out
+    said = [ln for ln in err.splitlines() if "actuator commands" in ln]
+    assert said == [
+        f"hilo play: skipped {N_PER_KEY} actuator commands on hilo/w1/cmd (--allow-commands plays them)"
+    ]
+    assert "--allow-commands" in spawn(["play", "--help"]).communicate(timeout=20)[0]
+
+
+def test_player_judges_commands_by_the_key_they_go_out_on(tmp_path):
+    import threading
+
+    from hilo.tools.play import Player
+
+    path = tmp_path / "cmds.mcap"
+    with McapWriter(path) as w:
+        for i in range(10):
+            w.write_message("hilo/w1/cmd", m.VelocityCommand(v=0.1), log_time_ns=10**9 + i)
+            w.write_message("hilo/a1/torque", m.TorqueCommand(), log_time_ns=10**9 + i)
+            w.write_message("hilo/a1/joint", m.JointState(), log_time_ns=10**9 + i)
+    for remaps, allow, played in (
+        ([], False, {"hilo/a1/joint"}),
+        ([("hilo/w1", "hilo/w2")], False, {"hilo/a1/joint"}),  # still a command key after --remap
+        ([], True, {"hilo/w1/cmd", "hilo/a1/torque", "hilo/a1/joint"}),
+    ):
+        bus = _FakeBus()
+        player = Player(bus, path, rate=0.0, remaps=remaps, allow_commands=allow)
+        assert player.planned_keys() == sorted(played) and player.planned_count() == 10 * len(played)
+        st = player.run(threading.Event(), show_progress=False)
+        assert {k for _, _, k, _, _ in bus.log} == played and st.played == 10 * len(played)
+        assert st.skipped_commands == 30 - 10 * len(played)
 
 
 def test_play_start_keys_remap(router, offline_file):
@@ -345,10 +390,13 @@ def test_kill9_leaves_a_readable_file_and_repair_makes_it_whole(router, tmp_path
     )
     assert 0 <= lost <= rate_hz * 1.0  # at most ~1 s (chunks close every 0.5 s)
 
-    # `hilo record --repair` rewrites it whole.
+    # `hilo record --repair` rewrites it whole, and keeps the original beside it.
+    killed = out.read_bytes()
     proc = spawn(["record", "--repair", str(out), "--json"])
     o, e = proc.communicate(timeout=30)
     assert proc.returncode == 0, e
+    assert json.loads(o.splitlines()[-1])["backup"] == str(out) + ".bak"
+    assert (tmp_path / "killed.mcap.bak").read_bytes() == killed
     summary = read_summary(out)
     assert summary is not None and summary.statistics.message_count == len(got)
     assert [r.payload for r in iter_messages(out)] == got
@@ -364,6 +412,46 @@ def test_record_duration_stops_by_itself(router, tmp_path):
     assert "received 0, written 0, dropped 0" in o
     s = read_summary(out)
     assert s is not None and s.statistics.message_count == 0
+
+
+def _one_line_error(proc, rc: int, *needles: str) -> str:
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == rc, (proc.returncode, out, err)
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert all(n in err for n in needles), err
+    return err
+
+
+def test_record_refuses_an_existing_file_unless_force(router, tmp_path):
+    old = tmp_path / "old.mcap"
+    data = _recording(old)
+    _one_line_error(
+        spawn(["record", "-o", str(old), "hilo/nobody/**", "--duration", "0.3"]), 2, "exists", "--force"
+    )
+    assert old.read_bytes() == data  # untouched
+    proc = spawn(["record", "-o", str(old), "hilo/nobody/**", "--duration", "0.3", "--force"])
+    o, e = proc.communicate(timeout=20)
+    assert proc.returncode == 0, e
+    assert read_summary(old).statistics.message_count == 0  # overwritten, as asked
+    help_text = spawn(["record", "--help"]).communicate(timeout=20)[0]
+    assert "--force" in help_text
+
+
+def test_record_opens_its_file_before_the_bus_and_says_what_is_wrong_with_it(tmp_path):
+    """No router here: with a Zenoh config that does not exist, only the file's error can show up
+    first, and where the file is fine but the bus is not, no file is left behind."""
+    no_bus = ["--zenoh-config", str(tmp_path / "no-such-zenoh.json5"), "--duration", "0.3"]
+    _one_line_error(spawn(["record", "-o", str(tmp_path), "hilo/x/**", *no_bus]), 2, "is a directory")
+    unwritable = tmp_path / "ro"
+    unwritable.mkdir(mode=0o555)
+    if os.geteuid() == 0:  # root writes into a mode-555 directory; nobody creates files in /sys
+        unwritable = Path("/sys")
+    target = unwritable / "rec.mcap"
+    _one_line_error(spawn(["record", "-o", str(target), "hilo/x/**", *no_bus]), 2, "Permission denied")
+    assert not target.exists()
+    fresh = tmp_path / "fresh.mcap"
+    _one_line_error(spawn(["record", "-o", str(fresh), "hilo/x/**", *no_bus]), 1, "cannot open the bus")
+    assert not fresh.exists()
 
 
 class _FakePub:
@@ -435,6 +523,44 @@ def test_player_restamps_a_type_known_only_by_its_schema(tmp_path):
     assert statistics.median(err) < p50_ms and err[-1] < bound_ms
 
 
+def test_play_refuses_what_is_no_recording_and_plays_what_was_cut_short(router, tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    for path, why in (
+        (text, "is not an MCAP file"),
+        (empty, "is not an MCAP file"),
+        (tmp_path, "is a directory"),
+        (tmp_path / "missing.mcap", "does not exist"),
+    ):
+        _one_line_error(spawn(["play", str(path), "--wait-subscribers", "0", "--no-progress"]), 2, why)
+    # A recording cut short still plays, up to its last whole chunk, and exits 0.
+    data = _recording(tmp_path / "whole.mcap")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    readable = len(list(iter_messages(cut)))
+    assert 0 < readable < 300
+    with Bus(service="sink") as bus:
+        sink = _Sink(bus, "hilo/arm1/**")
+        proc = spawn(["play", str(cut), "--rate", "0", "--wait-subscribers", "5", "--no-progress"])
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert wait_for(lambda: len(sink.got) >= readable, timeout=5)
+    assert f"played {readable} messages" in out and "cut short" in err
+
+
+def test_player_raises_on_a_file_that_is_no_recording(tmp_path):
+    import threading
+
+    from hilo.tools.play import Player
+
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n")
+    with pytest.raises(mcap_io.NotMcapError, match="not an MCAP file"):
+        Player(_FakeBus(), text, rate=0.0).run(threading.Event(), show_progress=False)
+
+
 @pytest.mark.parametrize("rate", [1.0, 0.0])
 def test_player_never_stamps_ahead_of_the_clock_nor_backwards(tmp_path, rate):
     """A recorder whose stamps lead its log times (another host's clock) and go back on a key (a
@@ -455,7 +581,7 @@ def test_player_never_stamps_ahead_of_the_clock_nor_backwards(tmp_path, rate):
             msg.header.publish_stamp_ns = lt + lead_ns
             w.write_message("hilo/skew/cmd", msg, log_time_ns=lt)
     bus = _FakeBus()
-    st = Player(bus, path, rate=rate).run(threading.Event(), show_progress=False)
+    st = Player(bus, path, rate=rate, allow_commands=True).run(threading.Event(), show_progress=False)
     assert st.restamped == 20
     hs = [mcap_io.header_of(p) for _, _, _, p, _ in bus.log]
     walls = [wall for _, wall, *_ in bus.log]
@@ -488,6 +614,79 @@ def test_recorder_drops_and_counts_what_overflows_its_queue(tmp_path):
     st = rec.stop()
     assert (st.written, st.dropped) == (4, 6)
     assert [r.payload for r in iter_messages(path)] == [f"sample {i}".encode() for i in range(4)]
+
+
+# -- repair: what it must not destroy ----------------------------------------------------------
+
+
+def _recording(path: Path, n: int = 300) -> bytes:
+    with McapWriter(path, chunk_size=2048) as w:
+        for i in range(n):
+            msg = m.JointState(theta=0.01 * i)
+            msg.header.seq = i
+            w.write_message("hilo/arm1/joint", msg, log_time_ns=1_000_000 + i)
+    return path.read_bytes()
+
+
+def test_repair_replaces_nothing_it_cannot_read_and_leaves_no_temporary_file(tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    for path, why in ((text, "magic"), (empty, "ends before its first record")):
+        before = path.read_bytes()
+        with pytest.raises(mcap_io.NotMcapError, match=why):
+            mcap_io.repair(path)
+        assert path.read_bytes() == before
+    with pytest.raises(FileNotFoundError):
+        mcap_io.repair(tmp_path / "missing.mcap")
+    with pytest.raises(IsADirectoryError):
+        mcap_io.repair(tmp_path)
+    with pytest.raises(mcap_io.NotMcapError):  # nor into a destination
+        mcap_io.repair(text, tmp_path / "copy.mcap")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.mcap", "notes.mcap"]
+
+
+def test_repair_leaves_a_complete_file_and_keeps_every_original_it_replaces(tmp_path):
+    whole = tmp_path / "whole.mcap"
+    data = _recording(whole)
+    res = mcap_io.repair(whole)
+    assert res["was_complete"] and not res["replaced"] and res["backup"] is None
+    assert whole.read_bytes() == data
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["whole.mcap"]
+
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    os.chmod(cut, 0o640)
+    res = mcap_io.repair(cut)
+    assert res["replaced"] and not res["was_complete"] and res["backup"] == str(cut) + ".bak"
+    assert (tmp_path / "cut.mcap.bak").read_bytes() == data[: len(data) // 2]
+    assert read_summary(cut).statistics.message_count == res["messages"] > 0
+    assert os.stat(cut).st_mode & 0o777 == 0o640  # the original's permissions, not the temporary's
+    # Cut again and repaired again: the first backup stays, the second original goes beside it.
+    repaired = cut.read_bytes()
+    cut.write_bytes(repaired[: len(repaired) // 2])
+    assert mcap_io.repair(cut)["backup"] == str(cut) + ".bak.1"
+    assert (tmp_path / "cut.mcap.bak").read_bytes() == data[: len(data) // 2]
+    assert (tmp_path / "cut.mcap.bak.1").read_bytes() == repaired[: len(repaired) // 2]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "cut.mcap",
+        "cut.mcap.bak",
+        "cut.mcap.bak.1",
+        "whole.mcap",
+    ]
+
+
+def test_record_repair_says_why_in_one_line_and_exits_non_zero(tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n")
+    for path, why in ((text, "is not an MCAP file"), (tmp_path / "missing.mcap", "No such file")):
+        proc = spawn(["record", "--repair", str(path)])
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 1, (out, err)
+        assert len(err.strip().splitlines()) == 1 and why in err and "Traceback" not in err, err
+    assert text.read_text() == "not a recording\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.mcap"]
 
 
 # -- the API alone ------------------------------------------------------------------------------
