@@ -15,11 +15,13 @@ class ServiceState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     SERVICE_STATE_OK: _ClassVar[ServiceState]
     SERVICE_STATE_DEGRADED: _ClassVar[ServiceState]
     SERVICE_STATE_STOPPING: _ClassVar[ServiceState]
+    SERVICE_STATE_ERROR: _ClassVar[ServiceState]
 SERVICE_STATE_UNKNOWN: ServiceState
 SERVICE_STATE_STARTING: ServiceState
 SERVICE_STATE_OK: ServiceState
 SERVICE_STATE_DEGRADED: ServiceState
 SERVICE_STATE_STOPPING: ServiceState
+SERVICE_STATE_ERROR: ServiceState
 
 class Health(_message.Message):
     __slots__ = ("header", "service", "state", "rate_in_hz", "rate_out_hz", "dropped", "received", "published", "last_error", "uptime_s", "detail", "pid")
