@@ -14,7 +14,7 @@ vendor's DBC (``hilo_proto/odrive-cansimple-0.6.10.dbc``). Modules:
                config); the loopback inter-process bus: ``RemoteCanServer(port=0).start()`` (thread)
                or ``spawn_remote_server(port=0)`` (child process), each with ``.port`` and
                ``.client_config()``; CLI ``python -m hilo.canbus.interfaces serve --port N``.
-``actuator``   ``Actuator`` (ABC, SI units at the output shaft): ``arm(ControlKind)``,
+``actuator``   ``Actuator`` (ABC, SI units at the output shaft): ``arm(ControlKind, setpoint=0)``,
                ``disarm()``, ``set_velocity(rad/s)``, ``set_torque(N m)``, ``feed_watchdog()``,
                ``clear_errors()``, ``estop()``, ``estimate() -> AxisEstimate | None``,
                ``status() -> AxisStatus | None``. ``CanSimpleNetwork(bus, clock)`` (or

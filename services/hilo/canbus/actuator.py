@@ -44,12 +44,18 @@ class AxisEstimate:
 
 @dataclass(frozen=True, slots=True)
 class AxisStatus:
-    """Last heartbeat: ``armed`` is True in closed-loop control."""
+    """Last heartbeat: ``armed`` is True in closed-loop control; ``stamp_s`` is the receive time on
+    the monotonic clock (its age is the caller's to judge: a heartbeat is only as true as it is new).
+    ``error_text`` names the latched error bits; ``watchdog_only``: the one latched error is a
+    watchdog expiry (what a drive that died or was stopped leaves behind), nothing the axis itself
+    detected. Both are the protocol's to fill, so the drive reads no protocol's error codes."""
 
     armed: bool
     state: int
     error: int
     stamp_s: float
+    error_text: str = ""
+    watchdog_only: bool = False
 
 
 class Actuator(abc.ABC):
@@ -62,8 +68,10 @@ class Actuator(abc.ABC):
     name: str = ""
 
     @abc.abstractmethod
-    def arm(self, mode: ControlKind) -> None:
-        """Select velocity or torque control with a zero setpoint and enter closed-loop control."""
+    def arm(self, mode: ControlKind, setpoint: float = 0.0) -> None:
+        """Select velocity or torque control with ``setpoint`` (rad/s or N m at the output) as the
+        first input, and enter closed-loop control. A wheel still turning is armed at its own speed:
+        armed at zero, its velocity loop would brake it at the current limit."""
 
     @abc.abstractmethod
     def disarm(self) -> None:
@@ -265,16 +273,17 @@ class ODriveCanSimpleActuator(Actuator):
         self.network.send(msg)
 
     # -- Actuator --
-    def arm(self, mode: ControlKind) -> None:
+    def arm(self, mode: ControlKind, setpoint: float = 0.0) -> None:
         self._mode = mode
         control = (
             cs.ControlMode.VELOCITY_CONTROL if mode is ControlKind.VELOCITY else cs.ControlMode.TORQUE_CONTROL
         )
         self.network.send(cs.SetControllerMode(self.node_id, control, cs.InputMode.PASSTHROUGH))
+        # the input before the state change: closed loop starts from it
         if mode is ControlKind.VELOCITY:
-            self._send_setpoint(cs.SetInputVel(self.node_id, 0.0, 0.0))
+            self.set_velocity(setpoint)
         else:
-            self._send_setpoint(cs.SetInputTorque(self.node_id, 0.0))
+            self.set_torque(setpoint)
         self.network.send(cs.SetAxisState(self.node_id, cs.AxisState.CLOSED_LOOP_CONTROL))
 
     def disarm(self) -> None:
@@ -313,6 +322,23 @@ class ODriveCanSimpleActuator(Actuator):
             self._estimate = AxisEstimate(msg.pos_rev * k, msg.vel_revps * k, stamp_s)
         elif isinstance(msg, cs.Heartbeat):
             armed = msg.axis_state == cs.AxisState.CLOSED_LOOP_CONTROL
-            self._status = AxisStatus(armed, int(msg.axis_state), int(msg.axis_error), stamp_s)
+            err = int(msg.axis_error)
+            self._status = AxisStatus(
+                armed,
+                int(msg.axis_state),
+                err,
+                stamp_s,
+                error_text=axis_error_text(err),
+                watchdog_only=err == cs.AxisError.WATCHDOG_TIMER_EXPIRED,
+            )
         elif isinstance(msg, cs.ErrorStatus):
             self.last_error_status = msg
+
+
+def axis_error_text(error: int) -> str:
+    """ODrive axis error bits by name (``ESTOP_REQUESTED|DRV_FAULT``), unknown ones in hex."""
+    if not error:
+        return ""
+    names = [f.name for f in cs.AxisError if f and f.name and error & f == f]
+    rest = error & ~sum(int(f) for f in cs.AxisError)
+    return "|".join(names + ([hex(rest)] if rest else []))
