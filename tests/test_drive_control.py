@@ -126,6 +126,28 @@ def test_stale_ramp_in_a_turn_keeps_every_wheel_within_the_ramp():
     assert sp.holding and sp.left_radps == 0.0 and sp.right_radps == 0.0
 
 
+def test_a_forced_stop_brakes_on_the_stale_ramp_whatever_the_commands():
+    """update(t, stop=True) (an axis lost, drive shutting down): fresh commands keep coming, yet the
+    setpoint brakes at the stale ramp's decel along the arc to a hold, and reports itself stale."""
+    f = VelocityCommandFilter(G, L)
+    dt = 0.01
+    f.update(0.0)
+    for k in range(1, 301):
+        f.command(1.0, 0.5, k * dt)
+        prev = f.update(k * dt)
+    assert prev.v_mps == pytest.approx(1.0) and not prev.stale
+    r = G.wheel_radius_m
+    for k in range(301, 700):
+        f.command(1.0, 0.5, k * dt)  # the planner still commands
+        sp = f.update(k * dt, stop=True)
+        assert sp.stale
+        for a, b in ((prev.left_radps, sp.left_radps), (prev.right_radps, sp.right_radps)):
+            assert abs(b) <= abs(a) + EPS and (abs(a) - abs(b)) * r <= L.stale_decel_mps2 * dt + 1e-9
+        prev = sp
+    assert sp.holding and sp.left_radps == 0.0 and sp.right_radps == 0.0
+    assert not f.update(7.0).stale and f.update(7.01).v_mps > 0.0  # without stop: the command again
+
+
 def test_nan_commands_do_not_refresh_and_backward_stamps_rejected():
     f = VelocityCommandFilter(G, L)
     assert f.command(0.5, 0.0, 1.0)

@@ -14,7 +14,13 @@ from hilo.algorithms.drive_control import DriveLimits, TorqueLimits, TorqueSetpo
 from hilo.canbus import cansimple as cs
 from hilo.canbus.actuator import CanSimpleNetwork
 from hilo.canbus.odrive_emulator import ODriveAxisConfig, ODriveEmulator
-from hilo.drive.controller import DriveConfig, DriveController, JointDriveConfig, JointDriveController
+from hilo.drive.controller import (
+    DriveConfig,
+    DriveController,
+    JointDriveConfig,
+    JointDriveController,
+    Phase,
+)
 
 TWO_PI = 2 * math.pi
 _chan = itertools.count()
@@ -39,12 +45,13 @@ class SimRig:
             self.ctl = DriveController(left, right, drive_cfg or DriveConfig())
         self.sniffed: list[tuple[float, cs.Frame]] = []
         self.odrive_up = True  # False: the ODrives are still powering up, drive's frames go unanswered
+        self.frames_lost = False  # True: the ODrives run and send, but drive's frames never reach them
 
     def pump(self):
         """Deliver drive's frames to the emulator, step it to now, deliver its frames to drive."""
         m = self.emu_bus.recv(0.0)
         while m is not None:
-            if self.odrive_up:
+            if self.odrive_up and not self.frames_lost:
                 for f in self.emu.receive(cs.from_can_message(m), self.t):
                     self.emu_bus.send(cs.to_can_message(f))
             m = self.emu_bus.recv(0.0)
@@ -71,6 +78,18 @@ class SimRig:
             self.pump()
         return statuses
 
+    def drive_frames(self, cmd=None, after=-1.0):
+        """(t, decoded) of what drive sent (the sniffer also sees the ODrives' own frames), after t."""
+        ours = (cs.Cmd.SET_INPUT_VEL, cs.Cmd.SET_INPUT_TORQUE, cs.Cmd.SET_AXIS_STATE, cs.Cmd.CLEAR_ERRORS,
+                cs.Cmd.SET_CONTROLLER_MODE, cs.Cmd.ESTOP)  # fmt: skip
+        return [(t, cs.decode(f)) for t, f in self.sniffed
+                if f.cmd in ours and (cmd is None or f.cmd == cmd) and t > after]  # fmt: skip
+
+    def wheel_speeds_mps(self):
+        """The emulated wheels' rim speeds (left, right), forward positive (the right motor is mirrored)."""
+        r = self.ctl.config.geometry.wheel_radius_m
+        return r * self.emu.axis(0).vel_radps, -r * self.emu.axis(1).vel_radps
+
     def close(self):
         for b in (self.drive_bus, self.emu_bus, self.sniff):
             b.shutdown()
@@ -93,8 +112,7 @@ def test_frames_use_cansimple_ids(rig):
     expected |= {
         (n << 5) | c
         for n in (0, 1)
-        for c in (
-            cs.Cmd.CLEAR_ERRORS,
+        for c in (  # no Clear_Errors: nothing was latched, and drive clears nothing unasked
             cs.Cmd.SET_CONTROLLER_MODE,
             cs.Cmd.SET_INPUT_VEL,
             cs.Cmd.SET_AXIS_STATE,
@@ -275,34 +293,37 @@ def test_joint_health_says_when_an_end_stop_acts_or_the_angle_is_unknown():
     assert state == m.health_pb2.SERVICE_STATE_DEGRADED and "no fresh joint angle" in text
 
 
-def test_drive_started_before_the_odrives_answer_arms_them_by_retrying():
-    """drive starts while the ODrives are still powering up: its clear and arm requests at start and at
-    the first retry (0.5 s later) go unanswered. It keeps asking every 0.5 s, clearing errors first (one
-    axis comes up with a watchdog expiry latched), until each axis reports closed loop; then it stops
-    asking, and a later disarm is not undone."""
+def test_drive_started_before_the_odrives_answer_arms_them_once_heard():
+    """drive starts while the ODrives are still powering up: it sends nothing into the silence (no arm
+    request, no setpoint) and says what it waits for. Once it hears them (one with a watchdog expiry
+    latched, as a drive that died leaves it) it clears that one error on that one axis and arms both at
+    the next tick; requests lost on the way are repeated 0.5 s later, and once both axes report closed
+    loop, no more."""
     r = SimRig()
     try:
-        r.ctl.start(r.t)
         r.odrive_up = False
+        r.ctl.start(r.t)
         drive = lambda t: r.ctl.command(0.3, 0.0, t)  # noqa: E731
         st = r.advance(0.7, on_tick=drive)
-        assert st[-1].armed == (False, False) and not any(ax.armed for ax in r.emu.axes.values())
+        assert st[-1].phase is Phase.WAITING and st[-1].armed == (False, False) and not st[-1].in_control
+        assert "odrive0 heartbeat" in st[-1].waiting_for and "odrive1 encoder estimates" in st[-1].waiting_for
+        assert st[-1].waited_s == pytest.approx(0.7)
+        assert r.drive_frames() == []
         r.emu.axis(1).error = cs.AxisError.WATCHDOG_TIMER_EXPIRED
-        r.odrive_up = True
-        st = r.advance(2.0, on_tick=drive)
-        assert st[-1].armed == (True, True) and st[-1].errors == (0, 0)
+        r.odrive_up, r.frames_lost = True, True  # up; drive's first requests are lost on the way
+        st = r.advance(0.8, on_tick=drive)
+        t_heard = next(s.t for s in st if s.phase is Phase.CONTROL)
+        assert t_heard == pytest.approx(0.71)  # the first tick after their first frames (at 0.701)
+        r.frames_lost = False
+        st = r.advance(3.0, on_tick=drive)
+        assert st[-1].armed == (True, True) and st[-1].errors == (0, 0) and st[-1].fault == ""
         for ax in r.emu.axes.values():
             assert ax.armed and ax.control_mode == cs.ControlMode.VELOCITY_CONTROL and ax.error == 0
         assert st[-1].odometry.v_mps == pytest.approx(0.3, abs=0.01)  # and the wheels follow the commands
-        arm_t = sorted({t for t, f in r.sniffed if f.cmd == cs.Cmd.SET_AXIS_STATE})
-        # (as the sniffer saw them: the start's frames at the first pump, 1 ms later)
-        assert arm_t == pytest.approx([0.0, 0.5, 1.0], abs=0.0015)  # start, a lost retry, the one that armed
-        clear_t = sorted({t for t, f in r.sniffed if f.cmd == cs.Cmd.CLEAR_ERRORS})
-        assert clear_t == arm_t
-        r.emu.axis(0).receive(cs.encode(cs.Estop(0)), r.t)  # someone pressed an axis' estop
-        st = r.advance(3.0, on_tick=drive)
-        assert st[-1].armed == (False, True)
-        assert max(t for t, f in r.sniffed if f.cmd == cs.Cmd.SET_AXIS_STATE) == arm_t[-1]
+        arm_t = sorted({t for t, _ in r.drive_frames(cs.Cmd.SET_AXIS_STATE)})
+        assert arm_t == pytest.approx([t_heard, t_heard + 0.5], abs=1e-6)  # lost, then the retry
+        clears = r.drive_frames(cs.Cmd.CLEAR_ERRORS)
+        assert sorted(t for t, _ in clears) == arm_t and {c.node_id for _, c in clears} == {1}
     finally:
         r.close()
 
@@ -362,3 +383,151 @@ def test_odometry_waits_while_one_wheels_estimates_are_stale(rig):
     # differ in phase (0.5 m/s x 1 ms over the 0.5 m track: 1e-3 rad)
     assert end.odometry.x_m == pytest.approx(travel, abs=0.01)
     assert abs(end.odometry.theta_rad) < 3e-3 and abs(end.odometry.y_m) < 5e-3
+
+
+def _rim_decel(series, every=10, dt=0.001):
+    """Deceleration of a 1 ms speed series over `every`-sample windows (speeding up reads negative)."""
+    win = series[::every]
+    return [(abs(a) - abs(b)) / (every * dt) for a, b in itertools.pairwise(win)]
+
+
+def test_drive_restarted_with_the_wheels_coasting_arms_at_their_speed_and_brakes_within_the_limit(rig):
+    """drive dies in a turn at speed; the watchdog disarms the axes and the wheels coast (hilo launch
+    restarts drive after a crash). The new drive arms each axis at its wheel's measured speed, so the
+    stale ramp brakes them from there within the limits. Armed at zero, each wheel's velocity loop
+    braked at the current limit: 6.6 m/s^2 from 1.1 m/s, overshooting to 0.16 m/s backwards."""
+    lim = rig.ctl.config.limits
+    rig.advance(0.2)
+    rig.ctl.start(rig.t)
+    rig.advance(4.0, on_tick=lambda t: rig.ctl.command(1.2, 0.3, t))
+    rig.advance(4.8, tick_every=None)  # drive dead: the watchdog disarms at 4.5 s, the wheels coast
+    assert not any(ax.armed for ax in rig.emu.axes.values())
+    coasting = rig.wheel_speeds_mps()
+    assert min(coasting) > 1.0 and coasting[1] - coasting[0] > 0.05  # still fast, and turning
+    t_restart = rig.t
+    rig.ctl = DriveController(rig.ctl.left, rig.ctl.right, rig.ctl.config)
+    rig.ctl.start(rig.t)
+    truth, statuses = [], []
+    for _ in range(5000):  # 5 s: the ramp from 1.2 m/s at 0.4 m/s^2 takes 3 s, then the hold
+        statuses += rig.advance(round(rig.t + 0.001, 9))
+        truth.append(rig.wheel_speeds_mps())
+    armed_at = next(s for s in statuses if s.in_control)
+    assert armed_at.t - t_restart <= 0.011 and armed_at.setpoint.stale  # no command yet: the stale ramp
+    # the first setpoints are the wheels' own speeds, as measured (a 10 ms old estimate of a coasting wheel)
+    first = {f.node_id: f.vel_revps for _, f in rig.drive_frames(cs.Cmd.SET_INPUT_VEL, after=t_restart)[:2]}
+    r = rig.ctl.config.geometry.wheel_radius_m
+    assert first[0] * TWO_PI * r == pytest.approx(coasting[0], abs=0.01)
+    assert -first[1] * TWO_PI * r == pytest.approx(coasting[1], abs=0.01)
+    for side in (0, 1):
+        speed = [x[side] for x in truth]
+        assert max(_rim_decel(speed)) <= lim.max_decel_mps2
+        assert min(speed) > -0.02  # the velocity loop's own small undershoot (0.014 m/s on any stale ramp)
+    assert statuses[-1].setpoint.holding and statuses[-1].armed == (True, True)
+    assert max(abs(v) for v in truth[-1]) < 0.005
+
+
+FAULTS = {
+    # someone pressed one axis' estop while drive is in control
+    "estop": (lambda ax: ax.receive(cs.encode(cs.Estop(ax.node_id)), ax.t), "odrive0: ESTOP_REQUESTED"),
+    # the axis itself faulted (its gate driver), and went idle
+    "axis fault": (lambda ax: ax._disarm(cs.AxisError.DRV_FAULT), "odrive0: DRV_FAULT"),
+    # someone put it in idle (odrivetool), without an error
+    "idle": (lambda ax: setattr(ax, "state", cs.AxisState.IDLE), "odrive0: left closed-loop control"),
+    # its heartbeats stop (a loose connector on its CAN stub): it is lost, and may still be driving
+    "heartbeat lost": (lambda ax: setattr(ax.config, "heartbeat_period_s", 0.0), "odrive0: no heartbeat"),
+}
+
+
+@pytest.mark.parametrize("fault", FAULTS)
+def test_an_axis_dropping_out_in_control_brakes_the_other_to_standstill_then_disarms_both(rig, fault):
+    """The left axis drops out while the planner keeps commanding 1 m/s: drive does not drive the other
+    wheel on (the rollator would pivot about the lost one). It brakes it (and, as far as it still obeys,
+    the lost one) on the stale ramp, holds standstill, then disarms both, and says why. Before, the right
+    wheel went on at 1 m/s."""
+    inject, reason = FAULTS[fault]
+    lim, cfg = rig.ctl.config.limits, rig.ctl.config
+    rig.advance(0.2)
+    rig.ctl.start(rig.t)
+    planner = lambda t: rig.ctl.command(1.0, 0.0, t)  # noqa: E731
+    rig.advance(3.0, on_tick=planner)
+    assert rig.wheel_speeds_mps() == pytest.approx((1.0, 1.0), abs=0.01)
+    t_fault = rig.t
+    inject(rig.emu.axis(0))
+    truth, statuses = [], []
+    for _ in range(4500):  # 1 m/s at 0.4 m/s^2: 2.5 s, after at most 0.3 s to notice, then the hold
+        statuses += rig.advance(round(rig.t + 0.001, 9), on_tick=planner)
+        truth.append(rig.wheel_speeds_mps())
+    noticed = next(s for s in statuses if s.fault)
+    assert reason in noticed.fault and noticed.phase is Phase.FAULT
+    # a heartbeat comes every 0.1 s; one lost is noticed once older than 0.3 s
+    assert noticed.t - t_fault <= (cfg.heartbeat_timeout_s if fault == "heartbeat lost" else 0.1) + 0.011
+    right = [v for _, v in truth]
+    assert max(_rim_decel(right)) <= lim.max_decel_mps2 and abs(right[-1]) < 0.02
+    if fault == "heartbeat lost":  # still in closed loop, obeying: it brakes within the limit too
+        assert max(_rim_decel([v for v, _ in truth])) <= lim.max_decel_mps2
+    # what drive sent the right axis: a ramp at the stale ramp's deceleration, nothing faster
+    sent = [
+        -f.vel_revps * TWO_PI * 0.1
+        for _, f in rig.drive_frames(cs.Cmd.SET_INPUT_VEL, after=t_fault)
+        if f.node_id == 1
+    ]
+    assert max(_rim_decel(sent, every=1, dt=0.01)) <= lim.stale_decel_mps2 + 1e-4  # float32 on CAN
+    # standstill held hold_before_disarm_s, then both axes disarmed (both free, neither held)
+    t_zero = next(s.t for s in statuses if s.setpoint.holding)
+    idle = [
+        (t, f.node_id)
+        for t, f in rig.drive_frames(cs.Cmd.SET_AXIS_STATE, after=t_fault)
+        if f.state == cs.AxisState.IDLE
+    ]
+    assert {n for _, n in idle} == {0, 1} and min(
+        t for t, _ in idle
+    ) >= t_zero + cfg.hold_before_disarm_s - 1e-9
+    assert not any(ax.armed for ax in rig.emu.axes.values())
+    end = statuses[-1]
+    assert end.phase is Phase.HALTED and not end.in_control and reason in end.fault
+    # nothing goes out once halted: no setpoint, no feed, and no re-arming
+    assert not rig.drive_frames(after=max(t for t, _ in idle))
+    if fault == "heartbeat lost":  # a heartbeat older than 3 periods is no longer read as armed
+        hb = [s for s in statuses if s.t < t_zero]
+        assert all(not s.armed[0] for s in hb if s.heartbeat_age_s[0] > cfg.heartbeat_timeout_s)
+        assert any(s.armed[0] for s in hb if s.heartbeat_age_s[0] <= cfg.heartbeat_timeout_s)
+
+
+LATCHED = {
+    "estop": (cs.AxisError.ESTOP_REQUESTED, True, "ESTOP_REQUESTED"),
+    "axis fault": (cs.AxisError.DRV_FAULT, True, "DRV_FAULT"),
+    # a watchdog expiry together with a fault of the axis' own is not a lone watchdog expiry
+    "watchdog and fault": (
+        cs.AxisError.WATCHDOG_TIMER_EXPIRED | cs.AxisError.DC_BUS_OVER_VOLTAGE,
+        True,
+        "DC_BUS_OVER_VOLTAGE|WATCHDOG_TIMER_EXPIRED",
+    ),  # fmt: skip
+    # and a lone one too, when its clearing at start is switched off
+    "watchdog, clearing off": (cs.AxisError.WATCHDOG_TIMER_EXPIRED, False, "WATCHDOG_TIMER_EXPIRED"),
+}
+
+
+@pytest.mark.parametrize("latched", LATCHED)
+def test_a_latched_estop_or_axis_fault_is_never_cleared_and_drive_refuses_to_arm(latched):
+    """drive (re)started with an estop or an axis fault latched on one axis: it clears nothing, arms
+    nothing, sends no setpoint, and says which fault on which axis. Before, it cleared whatever was
+    latched and armed both axes."""
+    error, clear_watchdog, text = LATCHED[latched]
+    r = SimRig(drive_cfg=DriveConfig(clear_watchdog_error_on_start=clear_watchdog))
+    try:
+        r.emu.axis(1).error = error
+        r.advance(0.2)
+        r.ctl.start(r.t)
+        st = r.advance(3.0, on_tick=lambda t: r.ctl.command(0.5, 0.0, t))
+        assert r.drive_frames() == []
+        assert not any(ax.armed for ax in r.emu.axes.values()) and r.emu.axis(1).error == error
+        end = st[-1]
+        assert end.phase is Phase.REFUSED and not end.in_control and end.armed == (False, False)
+        assert f"odrive1: {text}" in end.fault and "not arming" in end.fault
+    finally:
+        r.close()
+
+
+def test_left_and_right_must_be_two_axes(rig):
+    with pytest.raises(ValueError, match="two axes"):
+        DriveController(rig.ctl.left, rig.ctl.left)

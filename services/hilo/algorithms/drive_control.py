@@ -226,11 +226,13 @@ class VelocityCommandFilter:
     def is_stale(self, t: float) -> bool:
         return self.t_command is None or t - self.t_command > self.limits.stale_after_s
 
-    def update(self, t: float) -> DriveSetpoint:
+    def update(self, t: float, stop: bool = False) -> DriveSetpoint:
+        """The setpoint at t. ``stop``: brake to standstill on the stale ramp whatever the commands
+        say (an axis dropped out, or drive shuts down): reported as stale."""
         dt = 0.0 if self.t_last is None else t - self.t_last
         if self.t_last is None or (math.isfinite(t) and t >= self.t_last):
             self.t_last = t
-        stale = self.is_stale(t)
+        stale = stop or self.is_stale(t)
         if stale and not self._was_stale:
             self.stale_count += 1
         self._was_stale = stale

@@ -31,8 +31,9 @@ How ``hilo drive`` wires it (``hilo.drive.controller``)::
     left, right = net.axis(0), net.axis(1, direction=-1)      # mirrored right motor
     drive = DriveController(left, right, DriveConfig())
     net.start_reader()                                         # or net.poll() before each tick
-    drive.start(time.monotonic())
+    drive.start(time.monotonic())                              # arms at a tick that hears both axes
     # on each cmd sample:   drive.command(v, w, time.monotonic())
     # at 100 Hz:            status = drive.tick(time.monotonic())  -> publish status.odometry
+    #                       (while status.estimates_fresh; status.phase / .fault: armed, refused, ...)
     # clean shutdown:       tick until status.setpoint.holding, then drive.stop(); net.close()
 """

@@ -6,13 +6,18 @@
 
 The service around them (``hilo drive``) calls ``start(t)`` once, ``command(...)`` for every
 command sample, ``tick(t)`` at its control rate (100 Hz: the encoder-estimate rate) and ``stop()``
-on a clean shutdown. Every ``tick`` while started sends one setpoint per axis and feeds each axis'
-watchdog, fresh command, ramp and hold alike: the watchdog only catches drive itself dying or
-hanging. Times are monotonic seconds, passed in.
+on a clean shutdown. ``start`` sends nothing: the first tick that has heard every axis (a fresh
+heartbeat, and for the wheels fresh encoder estimates) arms them, at the wheels' own speeds, or
+refuses to when an axis has a latched fault other than a watchdog expiry. Every ``tick`` in control
+sends one setpoint per axis and feeds each axis' watchdog, fresh command, ramp and hold alike: the
+watchdog only catches drive itself dying or hanging. An axis lost, faulted or out of closed loop
+while in control is a fault: the wheels brake to standstill on the stale ramp, then both are
+disarmed. Times are monotonic seconds, passed in; ``DriveStatus.phase`` says where drive stands.
 """
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
 from dataclasses import dataclass, field
@@ -33,14 +38,55 @@ from hilo.canbus.actuator import Actuator, AxisEstimate, ControlKind
 log = logging.getLogger(__name__)
 
 
+class Phase(enum.Enum):
+    STOPPED = "stopped"  # not started, or stopped cleanly
+    WAITING = "waiting"  # started: waiting to hear every axis before arming
+    REFUSED = "refused"  # an axis has a latched fault drive may not clear: never armed
+    CONTROL = "control"  # armed (or being armed): a setpoint and a watchdog feed every tick
+    FAULT = "fault"  # an axis dropped out in control: the others brake to standstill
+    HALTED = "halted"  # after a fault, at standstill: every axis disarmed
+
+
 @dataclass
-class DriveConfig:
+class ArmingConfig:
+    # A watchdog expiry latched while drive was dead (crashed, killed, or stopped by the watchdog) is
+    # cleared to arm again after a restart. Nothing else is ever cleared here: an estop or a fault the
+    # axis found itself (DRV fault, over-current, ...) stays latched and drive refuses to arm; clearing
+    # it is a person's decision (clear it on the ODrive, then restart drive).
+    clear_watchdog_error_on_start: bool = True
+    # ODrive heartbeats come every 100 ms: one older than 3 periods is an axis lost, not an armed one
+    heartbeat_timeout_s: float = 0.3
+    # drive arms only once it has heard every axis (its heartbeat: latched errors; the wheels' encoder
+    # estimates: how fast they already turn). Past this long without, health says ERROR (drive keeps
+    # waiting: it never arms blind, and an ODrive powering up late is armed when it answers)
+    arm_timeout_s: float = 2.0
+    arm_retry_s: float = 0.5  # an arm request unanswered this long is sent again (a lost frame) ...
+    arm_confirm_s: float = 1.5  # ... and an axis not in closed loop this long after the first, a fault
+
+    def validate(self) -> None:
+        for k in ("heartbeat_timeout_s", "arm_timeout_s", "arm_retry_s", "arm_confirm_s"):
+            v = getattr(self, k)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{k} = {v!r} must be positive and finite")
+
+
+@dataclass
+class DriveConfig(ArmingConfig):
     geometry: DiffDriveGeometry = field(default_factory=DiffDriveGeometry)
     limits: DriveLimits = field(default_factory=DriveLimits)
-    # a watchdog expiry latched while drive was dead must be cleared to arm again after a restart
-    clear_errors_on_start: bool = True
     # estimates older than this (3 missed 10 ms cycles and more) do not move odometry
     estimate_timeout_s: float = 0.05
+    # after a fault, standstill is held this long before both axes are disarmed (and on shutdown):
+    # the wheel's velocity loop (~50 ms time constant) lags the ramp, and both axes end free rather
+    # than one held and one coasting, on which a rollator pivots when pushed
+    hold_before_disarm_s: float = 0.3
+
+    def validate(self) -> None:
+        super().validate()
+        for k in ("estimate_timeout_s", "hold_before_disarm_s"):
+            v = getattr(self, k)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{k} = {v!r} must be positive and finite")
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,64 +94,147 @@ class DriveStatus:
     t: float
     setpoint: DriveSetpoint
     odometry: Odometry | None
-    armed: tuple[bool, bool]  # from the last heartbeats (left, right)
-    errors: tuple[int, int]
-    estimates_fresh: bool
+    armed: tuple[bool, bool]  # closed loop in a heartbeat younger than heartbeat_timeout_s (left, right)
+    errors: tuple[int, int]  # from the last heartbeats
+    estimates_fresh: bool  # both axes' encoder estimates younger than estimate_timeout_s
     in_control: bool
+    phase: Phase = Phase.CONTROL
+    fault: str = ""  # why drive brakes to standstill, or refuses to arm; "" when none
+    waiting_for: str = ""  # WAITING: what has not been heard yet
+    waited_s: float = 0.0  # WAITING: since start
+    heartbeat_age_s: tuple[float, float] = (0.0, 0.0)  # inf before the first
+    estimate_age_s: tuple[float, float] = (0.0, 0.0)
+    held_s: float = 0.0  # how long the setpoint has been at standstill
 
 
 class DriveController:
     """Differential drive over two velocity-mode actuators (left, right)."""
 
     def __init__(self, left: Actuator, right: Actuator, config: DriveConfig | None = None) -> None:
+        if left is right:
+            raise ValueError("left and right must be two axes, not one (left_node == right_node?)")
         self.config = config or DriveConfig()
+        self.config.validate()
         self.left, self.right = left, right
         self.filter = VelocityCommandFilter(self.config.geometry, self.config.limits)
         self.odometry = DiffDriveOdometry(self.config.geometry)
-        self.in_control = False
+        self.phase = Phase.STOPPED
+        self.fault = ""
         self.tick_count = 0
         self._odom_stamps: tuple[float, float] | None = None
-        self._arming = _Arming(ControlKind.VELOCITY, self.config.clear_errors_on_start)
+        self._watch = _AxisWatch(self.actuators, ControlKind.VELOCITY, self.config)
+        self._t_start = 0.0
+        self._waiting_for = ""
+        self._t_hold: float | None = None
 
     @property
     def actuators(self) -> tuple[Actuator, Actuator]:
         return self.left, self.right
 
+    @property
+    def in_control(self) -> bool:
+        return self.phase in (Phase.CONTROL, Phase.FAULT)
+
     def start(self, t: float) -> None:
-        """Clear latched errors (if configured) and arm both axes in velocity mode at zero."""
-        for a in self.actuators:
-            if self.config.clear_errors_on_start:
-                a.clear_errors()
-            a.arm(ControlKind.VELOCITY)
-        self.filter.limiter.reset()
-        self.filter.t_last = t
-        self.in_control = True
-        self._arming.started(t)
-        log.info("drive armed (velocity mode) at t=%.3f", t)
+        """Arm at the first tick that has heard both axes (see _try_arm); nothing is sent before."""
+        self.phase, self.fault, self._t_start = Phase.WAITING, "", t
+        self._waiting_for = ""
+        log.info("drive started at t=%.3f: arming once both axes are heard", t)
 
     def command(self, v_mps: float, w_radps: float, t: float) -> bool:
         """A (v, w) command received at t. False when rejected (non-finite, stamp going back)."""
         return self.filter.command(v_mps, w_radps, t)
 
     def tick(self, t: float) -> DriveStatus:
-        sp = self.filter.update(t)
+        fresh = self._update_odometry(t)
+        if self.phase is Phase.WAITING:
+            self._try_arm(t)
+        elif self.phase is Phase.CONTROL:
+            lim = self.filter.limiter
+            fault = self._watch.check(t, (lim.left, lim.right))
+            if fault:
+                self.phase, self.fault = Phase.FAULT, fault
+                log.error("drive: %s: braking the wheels to standstill, then disarming", fault)
         if self.in_control:
-            self._arming.retry(self.actuators, t)
+            # a fault brakes on the stale ramp, whatever the planner still commands: one wheel
+            # driving on while the other is lost pivots the rollator
+            sp = self.filter.update(t, stop=self.phase is Phase.FAULT)
             self.left.set_velocity(sp.left_radps)
             self.right.set_velocity(sp.right_radps)
             for a in self.actuators:
                 a.feed_watchdog()
+        else:  # nothing sent: not armed (yet), or disarmed
+            sp = DriveSetpoint(0.0, 0.0, 0.0, 0.0, True, False)
+        if sp.holding:
+            self._t_hold = t if self._t_hold is None else self._t_hold
+        else:
+            self._t_hold = None
+        held = 0.0 if self._t_hold is None else t - self._t_hold
+        if self.phase is Phase.FAULT and held >= self.config.hold_before_disarm_s:
+            for a in self.actuators:
+                a.disarm()
+            self.phase = Phase.HALTED
+            log.error("drive: at standstill after the fault (%s): both axes disarmed", self.fault)
         self.tick_count += 1
-        fresh = self._update_odometry(t)
+        return self._status(t, sp, fresh, held)
+
+    def _try_arm(self, t: float) -> None:
+        """Arm once both axes are heard: a fresh heartbeat (their latched errors) and fresh, finite
+        encoder estimates (their speed). Each is armed at its own measured wheel speed, and the limiter
+        starts from there, so a drive (re)started with the wheels still turning (restarted after a
+        crash, the wheels coasting) brakes them on the ramp, within the deceleration limit. Armed at
+        zero instead, the wheels' velocity loops braked at the current limit: 6.6 m/s^2 from 1.1 m/s,
+        and overshot to 0.16 m/s backwards."""
+        c = self.config
+        missing = []
+        for a in self.actuators:
+            st, e = a.status(), a.estimate()
+            if st is None or not t - st.stamp_s <= c.heartbeat_timeout_s:
+                missing.append(f"{a.name} heartbeat")
+            if e is None or not (_fresh(e, t, c.estimate_timeout_s) and math.isfinite(e.vel_radps)):
+                missing.append(f"{a.name} encoder estimates")
+        self._waiting_for = ", ".join(missing)
+        if missing:
+            return
+        refusal = self._watch.refusal()
+        if refusal:
+            self.phase, self.fault = Phase.REFUSED, refusal
+            log.error("drive: %s", refusal)
+            return
+        vl, vr = self.left.estimate().vel_radps, self.right.estimate().vel_radps
+        self.filter.limiter.reset(vl, vr)
+        self.filter.t_last = t
+        self._watch.arm(t, (vl, vr))
+        self.phase = Phase.CONTROL
+        log.info("drive armed (velocity mode) at t=%.3f at the wheels' speeds %.3f, %.3f rad/s", t, vl, vr)
+
+    def _status(self, t: float, sp: DriveSetpoint, fresh: bool, held: float) -> DriveStatus:
+        c = self.config
         st_l, st_r = self.left.status(), self.right.status()
+        hb_age = tuple(t - st.stamp_s if st is not None else math.inf for st in (st_l, st_r))
+        est_age = tuple(
+            t - e.stamp_s if e is not None else math.inf
+            for e in (self.left.estimate(), self.right.estimate())
+        )
+        armed = tuple(
+            bool(st and st.armed) and age <= c.heartbeat_timeout_s
+            for st, age in zip((st_l, st_r), hb_age, strict=True)
+        )
         return DriveStatus(
             t=t,
             setpoint=sp,
             odometry=self.odometry.state,
-            armed=(bool(st_l and st_l.armed), bool(st_r and st_r.armed)),
+            armed=armed,
             errors=(st_l.error if st_l else 0, st_r.error if st_r else 0),
             estimates_fresh=fresh,
             in_control=self.in_control,
+            phase=self.phase,
+            fault=self.fault,
+            waiting_for=self._waiting_for if self.phase is Phase.WAITING else "",
+            waited_s=t - self._t_start if self.phase is Phase.WAITING else 0.0,
+            heartbeat_age_s=hb_age,
+            estimate_age_s=est_age,
+            held_s=held,
         )
 
     def _update_odometry(self, t: float) -> bool:
@@ -125,44 +254,84 @@ class DriveController:
         """Disarm both axes and stop sending (a clean shutdown, after the ramp has reached hold)."""
         for a in self.actuators:
             a.disarm()
-        self.in_control = False
+        self.phase = Phase.STOPPED
         log.info("drive disarmed")
 
     def estop(self) -> None:
         for a in self.actuators:
             a.estop()
-        self.in_control = False
+        self.phase = Phase.STOPPED
 
 
-class _Arming:
-    """Arms the axes until each has reported closed-loop control once: the drive may start before
-    the ODrives answer (power-up, a simulator still loading), and an arm request sent into silence is
-    lost. Once every axis has been armed, a later disarm (watchdog, error, estop) is never undone
-    here: it means something went wrong, and re-arming is a person's decision (restart drive)."""
+class _AxisWatch:
+    """Arms axes and watches them in control, from the Actuator interface alone (no protocol).
 
-    def __init__(self, kind: ControlKind, clear_errors: bool, retry_s: float = 0.5) -> None:
-        self.kind, self.clear_errors, self.retry_s = kind, clear_errors, retry_s
-        self.done = False
-        self._last = -math.inf
+    ``refusal()``: a latched error other than a lone watchdog expiry (or that too, when its clearing is
+    off) refuses arming. ``arm()`` clears a lone watchdog expiry and arms each axis at its setpoint.
+    ``check()`` each tick in control returns a fault, or "": a heartbeat older than heartbeat_timeout_s
+    (the axis is lost: its last state, however old, says nothing), an error, or leaving closed loop
+    once reached. Until an axis has reported closed loop, its arm request is repeated every
+    arm_retry_s (an arm request sent into silence, or a frame lost, is gone) up to arm_confirm_s; a
+    heartbeat still showing the watchdog expiry then is one sent before the clear arrived. A fault is
+    never undone here: re-arming is a person's decision (restart drive)."""
 
-    def started(self, t: float) -> None:
-        self.done, self._last = False, t
+    def __init__(self, actuators: tuple[Actuator, ...], kind: ControlKind, config: ArmingConfig) -> None:
+        self.actuators, self.kind, self.config = actuators, kind, config
+        self.confirmed = [False] * len(actuators)
+        self._t_first = self._t_last = -math.inf
 
-    def retry(self, actuators: tuple[Actuator, ...], t: float) -> None:
-        if self.done:
-            return
-        if all((st := a.status()) is not None and st.armed for a in actuators):
-            self.done = True
-            log.info("every axis reports closed-loop control")
-            return
-        if t - self._last >= self.retry_s:
-            self._last = t
-            for a in actuators:
-                st = a.status()
-                if st is None or not st.armed:
-                    if self.clear_errors:
-                        a.clear_errors()
-                    a.arm(self.kind)
+    def refusal(self) -> str:
+        out = []
+        for a in self.actuators:
+            st = a.status()
+            if (
+                st is not None
+                and st.error
+                and not (st.watchdog_only and self.config.clear_watchdog_error_on_start)
+            ):
+                out.append(f"{a.name}: {st.error_text or hex(st.error)}")
+        if not out:
+            return ""
+        return "latched fault, not arming (clear it on the axis, then restart drive): " + "; ".join(out)
+
+    def _arm(self, a: Actuator, setpoint: float) -> None:
+        st = a.status()
+        if st is not None and st.error and st.watchdog_only and self.config.clear_watchdog_error_on_start:
+            a.clear_errors()
+        a.arm(self.kind, setpoint)
+
+    def arm(self, t: float, setpoints: tuple[float, ...]) -> None:
+        self.confirmed = [False] * len(self.actuators)
+        self._t_first = self._t_last = t
+        for a, sp in zip(self.actuators, setpoints, strict=True):
+            self._arm(a, sp)
+
+    def check(self, t: float, setpoints: tuple[float, ...]) -> str:
+        c = self.config
+        for i, a in enumerate(self.actuators):
+            st = a.status()
+            age = math.inf if st is None else t - st.stamp_s
+            if not age <= c.heartbeat_timeout_s:
+                return f"{a.name}: no heartbeat for {age:.2f} s (axis lost)"
+            if st.armed and not st.error:
+                if not self.confirmed[i]:
+                    self.confirmed[i] = True
+                    if all(self.confirmed):
+                        log.info("every axis reports closed-loop control")
+            elif self.confirmed[i] or (st.error and not st.watchdog_only):
+                what = (st.error_text or hex(st.error)) if st.error else "left closed-loop control"
+                return f"{a.name}: {what}"
+        if all(self.confirmed):
+            return ""
+        late = [a.name for a, ok in zip(self.actuators, self.confirmed, strict=True) if not ok]
+        if t - self._t_first >= c.arm_confirm_s:
+            return f"{', '.join(late)}: not in closed-loop control {c.arm_confirm_s:g} s after arming"
+        if t - self._t_last >= c.arm_retry_s:
+            self._t_last = t
+            for a, ok, sp in zip(self.actuators, self.confirmed, setpoints, strict=True):
+                if not ok:
+                    self._arm(a, sp)
+        return ""
 
 
 def _fresh(e: AxisEstimate, t: float, timeout: float) -> bool:
@@ -170,9 +339,8 @@ def _fresh(e: AxisEstimate, t: float, timeout: float) -> bool:
 
 
 @dataclass
-class JointDriveConfig:
+class JointDriveConfig(ArmingConfig):
     limits: TorqueLimits = field(default_factory=TorqueLimits)
-    clear_errors_on_start: bool = True  # as DriveConfig
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,38 +349,63 @@ class JointStatus:
     setpoint: TorqueSetpoint
     pos_rad: float | None
     vel_radps: float | None
-    armed: bool
+    armed: bool  # closed loop in a heartbeat younger than heartbeat_timeout_s
     error: int
     in_control: bool
+    phase: Phase = Phase.CONTROL
+    fault: str = ""
+    waiting_for: str = ""
+    waited_s: float = 0.0
 
 
 class JointDriveController:
-    """The assisted joint: one torque-mode actuator; stale commands give zero torque at once."""
+    """The assisted joint: one torque-mode actuator; stale commands give zero torque at once, and so
+    does a fault (the axis lost, an error, out of closed loop), after which it is disarmed."""
 
     def __init__(self, actuator: Actuator, config: JointDriveConfig | None = None) -> None:
         self.config = config or JointDriveConfig()
+        self.config.validate()
         self.actuator = actuator
         self.filter = TorqueCommandFilter(self.config.limits)
-        self.in_control = False
+        self.phase = Phase.STOPPED
+        self.fault = ""
         self.tick_count = 0
-        self._arming = _Arming(ControlKind.TORQUE, self.config.clear_errors_on_start)
+        self._watch = _AxisWatch((actuator,), ControlKind.TORQUE, self.config)
+        self._t_start = 0.0
+
+    @property
+    def in_control(self) -> bool:
+        return self.phase is Phase.CONTROL
 
     def start(self, t: float) -> None:
-        if self.config.clear_errors_on_start:
-            self.actuator.clear_errors()
-        self.actuator.arm(ControlKind.TORQUE)
-        self.in_control = True
-        self._arming.started(t)
+        """Arm, at zero torque, at the first tick with a fresh heartbeat (its latched errors)."""
+        self.phase, self.fault, self._t_start = Phase.WAITING, "", t
 
     def command(self, torque_nm: float, t: float) -> bool:
         return self.filter.command(torque_nm, t)
 
     def tick(self, t: float) -> JointStatus:
+        st = self.actuator.status()
+        heard = st is not None and t - st.stamp_s <= self.config.heartbeat_timeout_s
+        if self.phase is Phase.WAITING and heard:
+            refusal = self._watch.refusal()
+            if refusal:
+                self.phase, self.fault = Phase.REFUSED, refusal
+                log.error("drive: %s", refusal)
+            else:
+                self._watch.arm(t, (0.0,))
+                self.phase = Phase.CONTROL
+        elif self.phase is Phase.CONTROL:
+            fault = self._watch.check(t, (0.0,))
+            if fault:  # zero torque is what a fault leaves: no ramp to run, disarm at once
+                self.phase, self.fault = Phase.HALTED, fault
+                self.actuator.set_torque(0.0)
+                self.actuator.disarm()
+                log.error("drive: %s: torque zero, axis disarmed", fault)
         e = self.actuator.estimate()  # the latest encoder estimate: the end stops check its angle
         fresh = e is not None and t - e.stamp_s <= self.config.limits.angle_stale_s
         sp = self.filter.update(t, e.pos_rad if fresh else None)
         if self.in_control:
-            self._arming.retry((self.actuator,), t)
             self.actuator.set_torque(sp.torque_nm)
             self.actuator.feed_watchdog()
         self.tick_count += 1
@@ -222,15 +415,19 @@ class JointDriveController:
             setpoint=sp,
             pos_rad=e.pos_rad if e else None,
             vel_radps=e.vel_radps if e else None,
-            armed=bool(st and st.armed),
+            armed=bool(st and st.armed) and t - st.stamp_s <= self.config.heartbeat_timeout_s,
             error=st.error if st else 0,
             in_control=self.in_control,
+            phase=self.phase,
+            fault=self.fault,
+            waiting_for="" if heard or self.phase is not Phase.WAITING else f"{self.actuator.name} heartbeat",
+            waited_s=t - self._t_start if self.phase is Phase.WAITING else 0.0,
         )
 
     def stop(self) -> None:
         self.actuator.disarm()
-        self.in_control = False
+        self.phase = Phase.STOPPED
 
     def estop(self) -> None:
         self.actuator.estop()
-        self.in_control = False
+        self.phase = Phase.STOPPED
