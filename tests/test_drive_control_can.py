@@ -274,15 +274,13 @@ def test_joint_end_stop_over_can_keeps_the_torque_from_driving_the_joint_out_of_
 
 
 def test_joint_health_says_when_an_end_stop_acts_or_the_angle_is_unknown():
-    from types import SimpleNamespace
-
     from hilo.core import messages as m
     from hilo.drive.controller import JointStatus
-    from hilo.drive.service import Drive
+    from hilo.drive.service import joint_health
 
     def health(sp):
         st = JointStatus(t=1.0, setpoint=sp, pos_rad=0.5, vel_radps=0.0, armed=True, error=0, in_control=True)
-        return Drive.health_state(SimpleNamespace(status=st))
+        return joint_health(st, (0, 0), (0, 0), arm_timeout_s=2.0)
 
     assert health(TorqueSetpoint(2.0, False)) == (m.health_pb2.SERVICE_STATE_OK, "in control")
     assert health(TorqueSetpoint(0.0, False, True)) == (

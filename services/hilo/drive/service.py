@@ -20,7 +20,15 @@ from hilo.canbus.interfaces import CanConfig, CanConfigError
 from hilo.core import keys
 from hilo.core import messages as m
 from hilo.core.service import Service, ServiceConfig, run
-from hilo.drive.controller import DriveConfig, DriveController, JointDriveConfig, JointDriveController
+from hilo.drive.controller import (
+    DriveConfig,
+    DriveController,
+    DriveStatus,
+    JointDriveConfig,
+    JointDriveController,
+    JointStatus,
+    Phase,
+)
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +50,18 @@ class DriveServiceConfig(ServiceConfig):
     #: `make demo`: 3.09 s, turning). A launcher must give drive that long (deploy/sim.toml: grace_s).
     shutdown_ramp_s: float = 3.4
 
+    def validate(self) -> None:
+        """A configuration drive cannot run: raise ValueError saying which setting and why."""
+        if self.kind not in ("wheels", "joint"):
+            raise ValueError(f"kind must be wheels or joint, got {self.kind!r}")
+        if not (isinstance(self.tick_hz, int | float) and math.isfinite(self.tick_hz) and self.tick_hz > 0):
+            raise ValueError(
+                f"tick_hz = {self.tick_hz!r} must be a positive rate (100: ODrive's estimate rate)"
+            )
+        if self.kind == "wheels" and self.left_node == self.right_node:
+            raise ValueError(f"left_node and right_node are both {self.left_node}: two wheels need two axes")
+        (self.wheels if self.kind == "wheels" else self.joint).validate()
+
 
 class Drive(Service):
     """Velocity or torque commands from the bus to ODrive axes over CAN."""
@@ -51,15 +71,18 @@ class Drive(Service):
 
     def __init__(self, config: DriveServiceConfig, bus):
         super().__init__(config, bus)
-        if config.kind not in ("wheels", "joint"):
-            raise ValueError(f"kind must be wheels or joint, got {config.kind!r}")
-        self.tick_period_s = 1.0 / config.tick_hz
         self._lock = threading.Lock()  # commands arrive on Zenoh's thread, ticks on the main thread
         self._stopping = False
         self.status = None
+        self._can_seen = (0, 0)  # CAN send errors and bad frames at the last health message
 
     def start(self) -> None:
         c: DriveServiceConfig = self.config
+        try:  # before anything is opened: a bad setting stops drive here, saying which
+            c.validate()
+        except ValueError as e:
+            raise SystemExit(f"hilo drive: bad configuration: {e}") from None
+        self.tick_period_s = 1.0 / c.tick_hz
         try:
             self.net = CanSimpleNetwork.open(c.can)
         except CanConfigError as e:
@@ -98,7 +121,11 @@ class Drive(Service):
         self.status = st
         if self.config.kind == "wheels":
             o = st.odometry
-            if o is None:
+            # No odometry from stale estimates: republished stamped now, the last pose would read as
+            # fresh to sensing and the planner, who judge odometry by when it arrives; stamped with the
+            # estimate's own time it would still arrive, and they do not read that stamp. Silence is
+            # what their freshness checks already see.
+            if o is None or not st.estimates_fresh:
                 return
             msg = m.Odometry(
                 x=o.x_m,
@@ -123,16 +150,14 @@ class Drive(Service):
         st = self.status
         if st is None:
             return m.health_pb2.SERVICE_STATE_STARTING, "not ticked yet"
-        armed = all(st.armed) if isinstance(st.armed, tuple) else st.armed
-        if not armed:
-            return m.health_pb2.SERVICE_STATE_DEGRADED, "axes not armed"
-        stale = st.setpoint.stale
-        # the joint's range-of-motion stops at work (the wheels' setpoint has no such fields)
-        if getattr(st.setpoint, "angle_unknown", False):
-            return m.health_pb2.SERVICE_STATE_DEGRADED, "no fresh joint angle: no torque (end stops set)"
-        if getattr(st.setpoint, "end_stop", False):
-            return m.health_pb2.SERVICE_STATE_OK, "end stop: outward torque cut"
-        return m.health_pb2.SERVICE_STATE_OK, "stale command: ramp/hold" if stale else "in control"
+        net = getattr(self, "net", None)
+        can_now = (net.send_error_count, net.bad_frame_count) if net is not None else (0, 0)
+        new = (can_now[0] - self._can_seen[0], can_now[1] - self._can_seen[1])
+        self._can_seen = can_now
+        if self.config.kind == "wheels":
+            arm_timeout = self.config.wheels.arm_timeout_s
+            return wheels_health(st, new, can_now, arm_timeout)
+        return joint_health(st, new, can_now, self.config.joint.arm_timeout_s)
 
     def stop(self) -> None:
         with self._lock:
@@ -154,13 +179,84 @@ class Drive(Service):
             while time.monotonic() < deadline:
                 with self._lock:
                     st = ctl.tick(time.monotonic())
-                if getattr(st.setpoint, "holding", True):
+                if not st.in_control or getattr(st.setpoint, "holding", True):
                     break
                 time.sleep(self.tick_period_s)
             ctl.stop()
         net = getattr(self, "net", None)
         if net is not None:
             net.close()
+
+
+_ERROR, _DEGRADED, _OK = (
+    m.health_pb2.SERVICE_STATE_ERROR,
+    m.health_pb2.SERVICE_STATE_DEGRADED,
+    m.health_pb2.SERVICE_STATE_OK,
+)
+_STARTING = m.health_pb2.SERVICE_STATE_STARTING
+_RANK = {_OK: 0, _STARTING: 1, _DEGRADED: 2, _ERROR: 3}
+
+
+def _worst(issues: list[tuple[int, str]], fallback: str) -> tuple[int, str]:
+    if not issues:
+        return _OK, fallback
+    return max((s for s, _ in issues), key=_RANK.__getitem__), "; ".join(text for _, text in issues)
+
+
+def _arming_issues(st, arm_timeout_s: float) -> list[tuple[int, str]]:
+    if st.phase is Phase.REFUSED:
+        return [(_ERROR, st.fault)]
+    if st.phase is Phase.FAULT:
+        return [(_ERROR, f"{st.fault}: braking to standstill, then disarming")]
+    if st.phase is Phase.HALTED:
+        return [(_ERROR, f"{st.fault}: halted, axes disarmed (restart drive to arm again)")]
+    if st.phase is Phase.WAITING:
+        if st.waited_s > arm_timeout_s:
+            return [(_ERROR, f"not armed: no {st.waiting_for} for {st.waited_s:.1f} s")]
+        return [(_STARTING, f"waiting for {st.waiting_for or 'the axes'} before arming")]
+    if st.phase is Phase.STOPPED:
+        return [(_DEGRADED, "stopped: axes disarmed")]
+    armed = all(st.armed) if isinstance(st.armed, tuple) else st.armed
+    return [] if armed else [(_DEGRADED, "axes not armed yet")]
+
+
+def _can_issues(new: tuple[int, int], total: tuple[int, int]) -> list[tuple[int, str]]:
+    out = []
+    if new[0]:
+        out.append((_DEGRADED, f"CAN: {new[0]} sends failed since the last health ({total[0]} in all)"))
+    if new[1]:
+        out.append((_DEGRADED, f"CAN: {new[1]} bad frames since the last health ({total[1]} in all)"))
+    return out
+
+
+def wheels_health(
+    st: DriveStatus, can_new: tuple[int, int], can_total: tuple[int, int], arm_timeout_s: float
+) -> tuple[int, str]:
+    """The wheels' health, worst first: ERROR for a fault (an axis lost or faulted in control, a latched
+    fault refusing arming, no axis heard for arm_timeout_s), DEGRADED for stale encoder estimates (no
+    odometry goes out) and CAN sends failing or bad frames since the last health message."""
+    issues = _arming_issues(st, arm_timeout_s)
+    if st.in_control and not st.estimates_fresh:
+        ages = ", ".join(
+            f"{side} {age:.2f} s" for side, age in zip(("left", "right"), st.estimate_age_s, strict=True)
+        )
+        issues.append((_DEGRADED, f"encoder estimates stale ({ages} old): no odometry published"))
+    issues += _can_issues(can_new, can_total)
+    return _worst(issues, "stale command: ramp/hold" if st.setpoint.stale else "in control")
+
+
+def joint_health(
+    st: JointStatus, can_new: tuple[int, int], can_total: tuple[int, int], arm_timeout_s: float
+) -> tuple[int, str]:
+    issues = _arming_issues(st, arm_timeout_s)
+    if not issues:
+        # the joint's range-of-motion stops at work
+        if st.setpoint.angle_unknown:
+            issues.append((_DEGRADED, "no fresh joint angle: no torque (end stops set)"))
+        elif st.setpoint.end_stop:
+            issues.append((_OK, "end stop: outward torque cut"))
+    issues += _can_issues(can_new, can_total)
+    return _worst(issues, "stale command: zero torque" if st.setpoint.stale else "in control")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,156 @@
+"""`hilo drive` as a service object: its configuration checks, and, in real time against the ODrive
+emulator on a virtual CAN bus, the odometry it publishes only from fresh encoder estimates and the
+health it reports."""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import can
+import pytest
+from support import StandInBus
+
+from hilo.canbus import cansimple as cs
+from hilo.canbus.interfaces import CanConfig
+from hilo.canbus.odrive_emulator import EmulatorRunner, ODriveAxisConfig, ODriveEmulator
+from hilo.core import keys
+from hilo.core import messages as m
+from hilo.drive.service import Drive, DriveServiceConfig
+
+_chan = itertools.count()
+
+
+@pytest.mark.parametrize(
+    ("setting", "match"),
+    [
+        ({"tick_hz": 0.0}, "tick_hz"),
+        ({"tick_hz": -100.0}, "tick_hz"),
+        ({"tick_hz": float("nan")}, "tick_hz"),
+        ({"left_node": 3, "right_node": 3}, "left_node and right_node are both 3"),
+    ],
+)
+def test_a_configuration_drive_cannot_run_is_refused_at_start_saying_which(setting, match):
+    """Before: tick_hz 0 raised ZeroDivisionError; equal nodes made both wheels one axis, silently."""
+    cfg = DriveServiceConfig(
+        can=CanConfig(interface="virtual", channel=f"t_drive_cfg_{next(_chan)}"), **setting
+    )
+    svc = Drive(cfg, StandInBus("drive"))
+    with pytest.raises(SystemExit, match=f"bad configuration: .*{match}"):
+        svc.start()
+    assert not hasattr(svc, "net")  # refused before any CAN bus was opened
+    # the joint's drive has one node: its wheel nodes are not its business
+    DriveServiceConfig(kind="joint", left_node=3, right_node=3).validate()
+
+
+class _LiveDrive:
+    """Drive as a service object on a virtual CAN bus, the emulator running in real time on it, ticked
+    here at 100 Hz in real time (bounded)."""
+
+    def __init__(self):
+        ch = f"t_drive_svc_{next(_chan)}"
+        self.emu = ODriveEmulator([ODriveAxisConfig(node_id=0), ODriveAxisConfig(node_id=1)])
+        self.emu_bus = can.Bus(interface="virtual", channel=ch)
+        self.runner = EmulatorRunner(self.emu, self.emu_bus).start()
+        self.bus = StandInBus("drive")
+        self.svc = Drive(DriveServiceConfig(can=CanConfig(interface="virtual", channel=ch)), self.bus)
+        self.svc.start()
+        self.cmd_key = next(iter(self.bus.subs))
+        self.published: list[tuple[float, int]] = []  # (t, odometry messages out so far)
+
+    def run(self, seconds: float, v: float = 0.3) -> None:
+        t_end = time.monotonic() + seconds
+        next_t = time.monotonic()
+        while time.monotonic() < t_end:
+            self.bus.subs[self.cmd_key](m.VelocityCommand(v=v, w=0.0), self.cmd_key)
+            self.svc.tick(time.monotonic())
+            self.published.append((time.monotonic(), len(self.bus.sent(keys.ODOM))))
+            next_t += 0.01
+            time.sleep(max(0.0, next_t - time.monotonic()))
+
+    def close(self) -> None:
+        try:
+            self.svc.stop()  # the shutdown ramp, from 0.3 m/s: about 1 s
+        finally:
+            self.runner.stop()
+            self.emu_bus.shutdown()
+
+
+def test_no_odometry_from_stale_encoder_estimates_and_health_says_why():
+    """The right axis' encoder estimates stop (its heartbeats go on): drive stops publishing odometry
+    once they are older than estimate_timeout_s, and health says DEGRADED, naming them. Before, the
+    last odometry went out at 100 Hz stamped now, so sensing took it for fresh. A bad frame on the bus
+    shows in health too."""
+    live = _LiveDrive()
+    try:
+        live.run(1.5)
+        assert live.svc.status.armed == (True, True)
+        assert live.published[-1][1] > 50
+        assert live.svc.health_state() == (m.health_pb2.SERVICE_STATE_OK, "in control")
+        with live.runner.lock:
+            live.emu.axis(1).config.encoder_period_s = 0.0
+        t_stop = time.monotonic()
+        live.run(0.8)
+        n_then = next(
+            n for t, n in live.published if t > t_stop + 0.15
+        )  # 50 ms timeout, slack for a busy machine
+        assert live.published[-1][1] == n_then  # nothing since
+        state, detail = live.svc.health_state()
+        assert state == m.health_pb2.SERVICE_STATE_DEGRADED
+        assert "encoder estimates stale" in detail and "no odometry published" in detail and "right" in detail
+        # a heartbeat frame of the wrong length (a bad frame) from node 0
+        live.emu_bus.send(
+            can.Message(arbitration_id=(0 << 5) | cs.Cmd.HEARTBEAT, data=b"\x01", is_extended_id=False)
+        )
+        with live.runner.lock:
+            live.emu.axis(1).config.encoder_period_s = 0.01
+        live.run(0.3)
+        state, detail = live.svc.health_state()
+        assert state == m.health_pb2.SERVICE_STATE_DEGRADED and "CAN: 1 bad frames" in detail, detail
+        assert live.svc.health_state() == (m.health_pb2.SERVICE_STATE_OK, "in control")  # once per window
+        assert live.published[-1][1] > n_then  # odometry back with the estimates
+    finally:
+        live.close()
+
+
+def test_health_is_error_when_an_axis_faults_in_control():
+    live = _LiveDrive()
+    try:
+        live.run(1.0)
+        with live.runner.lock:
+            live.emu.axis(0).receive(cs.encode(cs.Estop(0)), live.emu.axis(0).t)
+        live.run(0.5)
+        state, detail = live.svc.health_state()
+        assert state == m.health_pb2.SERVICE_STATE_ERROR
+        assert "odrive0: ESTOP_REQUESTED" in detail and "braking to standstill" in detail
+        live.run(1.5)  # 0.3 m/s at 0.4 m/s^2, then the hold
+        state, detail = live.svc.health_state()
+        assert state == m.health_pb2.SERVICE_STATE_ERROR and "halted, axes disarmed" in detail
+        with live.runner.lock:
+            assert not any(ax.armed for ax in live.emu.axes.values())
+    finally:
+        live.close()
+
+
+def test_health_is_error_when_drive_refuses_to_arm_a_latched_fault():
+    ch = f"t_drive_svc_{next(_chan)}"
+    emu = ODriveEmulator([ODriveAxisConfig(node_id=0), ODriveAxisConfig(node_id=1)])
+    emu.axis(0).error = cs.AxisError.ESTOP_REQUESTED
+    emu_bus = can.Bus(interface="virtual", channel=ch)
+    runner = EmulatorRunner(emu, emu_bus).start()
+    svc = Drive(DriveServiceConfig(can=CanConfig(interface="virtual", channel=ch)), StandInBus("drive"))
+    try:
+        svc.start()
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and (svc.status is None or not svc.status.fault):
+            svc.tick(time.monotonic())
+            time.sleep(0.01)
+        state, detail = svc.health_state()
+        assert state == m.health_pb2.SERVICE_STATE_ERROR
+        assert "odrive0: ESTOP_REQUESTED" in detail and "not arming" in detail
+        with runner.lock:
+            assert emu.axis(0).error == cs.AxisError.ESTOP_REQUESTED and not emu.axis(1).armed
+    finally:
+        svc.stop()
+        runner.stop()
+        emu_bus.shutdown()
