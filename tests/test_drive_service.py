@@ -1,6 +1,6 @@
-"""`hilo drive` as a service object: its configuration checks, and, in real time against the ODrive
-emulator on a virtual CAN bus, the odometry it publishes only from fresh encoder estimates and the
-health it reports."""
+"""`hilo drive` as a service object: its configuration checks, its shutdown ramp (simulated time, the
+ODrive emulator on a virtual CAN bus), and, in real time against the emulator on a virtual bus, the
+odometry it publishes only from fresh encoder estimates and the health it reports."""
 
 from __future__ import annotations
 
@@ -10,13 +10,14 @@ import time
 import can
 import pytest
 from support import StandInBus
+from test_drive_control_can import SimRig
 
 from hilo.canbus import cansimple as cs
 from hilo.canbus.interfaces import CanConfig
 from hilo.canbus.odrive_emulator import EmulatorRunner, ODriveAxisConfig, ODriveEmulator
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.drive.service import Drive, DriveServiceConfig
+from hilo.drive.service import Drive, DriveServiceConfig, ramp_to_standstill
 
 _chan = itertools.count()
 
@@ -41,6 +42,52 @@ def test_a_configuration_drive_cannot_run_is_refused_at_start_saying_which(setti
     assert not hasattr(svc, "net")  # refused before any CAN bus was opened
     # the joint's drive has one node: its wheel nodes are not its business
     DriveServiceConfig(kind="joint", left_node=3, right_node=3).validate()
+
+
+def test_the_shutdown_time_follows_the_limits():
+    cfg = DriveServiceConfig()
+    # 0.1 s to go stale, 1.6 m/s at the rim (the wheel speed limit binds before 1.5 + 1.2 x 0.25) at
+    # 0.4 m/s^2, the 0.3 s hold, the 0.2 s margin
+    assert cfg.shutdown_time_s() == pytest.approx(0.1 + 1.6 / 0.4 + 0.3 + 0.2)
+    slow = DriveServiceConfig()
+    slow.wheels.limits.stale_decel_mps2 = 0.2
+    assert slow.shutdown_time_s() == pytest.approx(0.1 + 1.6 / 0.2 + 0.3 + 0.2)
+    assert DriveServiceConfig(kind="joint").shutdown_time_s() == 0.0
+
+
+def test_shutdown_from_the_top_speed_holds_standstill_before_it_disarms():
+    """SIGTERM with the wheels at the limits' top (1.6 m/s at the outer rim, a turn at 1.5 m/s): the
+    ramp runs to standstill, holds, and only then disarms, within shutdown_time_s. With the former
+    fixed 3.4 s (sized for 1.2 m/s) drive disarmed mid-ramp, the wheels still at 0.25 and 0.29 m/s."""
+    cfg = DriveServiceConfig()
+    r = SimRig(drive_cfg=cfg.wheels)
+    try:
+        r.advance(0.2)
+        r.ctl.start(r.t)
+        r.advance(4.0, on_tick=lambda t: r.ctl.command(1.5, 0.4, t))
+        assert max(r.wheel_speeds_mps()) == pytest.approx(1.6, abs=0.01)
+        t0 = r.t
+        truth = []
+
+        def sleep(dt):
+            r.advance(round(r.t + dt, 9), tick_every=None)
+            truth.append(r.wheel_speeds_mps())
+
+        assert ramp_to_standstill(r.ctl, lambda: r.t, sleep, 0.01, cfg.shutdown_time_s())
+        took = r.t - t0
+        r.ctl.stop()
+        r.pump()
+        assert 0.1 + 1.6 / 0.4 + 0.3 <= took + 0.011 and took <= cfg.shutdown_time_s()
+        at_disarm = r.wheel_speeds_mps()
+        assert max(abs(v) for v in at_disarm) < 0.02  # the velocity loop's small undershoot, no more
+        idle = [t for t, f in r.drive_frames(cs.Cmd.SET_AXIS_STATE, after=t0) if f.state == cs.AxisState.IDLE]
+        assert len(idle) == 2 and not any(ax.armed for ax in r.emu.axes.values())
+        lim = cfg.wheels.limits
+        for side in (0, 1):
+            s = [v[side] for v in truth]
+            assert max((a - b) / 0.01 for a, b in itertools.pairwise(s)) <= lim.max_decel_mps2
+    finally:
+        r.close()
 
 
 class _LiveDrive:
@@ -70,7 +117,7 @@ class _LiveDrive:
 
     def close(self) -> None:
         try:
-            self.svc.stop()  # the shutdown ramp, from 0.3 m/s: about 1 s
+            self.svc.stop()  # the shutdown ramp, from 0.3 m/s: about 1.2 s
         finally:
             self.runner.stop()
             self.emu_bus.shutdown()

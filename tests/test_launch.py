@@ -262,7 +262,7 @@ def _on_term(path: Path, delay_s: float) -> str:
 
 
 def test_a_slow_stopper_gets_its_time_before_what_it_stands_on(tmp_path):
-    """drive ramps the wheels to standstill on SIGTERM (up to 3.4 s) through the CAN bus it comes after:
+    """drive ramps the wheels to standstill on SIGTERM (up to 4.6 s) through the CAN bus it comes after:
     it must not be killed mid-ramp, and the bus must outlive it."""
     slow, base = tmp_path / "slow.txt", tmp_path / "base.txt"
     services = _service("base", _on_term(base, 0.0)) + _service("slow", _on_term(slow, 2.0), after='["base"]')
@@ -305,16 +305,25 @@ def test_a_grace_period_shorter_than_the_wheels_ramp_is_warned_of(tmp_path):
     wheels = str(REPO_ROOT / "deploy" / "sim" / "drive.toml")
     joint = str(REPO_ROOT / "deploy" / "joint" / "drive.toml")
 
-    def warnings(grace: float, drive_toml: str) -> list[str]:
+    def warnings(grace: float, drive_toml: str, *sets: str) -> list[str]:
+        argv = json.dumps(["drive", "--config", drive_toml, *(x for kv in sets for x in ("--set", kv))])
         services = (
             '[[service]]\nname = "can"\nprogram = ["true"]\n'
-            f'[[service]]\nname = "drive"\ncommand = ["drive", "--config", {json.dumps(drive_toml)}]\n'
+            f'[[service]]\nname = "drive"\ncommand = {argv}\n'
             'after = ["can"]\n'
         )
-        man = launch.load_manifest(_manifest(tmp_path, services, launch_extra=f"grace_s = {grace}"))
+        extra = f"grace_s = {grace}\nstop_timeout_s = {grace + 1.5}"
+        man = launch.load_manifest(_manifest(tmp_path, services, launch_extra=extra))
         return launch.Launcher(man).stop_time_warnings()
 
+    # the ramp's bound comes from the limits (shutdown_time_s: 4.6 s by default), and the drive's wave
+    # here keeps a 0.3 s reserve for the CAN bus's after it: 4.6 + 0.3 + 0.3 = 5.2 s
     short = warnings(3.0, wheels)
-    assert len(short) == 1 and short[0].startswith("drive: launch.grace_s 3 s") and "4.0" in short[0]
-    assert warnings(4.4, wheels) == []
+    assert len(short) == 1 and short[0].startswith("drive: launch.grace_s 3 s") and ">= 5.2" in short[0]
+    assert "4.6 s" in short[0]
+    assert len(warnings(4.4, wheels)) == 1  # the former 4.4 s, sized for a 3.4 s ramp from 1.2 m/s
+    assert warnings(5.2, wheels) == []
     assert warnings(3.0, joint) == []  # the joint's drive sets its torque to zero at once
+    # a gentler stale ramp in the drive's own --set needs longer: 0.1 + 1.6 / 0.2 + 0.5 = 8.6 s
+    slow = warnings(5.2, wheels, "wheels.limits.stale_decel_mps2=0.2")
+    assert len(slow) == 1 and "8.6 s" in slow[0] and ">= 9.2" in slow[0]

@@ -35,5 +35,6 @@ How ``hilo drive`` wires it (``hilo.drive.controller``)::
     # on each cmd sample:   drive.command(v, w, time.monotonic())
     # at 100 Hz:            status = drive.tick(time.monotonic())  -> publish status.odometry
     #                       (while status.estimates_fresh; status.phase / .fault: armed, refused, ...)
-    # clean shutdown:       tick until status.setpoint.holding, then drive.stop(); net.close()
+    # clean shutdown:       tick until standstill is held (hilo.drive.service.ramp_to_standstill),
+    #                       then drive.stop(); net.close()
 """

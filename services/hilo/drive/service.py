@@ -8,6 +8,7 @@ torque pushes further out."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import sys
@@ -45,10 +46,9 @@ class DriveServiceConfig(ServiceConfig):
     gear_ratio: float = 1.0  # motor turns per output turn
     wheels: DriveConfig = field(default_factory=DriveConfig)
     joint: JointDriveConfig = field(default_factory=JointDriveConfig)
-    #: On SIGTERM, ramp to standstill (never stop dead in front of the user) for at most this long:
-    #: from the planner's top speed, 1.2 m/s at the stale ramp's 0.4 m/s^2, takes 3.0 s (measured in
-    #: `make demo`: 3.09 s, turning). A launcher must give drive that long (deploy/sim.toml: grace_s).
-    shutdown_ramp_s: float = 3.4
+    #: On SIGTERM drive ramps the wheels to standstill (never stop dead in front of the user) and holds
+    #: before it disarms, for at most shutdown_time_s(); this margin covers late ticks
+    shutdown_margin_s: float = 0.2
 
     def validate(self) -> None:
         """A configuration drive cannot run: raise ValueError saying which setting and why."""
@@ -60,7 +60,25 @@ class DriveServiceConfig(ServiceConfig):
             )
         if self.kind == "wheels" and self.left_node == self.right_node:
             raise ValueError(f"left_node and right_node are both {self.left_node}: two wheels need two axes")
+        if not (math.isfinite(self.shutdown_margin_s) and self.shutdown_margin_s >= 0):
+            raise ValueError(f"shutdown_margin_s = {self.shutdown_margin_s!r} must be >= 0")
         (self.wheels if self.kind == "wheels" else self.joint).validate()
+
+    def shutdown_time_s(self) -> float:
+        """The longest a clean shutdown takes: the last command goes stale, the faster wheel's rim brakes
+        from its top speed at the stale ramp's deceleration, standstill is held, plus the margin. The
+        defaults: 0.1 + min(1.6, 1.5 + 1.2 x 0.25) / 0.4 + 0.3 + 0.2 = 4.6 s. A launcher must give
+        drive that long (hilo launch warns at start when grace_s is shorter)."""
+        if self.kind != "wheels":
+            return 0.0  # the joint's torque goes to zero at once
+        lim, g, w = self.wheels.limits, self.wheels.geometry, self.wheels
+        rim = min(
+            lim.max_wheel_speed_radps * g.wheel_radius_m,
+            lim.max_speed_mps + lim.max_yaw_rate_radps * g.track_width_m / 2,
+        )
+        return (
+            lim.stale_after_s + rim / lim.stale_decel_mps2 + w.hold_before_disarm_s + self.shutdown_margin_s
+        )
 
 
 class Drive(Service):
@@ -174,18 +192,31 @@ class Drive(Service):
                 pass
         ctl = getattr(self, "controller", None)
         if ctl is not None:
-            # Keep ticking (and feeding the watchdog) until standstill, then disarm.
-            deadline = time.monotonic() + self.config.shutdown_ramp_s
-            while time.monotonic() < deadline:
-                with self._lock:
-                    st = ctl.tick(time.monotonic())
-                if not st.in_control or getattr(st.setpoint, "holding", True):
-                    break
-                time.sleep(self.tick_period_s)
+            # Keep ticking (and feeding the watchdog) until standstill has been held, then disarm.
+            limit = self.config.shutdown_time_s()
+            if not ramp_to_standstill(ctl, time.monotonic, time.sleep, self.tick_period_s, limit, self._lock):
+                log.error("drive: not at standstill %.1f s after SIGTERM (ticks starved?): disarming", limit)
             ctl.stop()
         net = getattr(self, "net", None)
         if net is not None:
             net.close()
+
+
+def ramp_to_standstill(ctl, clock, sleep, period_s: float, limit_s: float, lock=None) -> bool:
+    """Tick ``ctl`` (no new commands: they go stale) until it may be disarmed: out of control already,
+    or at standstill held for its hold_before_disarm_s (the joint: at once). False when ``limit_s``
+    passed first. ``clock`` and ``sleep`` are passed in so that a test runs it in simulated time."""
+    hold = getattr(getattr(ctl, "config", None), "hold_before_disarm_s", 0.0)
+    deadline = clock() + limit_s
+    lock = lock or contextlib.nullcontext()
+    while True:
+        with lock:
+            st = ctl.tick(clock())
+        if not st.in_control or getattr(st, "held_s", math.inf) >= hold:
+            return True
+        if clock() >= deadline:
+            return False
+        sleep(period_s)
 
 
 _ERROR, _DEGRADED, _OK = (

@@ -370,8 +370,8 @@ class Launcher:
 
     def stop_time_warnings(self) -> list[str]:
         """What the stop schedule cannot give: a wheel `drive` ramps the wheels to standstill on
-        SIGTERM for up to its shutdown_ramp_s, and one killed before the end leaves the ODrives to
-        disarm at speed."""
+        SIGTERM for up to its shutdown_time_s() (from its limits), and one killed before the end leaves
+        the ODrives to disarm at speed."""
         out = []
         for wave, budget in self._stop_schedule():
             for c in wave:
@@ -387,11 +387,12 @@ class Launcher:
                 except configlib.ConfigError as e:
                     out.append(f"{c.name}: cannot read its config to check the stop schedule: {e}")
                     continue
-                short = cfg.shutdown_ramp_s + WAVE_RESERVE_S - budget
+                need = cfg.shutdown_time_s()  # derived from its limits: top speed, stale ramp, hold
+                short = need + WAVE_RESERVE_S - budget
                 if cfg.kind == "wheels" and short > 0:
                     out.append(
                         f"{c.name}: launch.grace_s {self.cfg.grace_s:g} s leaves it {budget:.1f} s to stop, "
-                        f"its ramp to standstill takes up to {cfg.shutdown_ramp_s:g} s: it may be killed "
+                        f"its ramp to standstill takes up to {need:.1f} s: it may be killed "
                         f"with the wheels still turning (set launch.grace_s >= {self.cfg.grace_s + short:.1f})"
                     )
         return out
