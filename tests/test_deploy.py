@@ -69,6 +69,9 @@ def test_the_rollator_drives_real_hardware():
     assert {"drive", "laser", "sensing", "intention", "planner"} <= names and "sim" not in names
     drive = configlib.load(DriveServiceConfig, DEPLOY / "rollator" / "drive.toml")
     assert drive.can.interface == "socketcan" and drive.kind == "wheels"
+    # a drive that died is not re-armed under the user by the launcher: that is a person's decision
+    assert next(s for s in man.service if s.name == "drive").restart == "never"
+    assert launch.Launcher(man).stop_time_warnings() == []  # it has the time to ramp down on stop
     assert configlib.load(LaserConfig, DEPLOY / "rollator" / "laser.toml").port.startswith("/dev/")
     # the tracker and the planner the robot runs are the ones the simulated walker was evaluated with
     sim = launch.load_manifest(DEPLOY / "sim.toml")
