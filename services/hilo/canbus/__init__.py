@@ -14,7 +14,7 @@ vendor's DBC (``hilo_proto/odrive-cansimple-0.6.10.dbc``). Modules:
                config); the loopback inter-process bus: ``RemoteCanServer(port=0).start()`` (thread)
                or ``spawn_remote_server(port=0)`` (child process), each with ``.port`` and
                ``.client_config()``; CLI ``python -m hilo.canbus.interfaces serve --port N``.
-``actuator``   ``Actuator`` (ABC, SI units at the output shaft): ``arm(ControlKind)``,
+``actuator``   ``Actuator`` (ABC, SI units at the output shaft): ``arm(ControlKind, setpoint=0)``,
                ``disarm()``, ``set_velocity(rad/s)``, ``set_torque(N m)``, ``feed_watchdog()``,
                ``clear_errors()``, ``estop()``, ``estimate() -> AxisEstimate | None``,
                ``status() -> AxisStatus | None``. ``CanSimpleNetwork(bus, clock)`` (or
@@ -31,8 +31,10 @@ How ``hilo drive`` wires it (``hilo.drive.controller``)::
     left, right = net.axis(0), net.axis(1, direction=-1)      # mirrored right motor
     drive = DriveController(left, right, DriveConfig())
     net.start_reader()                                         # or net.poll() before each tick
-    drive.start(time.monotonic())
+    drive.start(time.monotonic())                              # arms at a tick that hears both axes
     # on each cmd sample:   drive.command(v, w, time.monotonic())
     # at 100 Hz:            status = drive.tick(time.monotonic())  -> publish status.odometry
-    # clean shutdown:       tick until status.setpoint.holding, then drive.stop(); net.close()
+    #                       (while status.estimates_fresh; status.phase / .fault: armed, refused, ...)
+    # clean shutdown:       tick until standstill is held (hilo.drive.service.ramp_to_standstill),
+    #                       then drive.stop(); net.close()
 """

@@ -8,6 +8,7 @@ torque pushes further out."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import sys
@@ -20,7 +21,15 @@ from hilo.canbus.interfaces import CanConfig, CanConfigError
 from hilo.core import keys
 from hilo.core import messages as m
 from hilo.core.service import Service, ServiceConfig, run
-from hilo.drive.controller import DriveConfig, DriveController, JointDriveConfig, JointDriveController
+from hilo.drive.controller import (
+    DriveConfig,
+    DriveController,
+    DriveStatus,
+    JointDriveConfig,
+    JointDriveController,
+    JointStatus,
+    Phase,
+)
 
 log = logging.getLogger(__name__)
 
@@ -37,10 +46,39 @@ class DriveServiceConfig(ServiceConfig):
     gear_ratio: float = 1.0  # motor turns per output turn
     wheels: DriveConfig = field(default_factory=DriveConfig)
     joint: JointDriveConfig = field(default_factory=JointDriveConfig)
-    #: On SIGTERM, ramp to standstill (never stop dead in front of the user) for at most this long:
-    #: from the planner's top speed, 1.2 m/s at the stale ramp's 0.4 m/s^2, takes 3.0 s (measured in
-    #: `make demo`: 3.09 s, turning). A launcher must give drive that long (deploy/sim.toml: grace_s).
-    shutdown_ramp_s: float = 3.4
+    #: On SIGTERM drive ramps the wheels to standstill (never stop dead in front of the user) and holds
+    #: before it disarms, for at most shutdown_time_s(); this margin covers late ticks
+    shutdown_margin_s: float = 0.2
+
+    def validate(self) -> None:
+        """A configuration drive cannot run: raise ValueError saying which setting and why."""
+        if self.kind not in ("wheels", "joint"):
+            raise ValueError(f"kind must be wheels or joint, got {self.kind!r}")
+        if not (isinstance(self.tick_hz, int | float) and math.isfinite(self.tick_hz) and self.tick_hz > 0):
+            raise ValueError(
+                f"tick_hz = {self.tick_hz!r} must be a positive rate (100: ODrive's estimate rate)"
+            )
+        if self.kind == "wheels" and self.left_node == self.right_node:
+            raise ValueError(f"left_node and right_node are both {self.left_node}: two wheels need two axes")
+        if not (math.isfinite(self.shutdown_margin_s) and self.shutdown_margin_s >= 0):
+            raise ValueError(f"shutdown_margin_s = {self.shutdown_margin_s!r} must be >= 0")
+        (self.wheels if self.kind == "wheels" else self.joint).validate()
+
+    def shutdown_time_s(self) -> float:
+        """The longest a clean shutdown takes: the last command goes stale, the faster wheel's rim brakes
+        from its top speed at the stale ramp's deceleration, standstill is held, plus the margin. The
+        defaults: 0.1 + min(1.6, 1.5 + 1.2 x 0.25) / 0.4 + 0.3 + 0.2 = 4.6 s. A launcher must give
+        drive that long (hilo launch warns at start when grace_s is shorter)."""
+        if self.kind != "wheels":
+            return 0.0  # the joint's torque goes to zero at once
+        lim, g, w = self.wheels.limits, self.wheels.geometry, self.wheels
+        rim = min(
+            lim.max_wheel_speed_radps * g.wheel_radius_m,
+            lim.max_speed_mps + lim.max_yaw_rate_radps * g.track_width_m / 2,
+        )
+        return (
+            lim.stale_after_s + rim / lim.stale_decel_mps2 + w.hold_before_disarm_s + self.shutdown_margin_s
+        )
 
 
 class Drive(Service):
@@ -51,15 +89,18 @@ class Drive(Service):
 
     def __init__(self, config: DriveServiceConfig, bus):
         super().__init__(config, bus)
-        if config.kind not in ("wheels", "joint"):
-            raise ValueError(f"kind must be wheels or joint, got {config.kind!r}")
-        self.tick_period_s = 1.0 / config.tick_hz
         self._lock = threading.Lock()  # commands arrive on Zenoh's thread, ticks on the main thread
         self._stopping = False
         self.status = None
+        self._can_seen = (0, 0)  # CAN send errors and bad frames at the last health message
 
     def start(self) -> None:
         c: DriveServiceConfig = self.config
+        try:  # before anything is opened: a bad setting stops drive here, saying which
+            c.validate()
+        except ValueError as e:
+            raise SystemExit(f"hilo drive: bad configuration: {e}") from None
+        self.tick_period_s = 1.0 / c.tick_hz
         try:
             self.net = CanSimpleNetwork.open(c.can)
         except CanConfigError as e:
@@ -98,7 +139,11 @@ class Drive(Service):
         self.status = st
         if self.config.kind == "wheels":
             o = st.odometry
-            if o is None:
+            # No odometry from stale estimates: republished stamped now, the last pose would read as
+            # fresh to sensing and the planner, who judge odometry by when it arrives; stamped with the
+            # estimate's own time it would still arrive, and they do not read that stamp. Silence is
+            # what their freshness checks already see.
+            if o is None or not st.estimates_fresh:
                 return
             msg = m.Odometry(
                 x=o.x_m,
@@ -123,16 +168,14 @@ class Drive(Service):
         st = self.status
         if st is None:
             return m.health_pb2.SERVICE_STATE_STARTING, "not ticked yet"
-        armed = all(st.armed) if isinstance(st.armed, tuple) else st.armed
-        if not armed:
-            return m.health_pb2.SERVICE_STATE_DEGRADED, "axes not armed"
-        stale = st.setpoint.stale
-        # the joint's range-of-motion stops at work (the wheels' setpoint has no such fields)
-        if getattr(st.setpoint, "angle_unknown", False):
-            return m.health_pb2.SERVICE_STATE_DEGRADED, "no fresh joint angle: no torque (end stops set)"
-        if getattr(st.setpoint, "end_stop", False):
-            return m.health_pb2.SERVICE_STATE_OK, "end stop: outward torque cut"
-        return m.health_pb2.SERVICE_STATE_OK, "stale command: ramp/hold" if stale else "in control"
+        net = getattr(self, "net", None)
+        can_now = (net.send_error_count, net.bad_frame_count) if net is not None else (0, 0)
+        new = (can_now[0] - self._can_seen[0], can_now[1] - self._can_seen[1])
+        self._can_seen = can_now
+        if self.config.kind == "wheels":
+            arm_timeout = self.config.wheels.arm_timeout_s
+            return wheels_health(st, new, can_now, arm_timeout)
+        return joint_health(st, new, can_now, self.config.joint.arm_timeout_s)
 
     def stop(self) -> None:
         with self._lock:
@@ -149,18 +192,102 @@ class Drive(Service):
                 pass
         ctl = getattr(self, "controller", None)
         if ctl is not None:
-            # Keep ticking (and feeding the watchdog) until standstill, then disarm.
-            deadline = time.monotonic() + self.config.shutdown_ramp_s
-            while time.monotonic() < deadline:
-                with self._lock:
-                    st = ctl.tick(time.monotonic())
-                if getattr(st.setpoint, "holding", True):
-                    break
-                time.sleep(self.tick_period_s)
+            # Keep ticking (and feeding the watchdog) until standstill has been held, then disarm.
+            limit = self.config.shutdown_time_s()
+            if not ramp_to_standstill(ctl, time.monotonic, time.sleep, self.tick_period_s, limit, self._lock):
+                log.error("drive: not at standstill %.1f s after SIGTERM (ticks starved?): disarming", limit)
             ctl.stop()
         net = getattr(self, "net", None)
         if net is not None:
             net.close()
+
+
+def ramp_to_standstill(ctl, clock, sleep, period_s: float, limit_s: float, lock=None) -> bool:
+    """Tick ``ctl`` (no new commands: they go stale) until it may be disarmed: out of control already,
+    or at standstill held for its hold_before_disarm_s (the joint: at once). False when ``limit_s``
+    passed first. ``clock`` and ``sleep`` are passed in so that a test runs it in simulated time."""
+    hold = getattr(getattr(ctl, "config", None), "hold_before_disarm_s", 0.0)
+    deadline = clock() + limit_s
+    lock = lock or contextlib.nullcontext()
+    while True:
+        with lock:
+            st = ctl.tick(clock())
+        if not st.in_control or getattr(st, "held_s", math.inf) >= hold:
+            return True
+        if clock() >= deadline:
+            return False
+        sleep(period_s)
+
+
+_ERROR, _DEGRADED, _OK = (
+    m.health_pb2.SERVICE_STATE_ERROR,
+    m.health_pb2.SERVICE_STATE_DEGRADED,
+    m.health_pb2.SERVICE_STATE_OK,
+)
+_STARTING = m.health_pb2.SERVICE_STATE_STARTING
+_RANK = {_OK: 0, _STARTING: 1, _DEGRADED: 2, _ERROR: 3}
+
+
+def _worst(issues: list[tuple[int, str]], fallback: str) -> tuple[int, str]:
+    if not issues:
+        return _OK, fallback
+    return max((s for s, _ in issues), key=_RANK.__getitem__), "; ".join(text for _, text in issues)
+
+
+def _arming_issues(st, arm_timeout_s: float) -> list[tuple[int, str]]:
+    if st.phase is Phase.REFUSED:
+        return [(_ERROR, st.fault)]
+    if st.phase is Phase.FAULT:
+        return [(_ERROR, f"{st.fault}: braking to standstill, then disarming")]
+    if st.phase is Phase.HALTED:
+        return [(_ERROR, f"{st.fault}: halted, axes disarmed (restart drive to arm again)")]
+    if st.phase is Phase.WAITING:
+        if st.waited_s > arm_timeout_s:
+            return [(_ERROR, f"not armed: no {st.waiting_for} for {st.waited_s:.1f} s")]
+        return [(_STARTING, f"waiting for {st.waiting_for or 'the axes'} before arming")]
+    if st.phase is Phase.STOPPED:
+        return [(_DEGRADED, "stopped: axes disarmed")]
+    armed = all(st.armed) if isinstance(st.armed, tuple) else st.armed
+    return [] if armed else [(_DEGRADED, "axes not armed yet")]
+
+
+def _can_issues(new: tuple[int, int], total: tuple[int, int]) -> list[tuple[int, str]]:
+    out = []
+    if new[0]:
+        out.append((_DEGRADED, f"CAN: {new[0]} sends failed since the last health ({total[0]} in all)"))
+    if new[1]:
+        out.append((_DEGRADED, f"CAN: {new[1]} bad frames since the last health ({total[1]} in all)"))
+    return out
+
+
+def wheels_health(
+    st: DriveStatus, can_new: tuple[int, int], can_total: tuple[int, int], arm_timeout_s: float
+) -> tuple[int, str]:
+    """The wheels' health, worst first: ERROR for a fault (an axis lost or faulted in control, a latched
+    fault refusing arming, no axis heard for arm_timeout_s), DEGRADED for stale encoder estimates (no
+    odometry goes out) and CAN sends failing or bad frames since the last health message."""
+    issues = _arming_issues(st, arm_timeout_s)
+    if st.in_control and not st.estimates_fresh:
+        ages = ", ".join(
+            f"{side} {age:.2f} s" for side, age in zip(("left", "right"), st.estimate_age_s, strict=True)
+        )
+        issues.append((_DEGRADED, f"encoder estimates stale ({ages} old): no odometry published"))
+    issues += _can_issues(can_new, can_total)
+    return _worst(issues, "stale command: ramp/hold" if st.setpoint.stale else "in control")
+
+
+def joint_health(
+    st: JointStatus, can_new: tuple[int, int], can_total: tuple[int, int], arm_timeout_s: float
+) -> tuple[int, str]:
+    issues = _arming_issues(st, arm_timeout_s)
+    if not issues:
+        # the joint's range-of-motion stops at work
+        if st.setpoint.angle_unknown:
+            issues.append((_DEGRADED, "no fresh joint angle: no torque (end stops set)"))
+        elif st.setpoint.end_stop:
+            issues.append((_OK, "end stop: outward torque cut"))
+    issues += _can_issues(can_new, can_total)
+    return _worst(issues, "stale command: zero torque" if st.setpoint.stale else "in control")
 
 
 def main(argv: list[str] | None = None) -> int:
