@@ -98,7 +98,13 @@ def test_corrective_windows_return_to_the_reference_with_its_own_lag(shared_data
     a pose shifted along the heading and turned, labelled with the reference's return at its lag."""
     d = _demo("sample_03__gait-raw")
     X0, Y0 = D.windows(d, 10, 1)
-    cfg = D.DemoConfig(corrective_copies=2, corrective_along_std_m=0.3, corrective_heading_std_rad=0.05)
+    cfg = D.DemoConfig(
+        corrective_copies=2,
+        corrective_along_std_m=0.3,
+        corrective_heading_std_rad=0.05,
+        corrective_lateral_std_m=0.0,
+        corrective_label="lag",
+    )
     X, Y = D.windows(d, 10, 1, cfg, seed=3)
     m = len(X0)
     assert X.shape == (3 * m, 10, 4) and np.array_equal(X[:m], X0) and np.array_equal(Y[:m], Y0)
@@ -155,6 +161,8 @@ def test_tracking_labels_steer_a_sideways_offset_back_onto_the_reference():
 
 
 def test_corrective_copies_with_a_sideways_offset_see_the_user_shifted_and_are_tracking_labelled(shared_data):
+    """A copy moved sideways sees its user moved the other way, and its first label is the tracking
+    law's own turn back towards the path; the lag's labels refuse a sideways offset."""
     d = _demo("sample_03__gait-raw")
     X0, Y0 = D.windows(d, 10, 1)
     cfg = D.DemoConfig(
@@ -211,9 +219,10 @@ def test_robot_does_not_turn_round_in_front_of_a_user_who_froze(shared_data):
     stop among its candidates, the heading corridor) it waits facing the walk; with neither, it turned
     round towards its goal behind it, spun back when the user set off and lost them (3.6 m position
     RMSE on an Intel Xeon, 4.6 m on an AMD EPYC; the corridor alone held it on the first machine and
-    not on the second, where every sample of the policy kept turning)."""
-    import dataclasses
-
+    not on the second, where every sample of the policy kept turning). That was the policy trained
+    before its demonstrations had corrective copies; the committed one turns back to its user, and
+    without the guards it held this run too (0.44 m, AMD EPYC): the guards' own behaviour is tested
+    in test_planner, and here the deployed planner must keep this user."""
     from hilo.planner import eval_following as E
     from hilo.planner.gains import load_kinematic_gains
     from hilo.planner.train_policy import load_policy
@@ -222,18 +231,15 @@ def test_robot_does_not_turn_round_in_front_of_a_user_who_froze(shared_data):
     src = next(s for s in D.ethucy_sources("train") if s.name == "students001:ped361:f1000")
     deployed = E.deployed_planner_config(E.DEPLOYED_PLANNER)
     assert deployed.heading_limit_rad > 0 and deployed.include_stop
-    unguarded = dataclasses.replace(deployed, heading_limit_rad=0.0, include_stop=False)
     policy, gains = load_policy(), load_kinematic_gains()
-    rmse = {}
-    for name, base in (("deployed", deployed), ("unguarded", unguarded)):
-        # run seed 39: the run's index in training_subset(8, 3, ethucy_every_profile=True), where the
-        # failure was measured (students001 ped 361 under freezing), so this is that very run
-        torch.manual_seed(39)
-        run = E.closed_loop(
-            src.traj, "freezing", E.make_planner("policy_mpc", policy, gains, 0, base), seed=39
-        )
-        rmse[name] = float(np.sqrt(np.mean(run.pos_err**2)))
-    assert rmse["deployed"] < 1.0 < rmse["unguarded"], rmse
+    # run seed 39: the run's index in training_subset(8, 3, ethucy_every_profile=True), where the
+    # failure was measured (students001 ped 361 under freezing), so this is that very run
+    torch.manual_seed(39)
+    run = E.closed_loop(
+        src.traj, "freezing", E.make_planner("policy_mpc", policy, gains, 0, deployed), seed=39
+    )
+    rmse = float(np.sqrt(np.mean(run.pos_err**2)))
+    assert rmse < 0.6, rmse
 
 
 def test_standins():
@@ -330,19 +336,20 @@ def test_eval_following_pools_seeds_and_lists_each(shared_data, json_line):
     assert one["metrics"]["kinematic"]["position_rmse_m"] == pytest.approx(s0)
 
 
-def test_eval_following_scores_against_the_sway_free_reference_when_asked(shared_data, json_line):
-    """`--sway-free-reference`: the same closed loops scored against the reference rollator that
-    follows the progression, not the sway; the ataxic profile's sway turned the committed one, so its
-    turn-rate error drops, and the run record names the reference scored against."""
+def test_eval_following_scores_against_the_swaying_reference_when_asked(shared_data, json_line):
+    """`--swaying-reference`: the same closed loops scored against the reference rollator that turns
+    with the pelvis's sway (the walking direction its instantaneous velocity), not the sway-free
+    default; the ataxic profile's sway turns that one, so the turn-rate error rises, and the run record
+    names the reference scored against."""
     from hilo.data.paths import data_path
     from hilo.planner.eval_following import main
 
     walking = data_path("walking", "pelvis_csv")
     args = ["--walking", str(walking), "--profile", "ataxic", "--modes", "kinematic", "--max-seconds", "3"]
     assert main([*args, "--json"]) == 0
-    swayed = json_line()
-    assert main([*args, "--sway-free-reference", "--json"]) == 0
     free = json_line()
+    assert main([*args, "--swaying-reference", "--json"]) == 0
+    swayed = json_line()
     assert swayed["run"]["config"]["reference"]["walk_cutoff_hz"] == 0.0
     assert free["run"]["config"]["reference"]["walk_cutoff_hz"] == pytest.approx(0.3)
     w = [r["metrics"]["kinematic"]["angular_velocity_rmse_radps"] for r in (swayed, free)]

@@ -184,10 +184,19 @@ def test_reference_steady_separation_is_clipped_ideal(step, ideal):
     assert np.arctan2(d[1], d[0]) == pytest.approx(0.7)
 
 
+#: The reference whose walking direction is the velocity's own (ReferenceConfig.walk_cutoff_hz 0): the
+#: lag's arithmetic checked by hand against a known walking direction, free of the sway filter.
+INSTANT = R.ReferenceConfig(walk_cutoff_hz=0.0)
+
+
+def test_reference_walks_sway_free_by_default():
+    assert R.ReferenceConfig().walk_cutoff_hz == R.SWAY_FREE_CUTOFF_HZ > 0
+
+
 def test_reference_first_order_lag():
     w = straight_walk(1.0, 4.0)
     step = np.where(w.t < 1.0, 0.4, 0.6)  # the stride lengthens at t = 1 s
-    ref = R.reference_rollator(w.t, w.xy, w.vxy, step)
+    ref = R.reference_rollator(w.t, w.xy, w.vxy, step, INSTANT)
     i = np.searchsorted(w.t, 1.0 + 0.3)  # one time constant later: 63 % of the way
     frac = (ref.separation[i] - 0.55) / (0.75 - 0.55)
     assert frac == pytest.approx(1 - np.exp(-(w.t[i] - w.t[np.searchsorted(w.t, 1.0)] + DT) / 0.3), abs=0.03)
@@ -196,7 +205,7 @@ def test_reference_first_order_lag():
     th = np.where(t < 2, 0.0, np.minimum((t - 2) * 1.0, np.pi / 2))
     v = np.stack([np.cos(th), np.sin(th)], 1)
     xy = np.cumsum(v * DT, axis=0)
-    ref = R.reference_rollator(t, xy, v, 0.5)
+    ref = R.reference_rollator(t, xy, v, 0.5, INSTANT)
     assert np.max(np.abs(ref.bearing)) > 0.2 and abs(ref.bearing[-1]) < 1e-3
 
 
@@ -208,7 +217,7 @@ def test_reference_bearing_in_a_turn_by_hand(omega):
     th = omega * DT * np.maximum(np.arange(len(t)) - i0, 0)
     v = np.stack([np.cos(th), np.sin(th)], 1)
     xy = np.cumsum(v * DT, axis=0)
-    ref = R.reference_rollator(t, xy, v, 0.5)
+    ref = R.reference_rollator(t, xy, v, 0.5, INSTANT)
     sep = 0.5 + 0.15  # step length + 0.15 m, inside [0.45, 0.90]
     assert np.allclose(ref.separation, sep)
     # straight: the rollator 0.65 m ahead of the CoM along +x, bearing 0
@@ -238,15 +247,15 @@ def test_reference_holds_the_walking_direction_below_min_speed():
     t = DT * np.arange(200)
     v = np.where((t < 2.0)[:, None], [1.0, 0.0], [0.0, 0.08])
     xy = np.cumsum(v * DT, axis=0)
-    ref = R.reference_rollator(t, xy, v, 0.5)
+    ref = R.reference_rollator(t, xy, v, 0.5, INSTANT)
     assert np.allclose(ref.pose[:, 2], 0.0, atol=1e-12) and np.allclose(ref.bearing, 0.0, atol=1e-12)
     assert np.allclose(ref.pose[:, :2] - xy, [0.65, 0.0], atol=1e-12)  # still ahead along +x
     # the threshold is the config's: at 0.4 m/s a 0.3 m/s walk to the left is standing too
     v = np.where((t < 2.0)[:, None], [1.0, 0.0], [0.0, 0.3])
     xy = np.cumsum(v * DT, axis=0)
-    ref = R.reference_rollator(t, xy, v, 0.5, R.ReferenceConfig(min_speed_mps=0.4))
+    ref = R.reference_rollator(t, xy, v, 0.5, R.ReferenceConfig(min_speed_mps=0.4, walk_cutoff_hz=0.0))
     assert np.allclose(ref.pose[:, 2], 0.0, atol=1e-12)
-    ref = R.reference_rollator(t, xy, v, 0.5)  # walking at the default threshold: the rollator turns
+    ref = R.reference_rollator(t, xy, v, 0.5, INSTANT)  # walking at the default threshold: it turns
     assert ref.pose[-1, 2] == pytest.approx(np.pi / 2, abs=1e-3)
 
 
@@ -262,7 +271,7 @@ def test_sway_free_reference_turns_with_the_path_not_the_sway():
     inner = slice(40, -40)  # away from the ends, where a part of a sway cycle sets the direction (0.3 rad)
     ref = R.reference_rollator(t, xy, v, 0.4, sway_free)
     assert np.max(np.abs(ref.pose[inner, 2])) < 0.05 and np.max(np.abs(ref.w[inner])) < 0.2
-    swayed = R.reference_rollator(t, xy, v, 0.4)
+    swayed = R.reference_rollator(t, xy, v, 0.4, INSTANT)
     assert np.max(np.abs(swayed.pose[inner, 2])) > 0.25 and np.max(np.abs(swayed.w[inner])) > 1.0
     # a quarter turn at 0.5 rad/s after 3 s, at 1 m/s
     th = np.clip((t - 3.0) * 0.5, 0.0, np.pi / 2)

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from hilo.algorithms.walker_world.reference import ReferenceConfig
 from hilo.intention import coupling_data as cd
 from hilo.intention import data as idata
 from hilo.intention.train import TrainConfig, data_hashes, pick_device
@@ -184,6 +185,8 @@ def main_args(args) -> int:
                 "seeds": list(TRAIN_SEEDS),
             },  # fmt: skip
             "data_sha256": data_hashes(files),
+            # the targets are this reference rollator's separation and bearing (coupling_data)
+            "reference": asdict(ReferenceConfig()),
             "optimizers_compared": side,
             "chosen": best,
         }

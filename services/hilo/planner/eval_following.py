@@ -38,7 +38,7 @@ import torch
 from hilo.algorithms.planner import MODES, KinematicGains, Planner, PlannerConfig
 from hilo.algorithms.walker_world.base import BaseConfig
 from hilo.algorithms.walker_world.profiles import PROFILES, ProfileConfig
-from hilo.algorithms.walker_world.reference import SWAY_FREE_CUTOFF_HZ, ReferenceConfig
+from hilo.algorithms.walker_world.reference import ReferenceConfig
 from hilo.algorithms.walker_world.user import user_from_trajectory
 from hilo.algorithms.walker_world.world import WalkerWorld, WorldConfig
 from hilo.planner import demonstrations as D
@@ -488,11 +488,11 @@ def main(argv: list[str] | None = None) -> int:
         "'' for PlannerConfig's defaults",
     )
     ap.add_argument(
-        "--sway-free-reference",
+        "--swaying-reference",
         action="store_true",
-        help="score against (and start the robot on) the reference rollator whose walking direction is "
-        f"the progression, free of the pelvis's sway (ReferenceConfig.walk_cutoff_hz {SWAY_FREE_CUTOFF_HZ} "
-        "Hz), not the committed one the policy imitates",
+        help="score against (and start the robot on) the reference rollator that turns with the pelvis's "
+        "sway (ReferenceConfig.walk_cutoff_hz 0: its walking direction the CoM's instantaneous velocity), "
+        "the one results before 2026-12-21's sway-free default were measured against",
     )
     ap.add_argument("--seed", type=int, default=0, help="first seed; it also picks the ETH/UCY tracks")
     ap.add_argument(
@@ -567,9 +567,7 @@ def main(argv: list[str] | None = None) -> int:
     gains = load_kinematic_gains()
     t0 = time.monotonic()
     res: dict = {m: {p: [] for p in profiles} for m in args.modes}
-    reference = (
-        ReferenceConfig(walk_cutoff_hz=SWAY_FREE_CUTOFF_HZ) if args.sway_free_reference else ReferenceConfig()
-    )
+    reference = ReferenceConfig(walk_cutoff_hz=0.0) if args.swaying_reference else ReferenceConfig()
     per_seed = {}
     for seed in seeds:
         r = evaluate(sources, profiles, args.modes, policy, gains, seed, args.max_seconds,
@@ -612,9 +610,7 @@ def main(argv: list[str] | None = None) -> int:
         f"kinematic gains: {asdict(gains)}",
         f"planner settings: {args.planner_config or 'PlannerConfig defaults'}",
         f"reference rollator: {asdict(reference)}"
-        + (
-            " (sway-free: not the one the policy's demonstrations follow)" if args.sway_free_reference else ""
-        ),
+        + (" (swaying: not the one the policy's demonstrations follow)" if args.swaying_reference else ""),
         "",
         "RMSE against the reference rollator, pooled over all ticks"
         + (" of every seed:" if len(seeds) > 1 else ":"),

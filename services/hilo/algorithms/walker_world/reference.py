@@ -19,8 +19,7 @@ import numpy as np
 from hilo.algorithms.walker_world.geometry import heading_from_velocity, wrap
 from hilo.data.trajectory import lowpass
 
-#: The cutoff of the sway-free reference (ReferenceConfig.walk_cutoff_hz; `hilo eval following
-#: --sway-free-reference`)
+#: The cutoff of the sway-free reference (ReferenceConfig.walk_cutoff_hz's default)
 SWAY_FREE_CUTOFF_HZ = 0.3
 
 
@@ -32,26 +31,21 @@ class ReferenceConfig:
     tau_s: float = 0.3  # hands on handles: the frame follows the body within ~a third of a step
     min_speed_mps: float = 0.1  # below this the walking direction is held (standstill)
     default_step_m: float = 0.35  # step length before the first measured stride
-    # The walking direction: the CoM velocity's own direction (0, the committed reference), or that
-    # velocity low-passed (zero-phase, 2nd-order Butterworth) at this cutoff below the stride frequency
-    # (SWAY_FREE_CUTOFF_HZ: the slowest simulated users stride at ~0.5 Hz), the direction of
-    # progression. The pelvis sways sideways once per stride, and the instantaneous direction swings
-    # the rollator round its user: on the 5 held-out walking trials under the ataxic profile (6 cm
-    # sway) its bearing reached 2.65 rad and its turn rate 1.07 rad/s rms (0.33 on the normal walks,
-    # which go straight); at 0.3 Hz 0.19 rad and 0.16 rad/s (normal: 0.10), while on 12 held-out
-    # ETH/UCY tracks, which turn, the normal profile's rollator moved by 2 cm rms.
-    # Not the default, as the policy imitates this reference. Retrained on it (coupling and policy,
-    # their committed recipes), the policy's test L1 fell to 0.084 (w MAE 0.097 rad/s, against 0.109
-    # and 0.149), but it hardly turned (0.00-0.07 rad/s on a training track, students003 ped 93, where
-    # the reference turned at up to 0.5; my reading, not measured: its demonstrations never leave the
-    # reference, and without the sway nothing in them ties a turn to where the user is). On the tuning
-    # subset's ETH/UCY training tracks (seed 0, the deployed planner) policy_mpc's position RMSE was
-    # 0.91 m and imitation's 1.32 (before: 0.29 and 0.37, against the committed reference); with one
-    # corrective copy per window (DemoConfig, along 0.1 or 0.3 m, heading 0.15 rad) 4.5 and 5.6 m with
-    # either. `hilo eval following --sway-free-reference` scores the committed models against it.
+    # The walking direction: the CoM velocity low-passed (zero-phase, 2nd-order Butterworth) at this
+    # cutoff, below the stride frequency (the slowest simulated users stride at ~0.5 Hz): the direction
+    # of progression. 0 takes the velocity's own direction, the reference until 2026-12-21
+    # (`hilo eval following --swaying-reference`): the pelvis sways sideways once per stride, and that
+    # direction swung the rollator round its user, which a rollator on the user's hands does not do. On
+    # the 5 held-out walking trials under the ataxic profile (6 cm sway) its bearing reached 2.65 rad and
+    # its turn rate 1.07 rad/s rms (0.33 on the normal walks, which go straight); at 0.3 Hz 0.19 rad and
+    # 0.16 rad/s (normal: 0.10), while on 12 held-out ETH/UCY tracks, which turn, the normal profile's
+    # rollator moved by 2 cm rms. The models trained against it: the coupling forecaster (its bearing
+    # now nearly constant) and the policy, whose demonstrations need corrective copies to learn to turn
+    # back to the user (DemoConfig.corrective_label "tracking": without them it hardly turned, 0.00-0.07
+    # rad/s on a training track where this reference turned at up to 0.5).
     # Within ~0.5 s of a walk's ends the filter sees part of a sway cycle only (a 6 cm sway at 0.5 m/s
     # can set it 0.3 rad off), and across a freeze it blends in the direction walked after it.
-    walk_cutoff_hz: float = 0.0
+    walk_cutoff_hz: float = SWAY_FREE_CUTOFF_HZ
 
 
 @dataclass
