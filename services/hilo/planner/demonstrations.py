@@ -20,10 +20,10 @@ path, legs and heel strikes from the fitted gait model), the reference rollator
 
 A demonstration window at tick t: input = the human states x^H_{t+1..t+T} (T = 10, the states a
 forecast at t covers) as the robot will see them, in the reference rollator's frame at t; target =
-the reference rollator's (v, w) at t..t+T-1 (the policy is sequence to sequence). Optionally
-(`DemoConfig.corrective_copies`, off for the committed policy) training windows also come as
-corrective copies, seen from a pose off the reference and labelled with the reference's own return
-to its path; held-out windows never. What the robot
+the reference rollator's (v, w) at t..t+T-1 (the policy is sequence to sequence). Training windows
+also come as corrective copies (`DemoConfig.corrective_copies`, one for the committed policy), seen
+from a pose off the reference and labelled with how a unicycle there returns to the reference's
+path (`DemoConfig.corrective_label`); held-out windows never. What the robot
 sees (`DemoConfig.input`, named in every artefact as `input_source`):
 
 - "forecast": what the planner is really given. The rollator's laser on the reference
@@ -99,9 +99,9 @@ class DemoConfig:
     #: there: its own first-order lag (`reference.tau_s`), v = v_ref cos(dtheta) - d_along / tau,
     #: w = w_ref - dtheta / tau, the offsets decaying with that lag over the window. The reference's
     #: own windows never leave its path, so a policy trained on them alone has never seen a robot
-    #: that lags its user and keeps the user's pace instead of closing the gap. 0: off, which trains
-    #: the committed policy. Measured (policy trained as committed, 30 epochs, one copy at along 0.3 m
-    #: and heading 0.05 rad; Table II's held-out runs, 3 seeds): imitation no longer drifts off on
+    #: that lags its user and keeps the user's pace instead of closing the gap. Measured with these
+    #: "lag" labels against the swaying reference (the policy then trained without copies, 30 epochs;
+    #: one copy at along 0.3 m and heading 0.05 rad; Table II's held-out runs, 3 seeds): imitation no longer drifts off on
     #: long walks (ETH/UCY position RMSE 0.950 -> 0.527 m, separation 0.754 -> 0.400 m), but policy_mpc
     #: did not gain: walking 0.305/0.210/0.573/0.194 -> 0.312/0.234/0.577/0.202 (position, v, w,
     #: separation), ETH/UCY 0.329/0.200/0.350/0.246 -> 0.324/0.228/0.358/0.236 (baseline: the same
@@ -109,11 +109,13 @@ class DemoConfig:
     #: The labels' return at the reference's 0.3 s lag asks for up to ~1 m/s of correction, and v got
     #: worse on both sets (results/table2_*_corrective_demos.txt; `hilo train policy
     #: --corrective-copies 1`).
-    corrective_copies: int = 0
-    corrective_along_std_m: float = 0.3
-    corrective_heading_std_rad: float = 0.05
-    #: Sideways offset of the corrective copies' pose (0: along and heading only, as measured above).
-    corrective_lateral_std_m: float = 0.0
+    #: The committed policy (since 2026-12-21) trains with one "tracking" copy per window: see
+    #: corrective_label.
+    corrective_copies: int = 1
+    corrective_along_std_m: float = 0.2
+    corrective_heading_std_rad: float = 0.25
+    #: Sideways offset of the corrective copies' pose ("tracking" labels only).
+    corrective_lateral_std_m: float = 0.3
     #: How a corrective copy is labelled: "lag", the reference's own first-order return (above), or
     #: "tracking", the (v, w) of a unicycle that starts at the offset pose and tracks the reference's
     #: poses over the window under Kanayama's law (Kanayama et al. 1990): in the robot frame, with
@@ -124,15 +126,18 @@ class DemoConfig:
     #: reference (ReferenceConfig.walk_cutoff_hz 0.3, the coupling model retrained on it), on the
     #: `--tune-mpc` subset's training walks and tracks, seed 0, the deployed planner; position RMSE
     #: walking / ETH/UCY, policy_mpc then imitation:
-    #: - the committed policy (its demonstrations follow the committed reference): 0.127 / 0.280,
+    #: - the policy trained before (no copies, against the swaying reference): 0.127 / 0.280,
     #:   imitation 0.200 / 0.387 (policy_mpc's w 0.251 / 0.274 rad/s);
     #: - retrained on the sway-free reference without copies: ETH/UCY 0.91, imitation 1.32 (it hardly
     #:   turned: see ReferenceConfig.walk_cutoff_hz);
-    #: - retrained with one "tracking" copy per window (along 0.1 m, lateral 0.15 m, heading 0.15 rad,
-    #:   test L1 0.086): 0.140 / 0.326, imitation 0.158 / 0.723 (w 0.203 / 0.247 rad/s).
-    #: The tracking copies teach the policy to turn back to its user, but it still follows worse than
-    #: the committed one: not deployed.
-    corrective_label: str = "lag"
+    #: - one "tracking" copy, along 0.1 m, lateral 0.15 m, heading 0.15 rad (test L1 0.086): 0.140 /
+    #:   0.326, imitation 0.158 / 0.723 (w 0.203 / 0.247);
+    #: - along 0.2, lateral 0.3, heading 0.25 (the committed policy, test L1 0.086): 0.130 / 0.247,
+    #:   imitation 0.146 / 0.297 (w 0.251 / 0.286);
+    #: - along 0.3, lateral 0.5, heading 0.4 (test L1 0.086): 0.126 / 0.259, imitation 0.150 / 0.282
+    #:   (w 0.253 / 0.301).
+    #: Held out (Table II, 3 seeds), see services/hilo/planner/results/table2_*_real_perception.txt.
+    corrective_label: str = "tracking"
     #: (k_x 1/s, k_y 1/m^2, k_th 1/m): k_x the kinematic baseline's separation gain; k_y and k_th put
     #: the lateral error's response at natural frequency 2 v_r rad/s, critically damped.
     corrective_gains: tuple[float, float, float] = (1.5, 4.0, 4.0)
