@@ -403,3 +403,24 @@ def test_sampled_actions_are_clamped_to_the_velocity_bounds():
             mode
         )  # bounds bind
         assert 0.0 <= r.v <= 0.8 + 1e-7 and abs(r.w) <= 0.5, mode  # (float32's 0.8)
+
+
+def test_walk_dir_low_pass_holds_the_goal_ahead_through_the_sway():
+    """A user walking along +x at 0.5 m/s whose velocity swings +-0.4 rad each stride (the pelvis's
+    sway): with walk_dir_tau_s the goal's direction follows the progression, without it the sway."""
+    dt = 0.028
+    spread = {}
+    for tau in (0.0, 0.5):
+        planner = Planner(PlannerConfig(mode="kinematic", walk_dir_tau_s=tau))
+        angles = []
+        for k in range(200):
+            a = 0.4 * math.sin(2 * math.pi * 0.6 * k * dt)
+            v = 0.5 * np.array([math.cos(a), math.sin(a)])
+            states = np.array([[k * dt * 0.5 + i * dt * v[0], i * dt * v[1], v[0], v[1]] for i in range(10)])
+            r = planner.plan(np.array([states[0, 0] + 0.65, 0.0, 0.0]), states, np.tile([0.65, 0.0], (10, 1)))
+            d = r.goal[0] - states[0, :2]
+            angles.append(math.atan2(d[1], d[0]))
+        spread[tau] = float(np.ptp(angles[100:]))
+    # a first-order low pass at tau 0.5 s passes a 0.6 Hz sway at 1 / sqrt(1 + (2 pi 0.6 0.5)^2) = 0.47
+    gain = 1 / math.sqrt(1 + (2 * math.pi * 0.6 * 0.5) ** 2)
+    assert spread[0.0] > 0.7 and spread[0.5] == pytest.approx(gain * spread[0.0], rel=0.15), spread

@@ -136,6 +136,16 @@ class PlannerConfig:
     w_max: float = 1.2  # rad/s
     #: Below this forecast speed the walking direction is held (standing user).
     min_walk_speed_mps: float = 0.1
+    #: The walking direction of the goal and the heading cost: 0 takes each forecast step's own
+    #: velocity direction; > 0 the direction of the forecast's first velocity low-passed over ticks
+    #: (first order, this time constant, s), held over the horizon: the pelvis sways sideways once per
+    #: stride, and the reference rollator follows the progression, not the sway. Off: on the
+    #: `--tune-mpc` subset (seed 0, 2026-12-21, AMD EPYC) policy_mpc's pooled position / v / w /
+    #: separation went from 0.199 / 0.155 / 0.269 / 0.110 to 0.207 / 0.156 / 0.258 / 0.115 at 0.5 s and
+    #: 0.228 / 0.156 / 0.245 / 0.128 at 1 s: smoother turns, later ones (the lag in the ETH/UCY tracks'
+    #: turns). The kinematic law's w fell to 0.146 / 0.117 rad/s, but it lost more users (position
+    #: 1.92 / 2.32 m against 1.32).
+    walk_dir_tau_s: float = 0.0
     seed: int = 0
     kinematic: KinematicGains = field(default_factory=KinematicGains)
 
@@ -231,6 +241,8 @@ class Planner:
         self.gen = torch.Generator().manual_seed(self.config.seed)
         self.last_action = np.zeros(2)
         self._prev_plan: torch.Tensor | None = None  # (T, 2) the last tick's plan, for warm_start
+        self._walk_v: np.ndarray | None = None  # the low-passed user velocity (walk_dir_tau_s)
+        self._walk_dir: float | None = None
         self._c = torch.tensor([self.config.cost_x, self.config.cost_y])
 
     def set_policy(self, policy: FollowPolicy) -> None:
@@ -241,6 +253,20 @@ class Planner:
     def reset(self) -> None:
         self.last_action = np.zeros(2)
         self._prev_plan = None
+        self._walk_v, self._walk_dir = None, None
+
+    def _walking_direction(self, states: np.ndarray, fallback: float) -> np.ndarray:
+        c = self.config
+        if c.walk_dir_tau_s <= 0:
+            return walking_direction(states, fallback, c.min_walk_speed_mps)
+        v = states[0, 2:4]
+        if self._walk_v is None:
+            self._walk_v = v.copy()
+        else:
+            self._walk_v = self._walk_v + (1.0 - math.exp(-c.dt_s / c.walk_dir_tau_s)) * (v - self._walk_v)
+        if math.hypot(*self._walk_v) >= c.min_walk_speed_mps:
+            self._walk_dir = math.atan2(self._walk_v[1], self._walk_v[0])
+        return np.full(len(states), fallback if self._walk_dir is None else self._walk_dir)
 
     def _clamp(self, u: torch.Tensor) -> torch.Tensor:
         c = self.config
@@ -350,7 +376,7 @@ class Planner:
         T = min(c.horizon, len(states))
         states, coupling = np.asarray(states[:T], float), np.asarray(coupling[:T], float)
         fallback = orientation if orientation is not None else float(pose[2])
-        walk = walking_direction(states, fallback, c.min_walk_speed_mps)
+        walk = self._walking_direction(states, fallback)
         goal = goal_positions(states, coupling, walk)
         if c.mode == "kinematic":
             v, w = formation_control(pose, states[0], walk[0], coupling[0], c.kinematic)
