@@ -143,8 +143,8 @@ class PlannerConfig:
     #: `--tune-mpc` subset (seed 0, 2026-12-21, AMD EPYC) policy_mpc's pooled position / v / w /
     #: separation went from 0.199 / 0.155 / 0.269 / 0.110 to 0.207 / 0.156 / 0.258 / 0.115 at 0.5 s and
     #: 0.228 / 0.156 / 0.245 / 0.128 at 1 s: smoother turns, later ones (the lag in the ETH/UCY tracks'
-    #: turns). The kinematic law's w fell to 0.146 / 0.117 rad/s, but it lost more users (position
-    #: 1.92 / 2.32 m against 1.32).
+    #: turns). The kinematic law's w fell from 0.175 to 0.146 / 0.117 rad/s, but it lost more users
+    #: (position 1.78 -> 1.92 / 2.32 m).
     walk_dir_tau_s: float = 0.0
     seed: int = 0
     kinematic: KinematicGains = field(default_factory=KinematicGains)
