@@ -3,12 +3,14 @@ into that service's typed configuration: a typo in a key is caught here, not on 
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from pathlib import Path
 
 import pytest
 
 from hilo import cli
+from hilo.algorithms.drive_control import DiffDriveGeometry
 from hilo.core import config as configlib
 from hilo.core.service import Service
 from hilo.tools import launch
@@ -76,6 +78,13 @@ def test_the_rollator_drives_real_hardware():
     assert {"drive", "laser", "sensing", "intention", "planner"} <= names and "sim" not in names
     drive = configlib.load(DriveServiceConfig, DEPLOY / "rollator" / "drive.toml")
     assert drive.can.interface == "socketcan" and drive.kind == "wheels"
+    # its wheel geometry is the robot's own, measured: until someone writes it in, drive refuses to start
+    with pytest.raises(ValueError, match="measure them on the robot"):
+        drive.validate()
+    measured = dataclasses.replace(
+        drive, wheels=dataclasses.replace(drive.wheels, geometry=DiffDriveGeometry(0.125, 0.58))
+    )
+    measured.validate()
     # a drive that died is not re-armed under the user by the launcher: that is a person's decision
     assert next(s for s in man.service if s.name == "drive").restart == "never"
     assert launch.Launcher(man).stop_time_warnings() == []  # it has the time to ramp down on stop

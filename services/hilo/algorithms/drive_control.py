@@ -21,7 +21,10 @@ class DiffDriveGeometry:
 
     def validate(self) -> None:
         if not (self.wheel_radius_m > 0 and self.track_width_m > 0):
-            raise ValueError("wheel radius and track width must be positive")
+            raise ValueError(
+                f"wheel_radius_m = {self.wheel_radius_m} and track_width_m = {self.track_width_m} must be "
+                "positive: measure them on the robot (0: not measured yet)"
+            )
 
 
 @dataclass

@@ -83,6 +83,8 @@ class DriveConfig(ArmingConfig):
 
     def validate(self) -> None:
         super().validate()
+        self.geometry.validate()
+        self.limits.validate()
         for k in ("estimate_timeout_s", "hold_before_disarm_s"):
             v = getattr(self, k)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
