@@ -85,6 +85,13 @@ def test_the_rollator_drives_real_hardware():
         drive, wheels=dataclasses.replace(drive.wheels, geometry=DiffDriveGeometry(0.125, 0.58))
     )
     measured.validate()
+    # and so is where its laser sits
+    from hilo.sensing.service import LaserMount, SensingConfig
+
+    sensing = configlib.load(SensingConfig, DEPLOY / "rollator" / "sensing.toml")
+    with pytest.raises(ValueError, match="measure the laser's pose"):
+        sensing.mount.validate()
+    LaserMount(0.3, 0.0).validate()
     # a drive that died is not re-armed under the user by the launcher: that is a person's decision
     assert next(s for s in man.service if s.name == "drive").restart == "never"
     assert launch.Launcher(man).stop_time_warnings() == []  # it has the time to ramp down on stop

@@ -34,6 +34,12 @@ class LaserMount:
     y_m: float = 0.0
     yaw_rad: float = math.pi  # the laser faces the user, behind the rollator
 
+    def validate(self) -> None:
+        """NaN is "not measured" (the rollator's sensing.toml ships so): refuse to track with it."""
+        bad = [k for k in ("x_m", "y_m", "yaw_rad") if not math.isfinite(getattr(self, k))]
+        if bad:
+            raise ValueError(f"mount.{', mount.'.join(bad)} not set: measure the laser's pose on the robot")
+
 
 _UBG = ScanGeometry.hokuyo_ubg04lx()
 
@@ -82,6 +88,10 @@ class Sensing(Service):
 
     def start(self) -> None:
         c: SensingConfig = self.config
+        try:
+            c.mount.validate()
+        except ValueError as e:
+            raise SystemExit(f"hilo sensing: bad configuration: {e}") from None
         # the geometry comes from the configuration, not from whichever scan arrives first: a first scan
         # with a wrong beam count would otherwise make every good one after it "wrong"
         self.geometry = c.laser.geometry()
