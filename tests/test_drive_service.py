@@ -37,8 +37,9 @@ def test_a_configuration_drive_cannot_run_is_refused_at_start_saying_which(setti
         can=CanConfig(interface="virtual", channel=f"t_drive_cfg_{next(_chan)}"), **setting
     )
     svc = Drive(cfg, StandInBus("drive"))
-    with pytest.raises(SystemExit, match=f"bad configuration: .*{match}"):
+    with pytest.raises(SystemExit, match=f"bad configuration: .*{match}") as refused:
         svc.start()
+    assert refused.value.code == 2  # a usage error: hilo launch does not restart it
     assert not hasattr(svc, "net")  # refused before any CAN bus was opened
     # the joint's drive has one node: its wheel nodes are not its business
     DriveServiceConfig(kind="joint", left_node=3, right_node=3).validate()

@@ -104,9 +104,20 @@ def load_service_config(cls: type[Service], argv: list[str] | None) -> ServiceCo
     try:
         return configlib.load(cls.config_type, args.config, sets + args.sets)
     except configlib.ConfigError as e:
-        # 2, as argparse exits on a usage error: `hilo launch` does not restart what cannot start
-        print(f"hilo {cls.name}: bad configuration: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+        raise BadConfiguration(cls.name, e) from None
+
+
+class BadConfiguration(SystemExit):
+    """A service that cannot start with its configuration: says why on stderr, in one line, and exits
+    2, as argparse does on a usage error, so that `hilo launch` does not restart what cannot start."""
+
+    def __init__(self, service: str, detail: object):
+        self.message = f"hilo {service}: bad configuration: {detail}"
+        print(self.message, file=sys.stderr)
+        super().__init__(2)
+
+    def __str__(self) -> str:
+        return self.message
 
 
 def run(cls: type[Service], argv: list[str] | None = None, config: ServiceConfig | None = None) -> int:

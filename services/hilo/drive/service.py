@@ -20,7 +20,7 @@ from hilo.canbus.actuator import CanSimpleNetwork
 from hilo.canbus.interfaces import CanConfig, CanConfigError
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.service import Service, ServiceConfig, run
+from hilo.core.service import BadConfiguration, Service, ServiceConfig, run
 from hilo.drive.controller import (
     DriveConfig,
     DriveController,
@@ -99,12 +99,12 @@ class Drive(Service):
         try:  # before anything is opened: a bad setting stops drive here, saying which
             c.validate()
         except ValueError as e:
-            raise SystemExit(f"hilo drive: bad configuration: {e}") from None
+            raise BadConfiguration("drive", e) from None
         self.tick_period_s = 1.0 / c.tick_hz
         try:
             self.net = CanSimpleNetwork.open(c.can)
         except CanConfigError as e:
-            raise SystemExit(f"hilo drive: {e}") from None
+            raise BadConfiguration("drive", e) from None
         if c.kind == "wheels":
             left = self.net.axis(c.left_node, gear_ratio=c.gear_ratio)
             right = self.net.axis(c.right_node, gear_ratio=c.gear_ratio, direction=c.right_direction)

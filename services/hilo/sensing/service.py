@@ -21,7 +21,7 @@ from hilo.algorithms.legtracking.scan import ScanGeometry
 from hilo.algorithms.legtracking.tracker import TrackerConfig
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.service import Service, ServiceConfig, run
+from hilo.core.service import BadConfiguration, Service, ServiceConfig, run
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +91,7 @@ class Sensing(Service):
         try:
             c.mount.validate()
         except ValueError as e:
-            raise SystemExit(f"hilo sensing: bad configuration: {e}") from None
+            raise BadConfiguration("sensing", e) from None
         # the geometry comes from the configuration, not from whichever scan arrives first: a first scan
         # with a wrong beam count would otherwise make every good one after it "wrong"
         self.geometry = c.laser.geometry()
