@@ -239,10 +239,7 @@ class Planner:
             raise ValueError(f"mode {self.config.mode} needs a trained policy")
         self.policy = policy
         self.gen = torch.Generator().manual_seed(self.config.seed)
-        self.last_action = np.zeros(2)
-        self._prev_plan: torch.Tensor | None = None  # (T, 2) the last tick's plan, for warm_start
-        self._walk_v: np.ndarray | None = None  # the low-passed user velocity (walk_dir_tau_s)
-        self._walk_dir: float | None = None
+        self.reset()
         self._c = torch.tensor([self.config.cost_x, self.config.cost_y])
 
     def set_policy(self, policy: FollowPolicy) -> None:
@@ -252,8 +249,9 @@ class Planner:
 
     def reset(self) -> None:
         self.last_action = np.zeros(2)
-        self._prev_plan = None
-        self._walk_v, self._walk_dir = None, None
+        self._prev_plan: torch.Tensor | None = None  # (T, 2) the last tick's plan, for warm_start
+        self._walk_v: np.ndarray | None = None  # the low-passed user velocity (walk_dir_tau_s)
+        self._walk_dir: float | None = None
 
     def _walking_direction(self, states: np.ndarray, fallback: float) -> np.ndarray:
         c = self.config

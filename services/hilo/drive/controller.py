@@ -47,6 +47,13 @@ class Phase(enum.Enum):
     HALTED = "halted"  # after a fault, at standstill: every axis disarmed
 
 
+def _require_positive(cfg, *names: str) -> None:
+    for k in names:
+        v = getattr(cfg, k)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{k} = {v!r} must be positive and finite")
+
+
 @dataclass
 class ArmingConfig:
     # A watchdog expiry latched while drive was dead (crashed, killed, or stopped by the watchdog) is
@@ -64,10 +71,7 @@ class ArmingConfig:
     arm_confirm_s: float = 1.5  # ... and an axis not in closed loop this long after the first, a fault
 
     def validate(self) -> None:
-        for k in ("heartbeat_timeout_s", "arm_timeout_s", "arm_retry_s", "arm_confirm_s"):
-            v = getattr(self, k)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{k} = {v!r} must be positive and finite")
+        _require_positive(self, "heartbeat_timeout_s", "arm_timeout_s", "arm_retry_s", "arm_confirm_s")
 
 
 @dataclass
@@ -85,10 +89,7 @@ class DriveConfig(ArmingConfig):
         super().validate()
         self.geometry.validate()
         self.limits.validate()
-        for k in ("estimate_timeout_s", "hold_before_disarm_s"):
-            v = getattr(self, k)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{k} = {v!r} must be positive and finite")
+        _require_positive(self, "estimate_timeout_s", "hold_before_disarm_s")
 
 
 @dataclass(frozen=True, slots=True)

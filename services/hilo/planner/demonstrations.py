@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from hilo.algorithms.planner import PlannerConfig, to_robot_frame
+from hilo.algorithms.walker_world.geometry import wrap
 from hilo.algorithms.walker_world.profiles import PROFILES, ProfileConfig
 from hilo.algorithms.walker_world.reference import ReferenceConfig, ReferencePath, reference_for_user
 from hilo.algorithms.walker_world.user import UserMotion, user_from_trajectory
@@ -383,7 +384,7 @@ def tracking_labels(
         dx, dy = r[:, 0] - x[:, 0], r[:, 1] - x[:, 1]
         c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
         ex, ey = c * dx + s * dy, -s * dx + c * dy
-        eth = (r[:, 2] - x[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        eth = wrap(r[:, 2] - x[:, 2])
         v = np.clip(vr * np.cos(eth) + kx * ex, *LABEL_V_RANGE)
         w = np.clip(wr + vr * (ky * ey + kth * np.sin(eth)), -LABEL_W_MAX, LABEL_W_MAX)
         out[:, k, 0], out[:, k, 1] = v, w

@@ -195,9 +195,8 @@ def _check_runnable(s: ServiceSpec) -> None:
         if shutil.which(exe) is None:
             raise configlib.ConfigError(f"service {s.name}: program {exe!r} is not an executable found here")
         return
-    from hilo import (
-        cli,
-    )  # the table `hilo` itself dispatches with (the launcher runs its children through it)
+    # the table `hilo` itself dispatches with (the launcher runs its children through it)
+    from hilo import cli
 
     found = cli.lookup(s.command)
     if found is None:
