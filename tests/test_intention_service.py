@@ -57,3 +57,26 @@ def test_intention_service(router):
             assert proc.poll() is None
     finally:
         assert stop(proc) == 0
+
+
+def test_intention_refuses_to_start_without_good_weights(router, tmp_path):
+    """No weights, or weights whose bytes do not hash to their header's sha256: exit 2 with one line
+    (a configuration error: `hilo launch` does not restart it in a loop), no traceback."""
+    import json
+    import shutil
+
+    (tmp_path / "none").mkdir()
+    bad = tmp_path / "tampered"
+    bad.mkdir()
+    for name in ("humim", "coupling"):
+        for ext in ("safetensors", "json"):
+            shutil.copy(WEIGHTS_DIR / f"{name}.{ext}", bad / f"{name}.{ext}")
+    meta = json.loads((bad / "humim.json").read_text())
+    meta["sha256"] = "0" * 64
+    (bad / "humim.json").write_text(json.dumps(meta))
+    for d, why in ((tmp_path / "none", "run `hilo train humim`"), (bad, "rejected (sha256)")):
+        proc = spawn(["intention", "--set", f"robot={R}", "--set", f'weights_dir="{d}"'])
+        proc.wait(30)
+        err = proc.stderr.read()
+        assert proc.returncode == 2, err
+        assert "Traceback" not in err and why in err, err

@@ -50,7 +50,7 @@ def test_planner_service(router, tmp_path):
                 planner.stderr.read()
             )
             fpub = bus.publisher(keys.key(R, keys.FORECAST))
-            wpub = bus.publisher(keys.weights(R, "policy"))
+            wpub = bus.publisher(keys.weights(R, "policy"), block=True)  # as the learner: never dropped
             t0 = time.monotonic()
             for i in range(60):
                 fpub.put(_forecast(i * 0.028), source_stamp_ns=m.now_ns())
@@ -98,10 +98,18 @@ def test_planner_service(router, tmp_path):
 
 
 def test_planner_refuses_to_run_without_weights(router, tmp_path):
-    p = spawn(["planner", "--set", f'weights_dir="{tmp_path}"'])
-    p.wait(30)
-    assert p.returncode != 0
-    assert "no weights" in p.stderr.read()
+    """Absent or unreadable weights: exit 2 (a configuration error, which `hilo launch` does not restart
+    in a loop) with one line that says what to do, and no traceback."""
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "policy.safetensors").write_bytes(b"")
+    (tmp_path / "bad" / "policy.json").write_text("{not json")
+    for d, why in ((tmp_path, "run `hilo train policy`"), (tmp_path / "bad", "rejected (format)")):
+        p = spawn(["planner", "--set", f'weights_dir="{d}"'])
+        p.wait(30)
+        err = p.stderr.read()
+        assert p.returncode == 2, err
+        assert "Traceback" not in err and why in err, err
+        assert [line for line in err.splitlines() if "bad configuration" in line], err
     torch.manual_seed(0)
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.service import Service, ServiceConfig, run
+from hilo.core.service import BadConfiguration, Service, ServiceConfig, run
 from hilo.intention.predictor import WEIGHTS_DIR, DesiredCoupling, IntentionPredictor
 from hilo.models import coupling as coupling_model
 from hilo.models import humim as humim_model
@@ -59,14 +59,21 @@ class Intention(Service):
     def start(self) -> None:
         c: IntentionConfig = self.config
         use_torch_threads(c.torch_threads)
+        # Missing or rejected weights at start are a configuration error (exit 2): no restart brings
+        # them, so `hilo launch` must not restart this service in a loop.
         try:
             hp = weights.load(c.weights_dir, c.humim)
             cp = weights.load(c.weights_dir, c.coupling)
         except FileNotFoundError as e:
-            raise SystemExit(
-                f"hilo intention: no trained weights ({e}); run `hilo train humim` and `hilo train coupling`"
+            raise BadConfiguration(
+                self.name, f"no trained weights ({e}); run `hilo train humim` and `hilo train coupling`"
             ) from None
-        self.predictor = IntentionPredictor.from_packages(hp, cp, trusted_keys=self._trusted())
+        except (weights.WeightsRejected, OSError) as e:
+            raise BadConfiguration(self.name, f"weights in {c.weights_dir} unreadable: {e}") from None
+        try:
+            self.predictor = IntentionPredictor.from_packages(hp, cp, trusted_keys=self._trusted())
+        except weights.WeightsRejected as e:
+            raise BadConfiguration(self.name, f"weights in {c.weights_dir} rejected: {e}") from None
         self.versions = {"humim": str(hp.version), "coupling": str(cp.version)}
         log.info("HuMIM v%s and coupling v%s loaded from %s", hp.version, cp.version, c.weights_dir)
         self.pub = self.bus.publisher(self.key(keys.FORECAST), frame_id="odom")

@@ -185,16 +185,19 @@ def load(directory: str | Path, name: str) -> WeightsPackage:
     st_path, meta_path = d / f"{name}.safetensors", d / f"{name}.json"
     if not st_path.exists() or not meta_path.exists():
         raise FileNotFoundError(f"no weights {name!r} in {d} (need {st_path.name} and {meta_path.name})")
-    meta = json.loads(meta_path.read_text())
     core = {"model", "architecture", "version", "sha256", "metrics", "signature", "signer"}
-    return WeightsPackage(
-        model=meta["model"],
-        architecture=meta["architecture"],
-        version=int(meta["version"]),
-        safetensors=st_path.read_bytes(),
-        sha256=meta["sha256"],
-        metrics=meta.get("metrics", {}),
-        signature=bytes.fromhex(meta.get("signature", "")),
-        signer=meta.get("signer", ""),
-        meta={k: v for k, v in meta.items() if k not in core},
-    )
+    try:
+        meta = json.loads(meta_path.read_text())
+        return WeightsPackage(
+            model=meta["model"],
+            architecture=meta["architecture"],
+            version=int(meta["version"]),
+            safetensors=st_path.read_bytes(),
+            sha256=meta["sha256"],
+            metrics=meta.get("metrics", {}),
+            signature=bytes.fromhex(meta.get("signature", "")),
+            signer=meta.get("signer", ""),
+            meta={k: v for k, v in meta.items() if k not in core},
+        )
+    except (ValueError, KeyError, TypeError, AttributeError) as e:  # not JSON, or not a package's header
+        raise WeightsRejected("format", f"{meta_path}: {type(e).__name__}: {e}") from None

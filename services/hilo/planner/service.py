@@ -23,7 +23,7 @@ import numpy as np
 from hilo.algorithms.planner import Planner, PlannerConfig
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.service import Service, ServiceConfig, run
+from hilo.core.service import BadConfiguration, Service, ServiceConfig, run
 from hilo.models import policy as policy_model
 from hilo.models import weights
 from hilo.models.threads import use_torch_threads
@@ -85,13 +85,20 @@ class PlannerService(Service):
         use_torch_threads(c.torch_threads)
         policy = None
         if c.planner.mode in ("policy_mpc", "imitation"):
+            # Missing or rejected weights at start are a configuration error (exit 2): no restart
+            # brings them, so `hilo launch` must not restart the planner in a loop.
             try:
-                pkg = weights.load(c.save_dir or c.weights_dir, "policy")
-            except FileNotFoundError:
-                pkg = weights.load(c.weights_dir, "policy")  # refuses clearly when absent too
-            policy = weights.verify(
-                pkg, policy_model.build, expected_model="policy", trusted_keys=self._trusted()
-            )
+                try:
+                    pkg = weights.load(c.save_dir or c.weights_dir, "policy")
+                except FileNotFoundError:
+                    pkg = weights.load(c.weights_dir, "policy")
+                policy = weights.verify(
+                    pkg, policy_model.build, expected_model="policy", trusted_keys=self._trusted()
+                )
+            except FileNotFoundError as e:
+                raise BadConfiguration(self.name, f"{e}; run `hilo train policy`") from None
+            except (weights.WeightsRejected, OSError) as e:
+                raise BadConfiguration(self.name, f"policy weights: {e}") from None
             self.policy_version = str(pkg.version)
             log.info("policy v%s loaded (%s)", pkg.version, json.dumps(pkg.architecture))
         if c.planner.mode == "kinematic" and c.kinematic_gains_file and Path(c.kinematic_gains_file).exists():
