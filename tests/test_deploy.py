@@ -84,6 +84,10 @@ def test_the_rollator_drives_real_hardware():
     measured = dataclasses.replace(
         drive, wheels=dataclasses.replace(drive.wheels, geometry=DiffDriveGeometry(0.125, 0.58))
     )
+    # as is the motors' current limit, which drive sends the axes with their speed limit before arming
+    with pytest.raises(ValueError, match="motors' current limit"):
+        measured.validate()
+    measured.wheels.device_current_limit_a = 15.0
     measured.validate()
     # and so is where its laser sits
     from hilo.sensing.service import LaserMount, SensingConfig

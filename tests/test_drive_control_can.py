@@ -81,7 +81,7 @@ class SimRig:
     def drive_frames(self, cmd=None, after=-1.0):
         """(t, decoded) of what drive sent (the sniffer also sees the ODrives' own frames), after t."""
         ours = (cs.Cmd.SET_INPUT_VEL, cs.Cmd.SET_INPUT_TORQUE, cs.Cmd.SET_AXIS_STATE, cs.Cmd.CLEAR_ERRORS,
-                cs.Cmd.SET_CONTROLLER_MODE, cs.Cmd.ESTOP)  # fmt: skip
+                cs.Cmd.SET_CONTROLLER_MODE, cs.Cmd.ESTOP, cs.Cmd.SET_LIMITS)  # fmt: skip
         return [(t, cs.decode(f)) for t, f in self.sniffed
                 if f.cmd in ours and (cmd is None or f.cmd == cmd) and t > after]  # fmt: skip
 
@@ -113,13 +113,14 @@ def test_frames_use_cansimple_ids(rig):
         (n << 5) | c
         for n in (0, 1)
         for c in (  # no Clear_Errors: nothing was latched, and drive clears nothing unasked
+            cs.Cmd.SET_LIMITS,
             cs.Cmd.SET_CONTROLLER_MODE,
             cs.Cmd.SET_INPUT_VEL,
             cs.Cmd.SET_AXIS_STATE,
         )
     }
     assert ids == expected
-    assert {0x001, 0x009, 0x021, 0x029, 0x00D, 0x02D, 0x007, 0x027} <= ids
+    assert {0x001, 0x009, 0x021, 0x029, 0x00D, 0x02D, 0x007, 0x027, 0x00F, 0x02F} <= ids
     # the mirrored right motor turns backwards for forward motion
     last = {f.node_id: cs.decode(f) for _, f in rig.sniffed if f.cmd == cs.Cmd.SET_INPUT_VEL}
     assert last[0].vel_revps > 0 > last[1].vel_revps
@@ -529,3 +530,56 @@ def test_a_latched_estop_or_axis_fault_is_never_cleared_and_drive_refuses_to_arm
 def test_left_and_right_must_be_two_axes(rig):
     with pytest.raises(ValueError, match="two axes"):
         DriveController(rig.ctl.left, rig.ctl.left)
+
+
+def test_every_arming_sends_the_axes_their_own_limits_first_and_they_hold_whatever_drive_sends(rig):
+    """Set_Limits goes out before each arm request, with the wheels' speed limit 1.5 x drive's own (in
+    motor turns/s) and the configured current limit; the emulated axes then clamp a setpoint far above
+    drive's limits (drive's limiter bypassed, as a bug would) to their own limit."""
+    cfg: DriveConfig = rig.ctl.config
+    rig.advance(0.1)
+    rig.ctl.start(rig.t)
+    rig.advance(1.0, on_tick=lambda t: rig.ctl.command(0.0, 0.0, t))
+    sent = rig.drive_frames()
+    for node in (0, 1):
+        mine = [(t, type(m).__name__) for t, m in sent if m.node_id == node]
+        names = [n for _, n in mine]
+        assert names.index("SetLimits") < names.index("SetAxisState")  # limits before closed loop
+        lim = next(m for _, m in sent if m.node_id == node and isinstance(m, cs.SetLimits))
+        want_revps = 1.5 * cfg.limits.max_wheel_speed_radps / TWO_PI
+        assert lim.velocity_limit_revps == pytest.approx(want_revps, rel=1e-6)
+        assert lim.current_limit_a == cfg.device_current_limit_a == 20.0
+        ax = rig.emu.axis(node)
+        assert ax.vel_limit_revps == pytest.approx(want_revps, rel=1e-6) and ax.current_limit_a == 20.0
+    # drive's own limiter bypassed: 100 rad/s asked of the left wheel straight through its actuator,
+    # every 10 ms (each setpoint frame feeds the watchdog)
+    for _ in range(200):
+        rig.ctl.left.set_velocity(100.0)
+        rig.advance(rig.t + 0.01, tick_every=None)
+    assert rig.emu.axis(0).armed
+    assert rig.emu.axis(0).vel_radps == pytest.approx(1.5 * cfg.limits.max_wheel_speed_radps, rel=0.02)
+
+
+def test_the_axes_limits_must_be_set_and_sit_above_drives_own():
+    with pytest.raises(ValueError, match="current limit"):
+        DriveConfig(device_current_limit_a=math.nan).validate()
+    with pytest.raises(ValueError, match="below max_wheel_speed_radps"):
+        DriveConfig(device_vel_limit_radps=10.0).validate()
+    DriveConfig(device_vel_limit_radps=20.0).validate()
+    assert DriveConfig(device_vel_limit_radps=20.0).device_vel_limit() == 20.0
+    with pytest.raises(ValueError, match="device_vel_limit_radps"):
+        JointDriveConfig(device_vel_limit_radps=0.0).validate()
+    assert JointDriveConfig().device_vel_limit() == 25.0
+
+
+def test_the_joint_axis_gets_its_limits_before_arming_too():
+    r = SimRig(nodes=(4,), joint=True)
+    try:
+        r.advance(0.1)
+        r.ctl.start(r.t)
+        r.advance(0.5, on_tick=lambda t: r.ctl.command(0.0, t))
+        names = [type(m).__name__ for _, m in r.drive_frames()]
+        assert names.index("SetLimits") < names.index("SetAxisState")
+        assert r.emu.axis(4).vel_limit_revps == pytest.approx(25.0 / TWO_PI)
+    finally:
+        r.close()

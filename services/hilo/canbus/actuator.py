@@ -78,6 +78,11 @@ class Actuator(abc.ABC):
         """Leave closed-loop control (motor unpowered, free to turn)."""
 
     @abc.abstractmethod
+    def set_limits(self, vel_limit_radps: float, current_limit_a: float) -> None:
+        """The limits the axis enforces itself, whatever setpoint reaches it: speed at the output
+        (rad/s) and motor current (A). A backstop below which drive's own limits act first."""
+
+    @abc.abstractmethod
     def set_velocity(self, vel_radps: float) -> None: ...
 
     @abc.abstractmethod
@@ -288,6 +293,17 @@ class ODriveCanSimpleActuator(Actuator):
 
     def disarm(self) -> None:
         self.network.send(cs.SetAxisState(self.node_id, cs.AxisState.IDLE))
+
+    def set_limits(self, vel_limit_radps: float, current_limit_a: float) -> None:
+        # Set_Limits writes controller.config.vel_limit (motor turns/s) and motor.config.current_lim;
+        # in velocity control the firmware clamps the setpoint to the former, in torque control its
+        # velocity limiter fades the torque there.
+        if not (math.isfinite(vel_limit_radps) and vel_limit_radps > 0):
+            raise ValueError(f"{self.name}: velocity limit {vel_limit_radps!r} must be positive")
+        if not (math.isfinite(current_limit_a) and current_limit_a > 0):
+            raise ValueError(f"{self.name}: current limit {current_limit_a!r} must be positive")
+        revps = vel_limit_radps * self.gear_ratio / TWO_PI
+        self.network.send(cs.SetLimits(self.node_id, revps, float(current_limit_a)))
 
     def set_velocity(self, vel_radps: float) -> None:
         self._send_setpoint(cs.SetInputVel(self.node_id, self._to_motor_revps(self._finite(vel_radps)), 0.0))

@@ -69,9 +69,29 @@ class ArmingConfig:
     arm_timeout_s: float = 2.0
     arm_retry_s: float = 0.5  # an arm request unanswered this long is sent again (a lost frame) ...
     arm_confirm_s: float = 1.5  # ... and an axis not in closed loop this long after the first, a fault
+    # The limits each axis enforces itself, sent (CANSimple Set_Limits) before every arm request: the
+    # last guard should drive's own limiter be bypassed (a bug, a corrupted frame) or the wheels be
+    # pushed. Drive's limits sit below them and act first. The current limit is the motors' own rating
+    # (A): 20 A is the emulated hub motor's (10 N m); a real deployment writes its motors' value in, and
+    # nan (its "not set") refuses to start. The speed limit is at the output (rad/s); the wheels derive
+    # it from drive's own when it is 0.
+    device_current_limit_a: float = 20.0
+    device_vel_limit_radps: float = 0.0
+
+    def device_vel_limit(self) -> float:
+        """The axes' own speed limit at the output (rad/s)."""
+        return self.device_vel_limit_radps
 
     def validate(self) -> None:
         _require_positive(self, "heartbeat_timeout_s", "arm_timeout_s", "arm_retry_s", "arm_confirm_s")
+        if not (math.isfinite(self.device_current_limit_a) and self.device_current_limit_a > 0):
+            raise ValueError(
+                f"device_current_limit_a = {self.device_current_limit_a!r}: write in the motors' current "
+                "limit (A, their rating; what the ODrive's motor.config.current_lim is set to)"
+            )
+        v = self.device_vel_limit_radps
+        if not (math.isfinite(v) and v >= 0 and self.device_vel_limit() > 0):
+            raise ValueError(f"device_vel_limit_radps = {v!r} must be positive (the wheels': or 0, derived)")
 
 
 @dataclass
@@ -85,11 +105,26 @@ class DriveConfig(ArmingConfig):
     # than one held and one coasting, on which a rollator pivots when pushed
     hold_before_disarm_s: float = 0.3
 
+    #: device_vel_limit_radps 0: the wheels' own limit is this much above drive's max_wheel_speed_radps
+    #: (ODrive trips an overspeed error at vel_limit x vel_limit_tolerance, 1.2 by default: a rollator
+    #: pushed downhill past 1.8 x 16 rad/s, 2.9 m/s at r = 0.1 m, is disarmed by its firmware)
+    DEVICE_VEL_MARGIN = 1.5
+
+    def device_vel_limit(self) -> float:
+        if self.device_vel_limit_radps > 0:
+            return self.device_vel_limit_radps
+        return self.DEVICE_VEL_MARGIN * self.limits.max_wheel_speed_radps
+
     def validate(self) -> None:
-        super().validate()
         self.geometry.validate()
         self.limits.validate()
+        super().validate()
         _require_positive(self, "estimate_timeout_s", "hold_before_disarm_s")
+        if self.device_vel_limit() < self.limits.max_wheel_speed_radps:
+            raise ValueError(
+                f"device_vel_limit_radps = {self.device_vel_limit_radps!r} is below max_wheel_speed_radps "
+                f"= {self.limits.max_wheel_speed_radps!r}: the axes would clip drive's own ramp"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -301,6 +336,9 @@ class _AxisWatch:
         st = a.status()
         if st is not None and st.error and st.watchdog_only and self.config.clear_watchdog_error_on_start:
             a.clear_errors()
+        # the axis' own limits with every arm request: an ODrive power-cycled since (its configuration
+        # reloaded from flash) gets them again
+        a.set_limits(self.config.device_vel_limit(), self.config.device_current_limit_a)
         a.arm(self.kind, setpoint)
 
     def arm(self, t: float, setpoints: tuple[float, ...]) -> None:
@@ -344,6 +382,10 @@ def _fresh(e: AxisEstimate, t: float, timeout: float) -> bool:
 @dataclass
 class JointDriveConfig(ArmingConfig):
     limits: TorqueLimits = field(default_factory=TorqueLimits)
+    # The joint axis' own speed limit (rad/s at the output): in torque control ODrive fades the torque to
+    # zero there. 25 rad/s is the emulator's default (4 turns/s), far above the arm's reaches; a real
+    # joint writes in what its user may be moved at.
+    device_vel_limit_radps: float = 25.0
 
 
 @dataclass(frozen=True, slots=True)
