@@ -106,3 +106,46 @@ def test_the_rollator_drives_real_hardware():
         assert [s.command for s in man.service if s.name == name] == [
             s.command for s in sim.service if s.name == name
         ]
+
+
+def test_the_rollators_system_files_agree_with_its_configuration():
+    """The boot-time files (systemd-networkd for can0, udev for the laser, the systemd unit) say what
+    the services' configuration says: the CAN interface and bit rate drive opens, the device name the
+    laser opens, the manifest the unit launches, a stop timeout that lets drive ramp down first."""
+    import configparser
+    import re
+
+    from hilo.drive.service import DriveServiceConfig
+    from hilo.laser.service import LaserConfig
+
+    system = DEPLOY / "rollator" / "system"
+
+    def ini(path):
+        cp = configparser.ConfigParser(interpolation=None, strict=False)
+        cp.optionxform = str  # systemd keys are case-sensitive
+        cp.read_string(path.read_text())
+        return cp
+
+    drive = configlib.load(DriveServiceConfig, DEPLOY / "rollator" / "drive.toml")
+    net = ini(system / "80-hilo-can0.network")
+    assert net["Match"]["Name"] == drive.can.channel
+    assert int(net["CAN"]["BitRate"]) == drive.can.bitrate
+
+    laser = configlib.load(LaserConfig, DEPLOY / "rollator" / "laser.toml")
+    rules = [line for line in (system / "99-hilo-hokuyo.rules").read_text().splitlines()
+             if line.strip() and not line.startswith("#")]  # fmt: skip
+    assert len(rules) == 1 and 'ATTRS{idVendor}=="15d1"' in rules[0]  # Hokuyo's USB vendor id
+    link = re.search(r'SYMLINK\+="([^"]+)"', rules[0]).group(1)
+    assert "/dev/" + link == laser.port
+
+    unit = ini(system / "hilo-rollator.service")["Service"]
+    man = launch.load_manifest(DEPLOY / "rollator.toml")
+    assert unit["ExecStart"].split()[1:] == ["launch", "deploy/rollator.toml"]
+    assert (Path(unit["WorkingDirectory"]) / unit["ExecStart"].split()[0]).parts[-3:] == (
+        ".venv",
+        "bin",
+        "hilo",
+    )
+    assert unit["KillMode"] == "mixed" and unit["KillSignal"] == "SIGTERM"  # the launcher stops the rest
+    assert float(unit["TimeoutStopSec"]) > man.launch.stop_timeout_s
+    assert unit["Restart"] == "no"  # as drive in the manifest: restarting the walker is a person's call

@@ -11,7 +11,10 @@ Three interfaces (``CanConfig.interface``):
   ``python -m hilo.canbus.interfaces serve``). Only 127.0.0.1 is accepted, for both server and
   clients; python-can's own server default (0.0.0.0) is never used, and nothing is multicast.
 - ``socketcan``: the robot's SocketCAN interface (``channel`` e.g. ``can0``); its bitrate is set
-  by the OS (``ip link set can0 type can bitrate 500000``), not here.
+  by the OS (``ip link set can0 type can bitrate 500000``), not here. Before opening it, the link is
+  read (``ip -details -json link show``): an interface that is missing, down, not CAN, bus-off or at
+  another bitrate than ``CanConfig.bitrate`` (the ODrives') is refused, saying how to fix it, rather
+  than opened to frames no ODrive would ever read.
 
 A bad configuration raises :class:`CanConfigError` naming the field and what is allowed.
 """
@@ -19,6 +22,7 @@ A bad configuration raises :class:`CanConfigError` naming the field and what is 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import subprocess
@@ -90,9 +94,70 @@ class CanConfig:
         return f"ws://{self.host}:{self.port}/"
 
 
+def socketcan_link_problem(ip_json: str, channel: str, bitrate: int) -> str | None:
+    """Why the SocketCAN interface cannot carry the ODrives' frames, read from the output of
+    ``ip -details -json link show CHANNEL``, or None when it can (a virtual ``vcan`` has no bitrate:
+    it is taken as it is). Error-warning and error-passive are not refused: ODrives still powering up
+    leave frames unacknowledged, and drive waits for them."""
+    up = f"ip link set {channel} up type can bitrate {bitrate}"
+    try:
+        link = json.loads(ip_json)[0]
+        kind = (link.get("linkinfo") or {}).get("info_kind", "")
+        data = (link.get("linkinfo") or {}).get("info_data") or {}
+    except (ValueError, IndexError, KeyError, TypeError, AttributeError):
+        return f"cannot read the state of {channel} from `ip -details -json link show {channel}`"
+    if kind == "vcan":
+        return None
+    if kind != "can":
+        return f"{channel} is not a CAN interface (link type {link.get('link_type', kind or '?')})"
+    if "UP" not in link.get("flags", []):
+        return f"{channel} is down: bring it up with `{up}`"
+    actual = (data.get("bittiming") or {}).get("bitrate")
+    if actual != bitrate:
+        return (
+            f"{channel} runs at {actual} bit/s, the configuration (can.bitrate, the ODrives' "
+            f"can.config.baud_rate) says {bitrate}: `ip link set {channel} down` then `{up}`"
+        )
+    state = data.get("state", "")
+    if state in ("BUS-OFF", "STOPPED"):
+        return (
+            f"{channel} is {state} (wiring, termination or another node's bitrate): check them, then "
+            f"`ip link set {channel} down` and `{up} restart-ms 100`"
+        )
+    if state not in ("", "ERROR-ACTIVE"):
+        log.warning("%s is %s: frames go unacknowledged (are the ODrives powered?)", channel, state)
+    return None
+
+
+def check_socketcan(config: CanConfig) -> None:
+    """Refuse (CanConfigError) a SocketCAN interface that cannot carry the ODrives' frames; without
+    iproute2's `ip` the check is skipped, with a warning."""
+    try:
+        out = subprocess.run(
+            ["ip", "-details", "-json", "link", "show", config.channel],
+            capture_output=True,
+            text=True,
+            timeout=5.0,
+        )
+    except (OSError, subprocess.TimeoutExpired) as e:
+        log.warning("cannot check %s's state and bitrate (%s): opening it unchecked", config.channel, e)
+        return
+    if out.returncode != 0:
+        why = out.stderr.strip() or f"ip exited {out.returncode}"
+        raise CanConfigError(
+            f"no CAN interface {config.channel!r} ({why}): is the adapter plugged in and its driver loaded?"
+        )
+    problem = socketcan_link_problem(out.stdout, config.channel, config.bitrate)
+    if problem:
+        raise CanConfigError(problem)
+
+
 def open_bus(config: CanConfig) -> can.BusABC:
-    """A python-can bus for ``config`` (validated first). The caller shuts it down."""
+    """A python-can bus for ``config`` (validated first; a SocketCAN interface checked first, see
+    :func:`check_socketcan`). The caller shuts it down."""
     config.validate()
+    if config.interface == "socketcan":
+        check_socketcan(config)
     try:
         if config.interface == "virtual":
             return can.Bus(interface="virtual", channel=config.channel, receive_own_messages=False)
