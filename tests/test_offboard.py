@@ -11,7 +11,7 @@ import subprocess
 import time
 
 import pytest
-from support import REPO, free_port, listening, spawn, stop, wait_for
+from support import HILO, REPO, free_port, listening, spawn, stop, wait_for
 
 from hilo.core import keys
 from hilo.core import messages as m
@@ -43,6 +43,12 @@ def link(tmp_path, monkeypatch):
     offboard_cfg = tmp_path / "offboard.json5"
     offboard_cfg.write_text(
         (ZENOH / "offboard.json5")
+        .read_text()
+        .replace("var/tls/", f"{tls}/")
+        .replace("tls/rollator.local:7448", tls_ep)
+    )
+    (tmp_path / "monitor.json5").write_text(  # a laptop watching, with its own certificate
+        (ZENOH / "monitor.json5")
         .read_text()
         .replace("var/tls/", f"{tls}/")
         .replace("tls/rollator.local:7448", tls_ep)
@@ -124,3 +130,51 @@ def test_offboard_manifest_runs_the_learner_against_the_robots_router(link):
     finally:
         code = stop(launcher, timeout=10)
     assert code == 0, launcher.stderr.read()[-2000:]
+
+
+def test_a_monitoring_laptop_sees_everything_and_can_put_nothing(link):
+    """deploy/zenoh/monitor.json5 with the hilo-monitor certificate: its subscriptions get the robot's
+    samples (and `hilo list` run with it sees the robot's services), but nothing it publishes, not even
+    what the offboard learner may, and no liveliness token it declares reaches the robot."""
+    tcp, _offboard_cfg, tmp_path = link
+    monitor_cfg = tmp_path / "monitor.json5"
+    tried = {
+        "cmd": (keys.key("walker1", keys.CMD), m.VelocityCommand(v=0.5, w=0.0)),
+        "assist_policy": (keys.weights("arm1", "assist_policy"), _weights()),
+        "health": (keys.health("walker1", "planner"), m.Health()),
+    }
+    with (
+        Bus(BusConfig(connect=[tcp]), robot="walker1", service="drive") as robot,
+        Bus(BusConfig(zenoh_config=str(monitor_cfg)), robot="walker1", service="monitor") as laptop,
+    ):
+        robot.declare_alive()
+        laptop.declare_alive()
+        reached = {name: [] for name in tried}
+        for name, (key, _msg) in tried.items():
+            robot.subscribe(key, lambda msg, _k, name=name: reached[name].append(msg))
+        seen = []
+        laptop.subscribe("hilo/walker1/odom", lambda msg, _k: seen.append(msg))
+        odom = robot.publisher(keys.key("walker1", keys.ODOM))
+        pubs = [(laptop.publisher(key), msg) for key, msg in tried.values()]
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not seen:
+            odom.put(m.Odometry())
+            for pub, msg in pubs:
+                pub.put(msg)
+            time.sleep(0.1)
+        for _ in range(5):
+            for pub, msg in pubs:
+                pub.put(msg)
+            time.sleep(0.05)
+        time.sleep(0.3)
+        alive = robot.alive_now(keys.alive_all("walker1"))
+        listed = subprocess.run(
+            [*HILO, "list", "--zenoh-config", str(monitor_cfg), "--duration", "1.5", "--json"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    assert seen  # it watches
+    assert {name: len(v) for name, v in reached.items()} == dict.fromkeys(tried, 0)  # and touches nothing
+    assert alive == [keys.alive("walker1", "drive")]  # its own token never reached the robot
+    assert listed.returncode == 0, listed.stderr[-2000:]
+    listing = json.loads(listed.stdout.strip().splitlines()[-1])
+    assert keys.alive("walker1", "drive") in listing["alive"]  # `hilo list` works through it

@@ -1,10 +1,12 @@
 #!/bin/sh
 # Certificates for the offboard link (deploy/zenoh/robot-offboard.json5, deploy/zenoh/offboard.json5):
-# a CA of this robot's own, the robot router's certificate, and the offboard machine's client
-# certificate, whose common name (hilo-offboard) is what the router's access control recognises.
+# a CA of this robot's own, the robot router's certificate, the offboard machine's client
+# certificate and a monitoring laptop's, whose common names (hilo-offboard, hilo-monitor) are what the
+# router's access control recognises.
 #   deploy/tls/make_certs.sh DIR ROBOT_NAME_OR_IP...
-# writes DIR/ca.pem, DIR/router.{pem,key}, DIR/offboard.{pem,key}. Keep DIR out of git (var/ is
-# ignored) and copy ca.pem + offboard.* to the offboard machine only. Keys are ECDSA P-256.
+# writes DIR/ca.pem, DIR/router.{pem,key}, DIR/offboard.{pem,key}, DIR/monitor.{pem,key}. Keep DIR
+# out of git (var/ is ignored); copy ca.pem + offboard.* to the offboard machine only, ca.pem +
+# monitor.* to the laptop only. Keys are ECDSA P-256.
 set -eu
 dir=$1
 shift
@@ -33,5 +35,6 @@ sign() {  # NAME CN EXTENSIONS
 sign router "$1" "subjectAltName=$san
 extendedKeyUsage=serverAuth"
 sign offboard hilo-offboard "extendedKeyUsage=clientAuth"
+sign monitor hilo-monitor "extendedKeyUsage=clientAuth"
 chmod 600 "$dir"/*.key
-echo "wrote $dir/ca.pem, $dir/router.pem, $dir/router.key, $dir/offboard.pem, $dir/offboard.key"
+echo "wrote $dir/ca.pem, $dir/router.pem, $dir/router.key, $dir/offboard.{pem,key}, $dir/monitor.{pem,key}"
