@@ -149,3 +149,29 @@ def test_the_rollators_system_files_agree_with_its_configuration():
     assert unit["KillMode"] == "mixed" and unit["KillSignal"] == "SIGTERM"  # the launcher stops the rest
     assert float(unit["TimeoutStopSec"]) > man.launch.stop_timeout_s
     assert unit["Restart"] == "no"  # as drive in the manifest: restarting the walker is a person's call
+
+
+@pytest.mark.parametrize("manifest", ["sim.toml", "rollator.toml"])
+def test_the_planners_rollouts_assume_the_limits_its_drive_enforces(manifest):
+    """planner.toml repeats the drive's acceleration limits for its unicycle rollouts (the planner does
+    not read drive.toml): a manifest whose drive enforces other limits than its planner assumes would
+    plan moves the wheels cannot make."""
+    from hilo.drive.service import DriveServiceConfig
+    from hilo.planner.service import PlannerServiceConfig
+
+    man = launch.load_manifest(DEPLOY / manifest)
+
+    def config_of(name, cls):
+        cmd = next(s for s in man.service if s.name == name).command
+        path = cmd[cmd.index("--config") + 1]
+        sets = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--set"]
+        return configlib.load(cls, DEPLOY.parent / path, sets)
+
+    lim = config_of("drive", DriveServiceConfig).wheels.limits
+    plan = config_of("planner", PlannerServiceConfig).planner
+    assert (plan.accel_v_mps2, plan.decel_v_mps2, plan.accel_w_radps2) == (
+        lim.max_accel_mps2,
+        lim.max_decel_mps2,
+        lim.max_yaw_accel_radps2,
+    )
+    assert plan.v_max <= lim.max_speed_mps and plan.w_max <= lim.max_yaw_rate_radps
