@@ -290,6 +290,19 @@ def test_command_filter_is_a_first_order_lag():
     f = Planner(_quiet_config(cmd_filter_tau_s=0.1), policy).plan(np.zeros(3), states, coupling)
     a = 1 - math.exp(-0.028 / 0.1)
     assert np.isclose(f.v, a * raw.v, atol=1e-6) and np.isclose(f.w, a * raw.w, atol=1e-6)
+    # the turn rate alone: v passes as planned, w through its own lag (with or without the other)
+    a_w = 1 - math.exp(-0.028 / 0.5)
+    fw = Planner(_quiet_config(cmd_filter_w_tau_s=0.5), policy).plan(np.zeros(3), states, coupling)
+    assert np.isclose(fw.v, raw.v, atol=1e-6) and np.isclose(fw.w, a_w * raw.w, atol=1e-6)
+    both = _quiet_config(cmd_filter_tau_s=0.1, cmd_filter_w_tau_s=0.5)
+    fb = Planner(both, policy).plan(np.zeros(3), states, coupling)
+    assert np.isclose(fb.v, a * raw.v, atol=1e-6) and np.isclose(fb.w, a_w * raw.w, atol=1e-6)
+    assert abs(raw.w) > 1e-3  # (a turn to filter)
+    # policy_mpc's alone: the mpc baseline's turn rate is not lagged
+    mpc = dict(mode="mpc", seed=2)
+    raw_mpc = Planner(PlannerConfig(**mpc)).plan(np.zeros(3), states, coupling)
+    f_mpc = Planner(PlannerConfig(**mpc, cmd_filter_w_tau_s=0.5)).plan(np.zeros(3), states, coupling)
+    assert abs(raw_mpc.w) > 1e-3 and f_mpc.w == raw_mpc.w
 
 
 def _same_draws_with_and_without(states, **extra):

@@ -122,6 +122,13 @@ class PlannerConfig:
     #: chosen first action reaches the base as jitter the reference rollator does not have. (Off:
     #: tau 0.1 s was worse in position, v and separation on training walks; the base ramps anyway.)
     cmd_filter_tau_s: float = 0.0
+    #: The same on policy_mpc's turn rate alone (0: w as cmd_filter_tau_s). The reference rollator turns
+    #: with the user's low-passed walking direction; the turn rates of the policy's samples, and the
+    #: MPC's pick among them, carry the forecasts' noise (deploy/sim/planner.toml: what it was measured
+    #: at). Not the `mpc` baseline's: its random walks around the last action are smooth by
+    #: construction, and lagged they lost users in ETH/UCY's turns (Table II, 3 seeds: position RMSE
+    #: 1.008 m against 0.335 m).
+    cmd_filter_w_tau_s: float = 0.0
     #: The base's acceleration limits in the rollouts (0: off, the paper's bare unicycle). The base
     #: ramps every command at these limits, so a rollout that jumps to its commanded speed predicts a
     #: position the robot cannot reach in the 0.28 s horizon; with them the MPC sees the ramp.
@@ -439,8 +446,15 @@ class Planner:
         v, w = float(plan[0, 0]), float(plan[0, 1])
         if c.cmd_filter_tau_s > 0:
             a = 1.0 - math.exp(-c.dt_s / c.cmd_filter_tau_s)
-            v, w = self.last_action + a * (np.array([v, w]) - self.last_action)
-            v, w = float(v), float(w)
+            v = float(self.last_action[0] + a * (v - self.last_action[0]))
+        w_tau = (
+            c.cmd_filter_w_tau_s
+            if c.cmd_filter_w_tau_s > 0 and c.mode == "policy_mpc"
+            else c.cmd_filter_tau_s
+        )
+        if w_tau > 0:
+            a = 1.0 - math.exp(-c.dt_s / w_tau)
+            w = float(self.last_action[1] + a * (w - self.last_action[1]))
         self.last_action = np.array([v, w])
         return PlanResult(
             v,
