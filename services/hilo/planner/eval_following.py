@@ -349,8 +349,9 @@ MPC_GRID = {
     "cost_along": (1.0,),
     "cost_lookahead_s": (1.0,),
     "cost_dw": (0.01,),
-    # of (0, 0.2, 0.3, 0.4, 0.5, 0.8) s with cost_terminal 5 (2026-12-24, seed 0: deploy/sim/planner.toml)
-    "cmd_filter_w_tau_s": (0.0, 0.3),
+    # 0.3 s scored best of (0, 0.2, 0.3, 0.4, 0.5, 0.8) here (2026-12-24, seed 0) and made the live chain
+    # weave: not deployed (deploy/sim/planner.toml)
+    "cmd_filter_w_tau_s": (0.0,),
 }
 
 
