@@ -542,8 +542,7 @@ def test_every_arming_sends_the_axes_their_own_limits_first_and_they_hold_whatev
     rig.advance(1.0, on_tick=lambda t: rig.ctl.command(0.0, 0.0, t))
     sent = rig.drive_frames()
     for node in (0, 1):
-        mine = [(t, type(m).__name__) for t, m in sent if m.node_id == node]
-        names = [n for _, n in mine]
+        names = [type(m).__name__ for _, m in sent if m.node_id == node]
         assert names.index("SetLimits") < names.index("SetAxisState")  # limits before closed loop
         lim = next(m for _, m in sent if m.node_id == node and isinstance(m, cs.SetLimits))
         want_revps = 1.5 * cfg.limits.max_wheel_speed_radps / TWO_PI

@@ -125,9 +125,9 @@ class PlannerConfig:
     #: The same on policy_mpc's turn rate alone (0: w as cmd_filter_tau_s). The reference rollator turns
     #: with the user's low-passed walking direction; the turn rates of the policy's samples, and the
     #: MPC's pick among them, carry the forecasts' noise (off: deploy/sim/planner.toml says what it
-    #: scored, and that the live chain wove with it). Not the `mpc` baseline's: its random walks around the last action are smooth by
-    #: construction, and lagged they lost users in ETH/UCY's turns (Table II, 3 seeds: position RMSE
-    #: 1.008 m against 0.335 m).
+    #: scored, and that the live chain wove with it). Not the `mpc` baseline's: its random walks around
+    #: the last action are smooth by construction, and lagged they lost users in ETH/UCY's turns
+    #: (Table II, 3 seeds: position RMSE 1.008 m against 0.335 m).
     cmd_filter_w_tau_s: float = 0.0
     #: The base's acceleration limits in the rollouts (0: off, the paper's bare unicycle). The base
     #: ramps every command at these limits, so a rollout that jumps to its commanded speed predicts a

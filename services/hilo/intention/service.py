@@ -64,16 +64,13 @@ class Intention(Service):
         try:
             hp = weights.load(c.weights_dir, c.humim)
             cp = weights.load(c.weights_dir, c.coupling)
+            self.predictor = IntentionPredictor.from_packages(hp, cp, trusted_keys=self._trusted())
         except FileNotFoundError as e:
             raise BadConfiguration(
                 self.name, f"no trained weights ({e}); run `hilo train humim` and `hilo train coupling`"
             ) from None
         except (weights.WeightsRejected, OSError) as e:
-            raise BadConfiguration(self.name, f"weights in {c.weights_dir} unreadable: {e}") from None
-        try:
-            self.predictor = IntentionPredictor.from_packages(hp, cp, trusted_keys=self._trusted())
-        except weights.WeightsRejected as e:
-            raise BadConfiguration(self.name, f"weights in {c.weights_dir} rejected: {e}") from None
+            raise BadConfiguration(self.name, f"weights in {c.weights_dir}: {e}") from None
         self.versions = {"humim": str(hp.version), "coupling": str(cp.version)}
         log.info("HuMIM v%s and coupling v%s loaded from %s", hp.version, cp.version, c.weights_dir)
         self.pub = self.bus.publisher(self.key(keys.FORECAST), frame_id="odom")
