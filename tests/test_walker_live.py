@@ -3,13 +3,14 @@ CAN -> emulated ODrive wheel axes -> odometry, and what drive does when the comm
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import time
 
 import numpy as np
 import pytest
-from support import free_port, spawn, stop, wait_for
+from support import HILO, free_port, spawn, stop, wait_for
 
 from hilo.core import keys
 from hilo.core import messages as m
@@ -182,3 +183,58 @@ def test_sensing_geometry_comes_from_its_configuration(router):
     assert len(sent) == 2
     d = svc.counters.dropped
     assert d["bad_scan_beam_count"] == 1 and d["bad_scan_geometry"] == 1
+
+
+def test_demo_stops_the_launch_in_order_once_the_walk_ends(tmp_path):
+    """`hilo demo`'s ending: the simulator holds the user where a (2 s) walk ended, flags it in the
+    truth, and the demo then stops the launch as Ctrl-C would, so that drive disarms the emulated
+    axes while the simulator still runs them: no axis is lost on the way out, and all exit 0."""
+    from hilo.tools import demo
+
+    port, can_port = free_port(), free_port()
+    walk = tmp_path / "walk.csv"
+    t = np.arange(0.0, 2.0, 0.028)
+    walk.write_text("".join(f"{x:.4f},{x:.4f},0.0,1.0,0.0\n" for x in t))
+    sim = ["sim", "walker", "--set", f'trajectory="csv:{walk}"', "--set", 'at_end="hold"', "--set", 'base="can"',
+           "--set", f"can.port={can_port}", "--set", 'wait_for=["drive"]', "--set", "start_delay_s=0.3"]  # fmt: skip
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(
+        "\n".join(
+            [
+                "[launch]",
+                'robot = "walker1"',
+                f'router = "tcp/127.0.0.1:{port}"',
+                "grace_s = 5.0",
+                "stop_timeout_s = 6.5",
+                "status_log_period_s = 0.0",
+                "[[service]]",
+                'name = "can"',
+                f'command = ["can", "serve", "--port", "{can_port}"]',
+                "alive = false",
+                "[[service]]",
+                'name = "sim"',
+                f"command = {json.dumps(sim)}",
+                'after = ["can"]',
+                'restart = "never"',
+                "[[service]]",
+                'name = "drive"',
+                f'command = ["drive", "--set", "can.port={can_port}"]',
+                'after = ["can", "sim"]',
+            ]  # fmt: skip
+        )
+        + "\n"
+    )
+    log = tmp_path / "launch.log"
+    command = [*HILO, "launch", str(manifest), "--exit-with", "sim", "--duration", "40"]
+    t0 = time.monotonic()
+    with log.open("w") as out:
+        code = demo.run_until_walk_ends(command, f"tcp/127.0.0.1:{port}", "walker1", stdout=out, stderr=out)
+    took = time.monotonic() - t0
+    text = log.read_text()
+    assert code == 0, text[-3000:]
+    assert took < 30.0, (
+        "the launch ran to --duration: the walk's end was not seen"
+    )  # 2 s walk + start and stop
+    assert "the walk has ended: the user stands there" in text
+    assert "drive disarmed" in text
+    assert "no heartbeat" not in text and "ERROR" not in text, text[-3000:]

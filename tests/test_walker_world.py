@@ -488,3 +488,29 @@ def test_demo_refuses_clearly_without_its_weights(tmp_path, monkeypatch, capsys)
     monkeypatch.setattr(demo.subprocess, "run", no_launch)
     assert demo.main(["--out", str(tmp_path / "out")]) == 2
     assert "hilo train policy" in capsys.readouterr().err
+
+
+def test_walk_summary_leaves_out_the_ticks_after_the_walk_ended():
+    """While the system stops after a walk (the user standing, `walk_ended`), the robot runs on past
+    a reference that has nothing left to follow: those ticks are not scored."""
+    from hilo.core import messages as m
+    from hilo.evaluation.walk_summary import WalkRun, summarise
+
+    run = WalkRun()
+    for k in range(20):
+        t = m.SimTruth(walk_ended=k >= 10)
+        t.header.source_stamp_ns = k + 1
+        t.robot.x, t.reference_rollator.x = (0.1 * k, 0.1 * k) if k < 10 else (0.1 * k, 0.9)
+        t.reference_coupling.separation = 0.6
+        t.user_com.x = t.robot.x - 0.6
+        run.truth.append(t)
+        h = m.HumanState()
+        h.header.source_stamp_ns = k + 1
+        h.com.x = -0.6  # the user 0.6 m behind the robot, in its (identity) odometry frame
+        run.human.append(h)
+    metrics, series = summarise(run)
+    assert metrics["following"]["position_rmse_m"] == pytest.approx(0.0, abs=1e-12)
+    assert metrics["following"]["separation_rmse_m"] == pytest.approx(0.0, abs=1e-12)
+    assert metrics["tracking"]["scans_count"] == metrics["tracking"]["estimates_count"] == 10
+    assert metrics["tracking"]["com_rmse_m"] == pytest.approx(0.0, abs=1e-12)
+    assert len(series["robot"]) == 10

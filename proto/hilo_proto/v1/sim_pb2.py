@@ -26,7 +26,7 @@ from hilo_proto.v1 import header_pb2 as hilo__proto_dot_v1_dot_header__pb2
 from hilo_proto.v1 import human_pb2 as hilo__proto_dot_v1_dot_human__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17hilo_proto/v1/sim.proto\x12\x07hilo.v1\x1a\x1ahilo_proto/v1/header.proto\x1a\x19hilo_proto/v1/human.proto\",\n\x05Pose2\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\r\n\x05theta\x18\x03 \x01(\x01\"\x93\x03\n\x08SimTruth\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.hilo.v1.Header\x12#\n\x08user_com\x18\x02 \x01(\x0b\x32\x11.hilo.v1.HumanCoM\x12!\n\x08left_leg\x18\x03 \x01(\x0b\x32\x0f.hilo.v1.Point2\x12\"\n\tright_leg\x18\x04 \x01(\x0b\x32\x0f.hilo.v1.Point2\x12\x1d\n\x05robot\x18\x05 \x01(\x0b\x32\x0e.hilo.v1.Pose2\x12*\n\x12reference_rollator\x18\x06 \x01(\x0b\x32\x0e.hilo.v1.Pose2\x12-\n\x12reference_coupling\x18\x07 \x01(\x0b\x32\x11.hilo.v1.Coupling\x12\x15\n\rstride_length\x18\x08 \x01(\x01\x12\x12\n\ngait_phase\x18\t \x01(\x01\x12\x12\n\ntrajectory\x18\n \x01(\t\x12\x0f\n\x07profile\x18\x0b \x01(\t\x12\r\n\x05theta\x18\x0c \x01(\x01\x12\x11\n\ttheta_dot\x18\r \x01(\x01\x12\x0e\n\x06target\x18\x0e \x01(\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17hilo_proto/v1/sim.proto\x12\x07hilo.v1\x1a\x1ahilo_proto/v1/header.proto\x1a\x19hilo_proto/v1/human.proto\",\n\x05Pose2\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\r\n\x05theta\x18\x03 \x01(\x01\"\xa7\x03\n\x08SimTruth\x12\x1f\n\x06header\x18\x01 \x01(\x0b\x32\x0f.hilo.v1.Header\x12#\n\x08user_com\x18\x02 \x01(\x0b\x32\x11.hilo.v1.HumanCoM\x12!\n\x08left_leg\x18\x03 \x01(\x0b\x32\x0f.hilo.v1.Point2\x12\"\n\tright_leg\x18\x04 \x01(\x0b\x32\x0f.hilo.v1.Point2\x12\x1d\n\x05robot\x18\x05 \x01(\x0b\x32\x0e.hilo.v1.Pose2\x12*\n\x12reference_rollator\x18\x06 \x01(\x0b\x32\x0e.hilo.v1.Pose2\x12-\n\x12reference_coupling\x18\x07 \x01(\x0b\x32\x11.hilo.v1.Coupling\x12\x15\n\rstride_length\x18\x08 \x01(\x01\x12\x12\n\ngait_phase\x18\t \x01(\x01\x12\x12\n\ntrajectory\x18\n \x01(\t\x12\x0f\n\x07profile\x18\x0b \x01(\t\x12\r\n\x05theta\x18\x0c \x01(\x01\x12\x11\n\ttheta_dot\x18\r \x01(\x01\x12\x0e\n\x06target\x18\x0e \x01(\x01\x12\x12\n\nwalk_ended\x18\x0f \x01(\x08\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -36,5 +36,5 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_POSE2']._serialized_start=91
   _globals['_POSE2']._serialized_end=135
   _globals['_SIMTRUTH']._serialized_start=138
-  _globals['_SIMTRUTH']._serialized_end=541
+  _globals['_SIMTRUTH']._serialized_end=561
 # @@protoc_insertion_point(module_scope)

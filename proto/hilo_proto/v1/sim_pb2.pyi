@@ -18,7 +18,7 @@ class Pose2(_message.Message):
     def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., theta: _Optional[float] = ...) -> None: ...
 
 class SimTruth(_message.Message):
-    __slots__ = ("header", "user_com", "left_leg", "right_leg", "robot", "reference_rollator", "reference_coupling", "stride_length", "gait_phase", "trajectory", "profile", "theta", "theta_dot", "target")
+    __slots__ = ("header", "user_com", "left_leg", "right_leg", "robot", "reference_rollator", "reference_coupling", "stride_length", "gait_phase", "trajectory", "profile", "theta", "theta_dot", "target", "walk_ended")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     USER_COM_FIELD_NUMBER: _ClassVar[int]
     LEFT_LEG_FIELD_NUMBER: _ClassVar[int]
@@ -33,6 +33,7 @@ class SimTruth(_message.Message):
     THETA_FIELD_NUMBER: _ClassVar[int]
     THETA_DOT_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
+    WALK_ENDED_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     user_com: _human_pb2.HumanCoM
     left_leg: _human_pb2.Point2
@@ -47,4 +48,5 @@ class SimTruth(_message.Message):
     theta: float
     theta_dot: float
     target: float
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., user_com: _Optional[_Union[_human_pb2.HumanCoM, _Mapping]] = ..., left_leg: _Optional[_Union[_human_pb2.Point2, _Mapping]] = ..., right_leg: _Optional[_Union[_human_pb2.Point2, _Mapping]] = ..., robot: _Optional[_Union[Pose2, _Mapping]] = ..., reference_rollator: _Optional[_Union[Pose2, _Mapping]] = ..., reference_coupling: _Optional[_Union[_human_pb2.Coupling, _Mapping]] = ..., stride_length: _Optional[float] = ..., gait_phase: _Optional[float] = ..., trajectory: _Optional[str] = ..., profile: _Optional[str] = ..., theta: _Optional[float] = ..., theta_dot: _Optional[float] = ..., target: _Optional[float] = ...) -> None: ...
+    walk_ended: bool
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., user_com: _Optional[_Union[_human_pb2.HumanCoM, _Mapping]] = ..., left_leg: _Optional[_Union[_human_pb2.Point2, _Mapping]] = ..., right_leg: _Optional[_Union[_human_pb2.Point2, _Mapping]] = ..., robot: _Optional[_Union[Pose2, _Mapping]] = ..., reference_rollator: _Optional[_Union[Pose2, _Mapping]] = ..., reference_coupling: _Optional[_Union[_human_pb2.Coupling, _Mapping]] = ..., stride_length: _Optional[float] = ..., gait_phase: _Optional[float] = ..., trajectory: _Optional[str] = ..., profile: _Optional[str] = ..., theta: _Optional[float] = ..., theta_dot: _Optional[float] = ..., target: _Optional[float] = ..., walk_ended: _Optional[bool] = ...) -> None: ...

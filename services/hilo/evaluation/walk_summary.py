@@ -57,8 +57,12 @@ def _nearest(stamps: list[int], s: int) -> int:
 
 
 def summarise(run: WalkRun) -> tuple[dict, dict]:
-    """(metrics, series): metrics per the --json convention, series for plotting."""
-    truth_by_stamp = {t.header.source_stamp_ns: t for t in run.truth}
+    """(metrics, series): metrics per the --json convention, series for plotting. Over the walk: the
+    ticks after its end (the user standing while the system stops, `SimTruth.walk_ended`) are left out,
+    as the reference rollator has no motion there to follow."""
+    truth = [t for t in run.truth if not t.walk_ended]
+    truth_by_stamp = {t.header.source_stamp_ns: t for t in truth}
+    walk_end_ns = max(truth_by_stamp, default=max((h.header.source_stamp_ns for h in run.human), default=0))
     odom_stamps = [o.header.source_stamp_ns for o in run.odom]
     est, tru, lost = [], [], 0
     for h in run.human:
@@ -79,19 +83,19 @@ def summarise(run: WalkRun) -> tuple[dict, dict]:
         tru.append((t.user_com.x, t.user_com.y))
     est, tru = np.array(est).reshape(-1, 2), np.array(tru).reshape(-1, 2)
     matched = len(est) + lost
-    robot = np.array([(t.robot.x, t.robot.y) for t in run.truth]).reshape(-1, 2)
-    ref = np.array([(t.reference_rollator.x, t.reference_rollator.y) for t in run.truth]).reshape(-1, 2)
-    user = np.array([(t.user_com.x, t.user_com.y) for t in run.truth]).reshape(-1, 2)
+    robot = np.array([(t.robot.x, t.robot.y) for t in truth]).reshape(-1, 2)
+    ref = np.array([(t.reference_rollator.x, t.reference_rollator.y) for t in truth]).reshape(-1, 2)
+    user = np.array([(t.user_com.x, t.user_com.y) for t in truth]).reshape(-1, 2)
     sep = np.hypot(*(robot - user).T) if len(robot) else np.zeros(0)
-    ref_sep = np.array([t.reference_coupling.separation for t in run.truth])
+    ref_sep = np.array([t.reference_coupling.separation for t in truth])
     metrics = {
         "tracking": {
             "com_rmse_m": float(np.sqrt(np.mean(np.sum((est - tru) ** 2, axis=1))))
             if len(est)
             else float("nan"),
             "tracked_frac": len(est) / matched if matched else 0.0,
-            "scans_count": len(run.truth),
-            "estimates_count": len(run.human),
+            "scans_count": len(truth),
+            "estimates_count": sum(h.header.source_stamp_ns <= walk_end_ns for h in run.human),
         },
         "following": {
             "position_rmse_m": float(np.sqrt(np.mean(np.sum((robot - ref) ** 2, axis=1))))

@@ -29,6 +29,8 @@ from hilo.sim.messages import scan_message, truth_message
 
 log = logging.getLogger(__name__)
 
+AT_END = ("exit", "loop", "hold")
+
 
 @dataclass
 class WheelAxes:
@@ -59,8 +61,11 @@ class SimWalkerConfig(ServiceConfig):
     start_ramp_s: float = 5.0
     #: Real-time factor: 1.0 plays the walk at the laser's own rate.
     rate: float = 1.0
-    #: Stop (exit 0) at the end of the walk; otherwise start it again.
-    exit_at_end: bool = True
+    #: At the end of the walk: "exit" (exit 0), "loop" (start it again), or "hold": the user stands
+    #: where the walk ended (the truth says `walk_ended`) and the base stays simulated until the
+    #: system is stopped, so that `hilo drive` ramps down and disarms emulated axes that are still
+    #: there, as on the robot (`hilo demo` stops the launch when it sees the walk end).
+    at_end: str = "exit"
 
 
 def load_user(spec: str, profile: ProfileConfig, start_ramp_s: float = 0.0) -> UserMotion:
@@ -154,6 +159,8 @@ class SimWalker(Service):
         c: SimWalkerConfig = self.config
         if c.base not in ("reference", "can"):
             raise ValueError(f"base must be reference or can, got {c.base!r}")
+        if c.at_end not in AT_END:
+            raise ValueError(f"at_end must be one of {', '.join(AT_END)}, got {c.at_end!r}")
         self.user = load_user(c.trajectory, c.profile, c.start_ramp_s)
         self.world = WalkerWorld(
             self.user, base="reference" if c.base == "reference" else "external", cfg=c.world
@@ -171,6 +178,7 @@ class SimWalker(Service):
             self.bus.watch_alive(keys.alive_all(c.robot), self._on_alive)
             log.info("the user waits for %s", ", ".join(c.wait_for))
         self.passes = 0
+        self._ended_logged = False
         log.info(
             "user %s (%s, %.1f s, legs from %s), base %s, %d beams every %.0f ms",
             self.user.source, c.profile.name, self.user.t[-1] - self.user.t[0], self.user.legs_from,
@@ -194,26 +202,39 @@ class SimWalker(Service):
                 self.t_start = now  # the start delay runs from here
         standing = self._waiting or now - self.t_start < c.start_delay_s
         pose = self.wheels.update(self.tick_period_s) if self.wheels is not None else None
-        if self.world.done:
-            if c.exit_at_end:
-                log.info("the walk has ended")
-                self.request_stop()
-                return
+        ended = self.world.done
+        if ended and c.at_end == "exit":
+            log.info("the walk has ended")
+            self.request_stop()
+            return
+        if ended and c.at_end == "loop":
             self.world.reset()
             self.passes += 1
-        if standing:  # the user stands at the start: scan the first frame without advancing
-            k = self.world.k
-            tick = self.world.step(pose=tuple(pose) if pose is not None else None)
-            self.world.k = k
+            ended = False
+        if ended and not self._ended_logged:
+            log.info("the walk has ended: the user stands there until the system stops")
+            self._ended_logged = True
+        world, pose = self.world, tuple(pose) if pose is not None else None
+        if standing or ended:  # the user stands (at the start, or where the walk ended): no advancing
+            k = world.k
+            world.k = min(k, world.n_ticks - 1)
+            tick = world.step(pose=pose)
+            world.k = k
         else:
-            tick = self.world.step(pose=tuple(pose) if pose is not None else None)
+            tick = world.step(pose=pose)
         stamp = m.now_ns()
         self.scan_pub.put(scan_message(self.geometry, tick.scan.ranges), source_stamp_ns=stamp)
-        truth = truth_message(tick, self.world, self.user.source, c.profile.name, standing)
+        truth = truth_message(tick, world, self.user.source, c.profile.name, standing or ended)
+        truth.walk_ended = ended
         self.truth_pub.put(truth, source_stamp_ns=stamp)
 
     def health_state(self) -> tuple[int, str]:
-        return m.health_pb2.SERVICE_STATE_OK, f"tick {self.world.k}/{self.world.n_ticks}, pass {self.passes}"
+        w = self.world
+        ended = ", walk ended" if w.done else ""
+        return (
+            m.health_pb2.SERVICE_STATE_OK,
+            f"tick {min(w.k, w.n_ticks)}/{w.n_ticks}, pass {self.passes}{ended}",
+        )
 
     def stop(self) -> None:
         if getattr(self, "wheels", None) is not None:

@@ -4,15 +4,19 @@ It launches the walker's services of `deploy/sim.toml` (router, CAN bus, sim, dr
 with their trained weights, intention and planner), a recorder of everything under hilo/walker1/**
 into MCAP, and `hilo hz` showing the tracked user live; the walk is 38 s of real ETH/UCY walking
 (recordings/ethucy_walk.csv).
-When the walk ends it prints a summary table against the simulator's ground truth and writes a plot
-of the paths, the MCAP recording and the summary as JSON into the output folder."""
+When the walk ends it stops the launch as Ctrl-C would (`run_until_walk_ends`), prints a summary table
+against the simulator's ground truth and writes a plot of the paths, the MCAP recording and the
+summary as JSON into the output folder."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import subprocess
 import sys
+import threading
+import time
 import tomllib
 from pathlib import Path
 
@@ -99,6 +103,35 @@ def missing_weights(
     return bad
 
 
+def run_until_walk_ends(command: list[str], router: str, robot: str, poll_s: float = 0.1, **popen) -> int:
+    """Runs the launch until the simulator reports the walk ended (SimTruth.walk_ended), then stops it
+    as Ctrl-C would: the launcher's stop waves let `hilo drive` ramp down and disarm the emulated
+    axes while the simulator still runs them. A launch that ends by itself (the sim failed: the
+    launch has --exit-with sim) ends this too; its exit code is returned."""
+    from hilo.core.bus import Bus, BusConfig
+    from hilo.tools.launch import _port_open
+
+    launch = subprocess.Popen(command, cwd=REPO_ROOT, **popen)
+    ended = threading.Event()
+    bus = None
+    try:
+        while launch.poll() is None and not ended.is_set():
+            if bus is None and _port_open(router):  # the launcher starts its router first
+                bus = Bus(BusConfig(connect=[router]), robot=robot, service="demo")
+                bus.subscribe(keys.truth(robot, "world"), lambda t, _k: t.walk_ended and ended.set())
+            time.sleep(poll_s)
+        if ended.is_set():
+            print("hilo demo: the walk has ended; stopping the walker", flush=True)
+            launch.send_signal(signal.SIGINT)
+        return launch.wait()
+    except KeyboardInterrupt:  # Ctrl-C reached the launcher too: it stops its services; wait for it
+        print("hilo demo: interrupted; stopping the walker (the summary covers the walk so far)", flush=True)
+        return launch.wait()
+    finally:
+        if bus is not None:
+            bus.close()
+
+
 def load_run(path: Path):
     from hilo.evaluation.walk_summary import WalkRun
     from hilo.tools.mcap_io import iter_messages
@@ -137,12 +170,12 @@ def main(argv: list[str] | None = None) -> int:
     (out / "demo.mcap").unlink(missing_ok=True)
     manifest = demo_manifest(out, args.robot, record=True, hz_period_s=args.hz_period)
     print(f"hilo demo: launching {manifest} (the walk lasts about a minute; Ctrl-C stops it)", flush=True)
-    launch = subprocess.run(
-        [sys.executable, "-m", "hilo.cli", "launch", str(manifest), "--exit-with", "sim"], cwd=REPO_ROOT
-    )
-    if launch.returncode != 0:
-        print(f"hilo demo: the walk did not complete (launch exited {launch.returncode})", file=sys.stderr)
-        return launch.returncode
+    router = tomllib.loads(manifest.read_text())["launch"]["router"]
+    command = [sys.executable, "-m", "hilo.cli", "launch", str(manifest), "--exit-with", "sim"]
+    code = run_until_walk_ends(command, router, args.robot)
+    if code != 0:
+        print(f"hilo demo: the walk did not complete (launch exited {code})", file=sys.stderr)
+        return code
     from hilo.evaluation.walk_summary import plot, summarise
 
     run = load_run(out / "demo.mcap")
