@@ -26,6 +26,8 @@ def test_deployed_planner_commands_lie_within_the_drive_limits():
     lim = _deployed_drive().limits
     assert planner.v_max <= lim.max_speed_mps
     assert planner.w_max <= lim.max_yaw_rate_radps  # the drive clipped 19 % of the demo's commands at 1.0
+    # its rollouts model the base's response as the evaluation's stepped base has it
+    assert (planner.response_delay_s, planner.response_tau_s) == (E.LIVE_CMD_DELAY_S, E.LIVE_RESPONSE_TAU_S)
 
 
 def test_eval_base_moves_under_the_deployed_drive_limits():
@@ -36,6 +38,11 @@ def test_eval_base_moves_under_the_deployed_drive_limits():
     assert b.alpha_max_radps2 == drive.limits.max_yaw_accel_radps2
     assert b.wheel_base_m == drive.geometry.track_width_m
     assert E.deployed_base_config(v_max=1.8).v_max_mps == 1.8
+    # ... and answers as the live chain did (make demo's commands against its ground truth)
+    assert (b.cmd_delay_s, b.response_tau_s) == (E.LIVE_CMD_DELAY_S, E.LIVE_RESPONSE_TAU_S)
+    assert 0 < b.cmd_delay_s < 0.028 and b.response_tau_s > 0
+    bare = E.deployed_base_config(live_response=False)
+    assert (bare.cmd_delay_s, bare.response_tau_s) == (0.0, 0.0)
 
 
 def test_base_brakes_at_its_decel_limit_and_sets_off_at_its_accel_limit():
@@ -71,7 +78,8 @@ def test_policy_mpc_follows_the_demo_straight_without_weaving_under_the_drive_li
     """Closed loop, stepped, as `hilo demo` runs it (deployed planner settings, the drive's limits,
     the leg tracker and intention models on simulated scans). Measured: position RMSE 0.21-0.22 m
     (seeds 0-2) with the deployed limits, 0.51-0.62 m with the former 1.0 rad/s and 1.0 rad/s^2,
-    the weave of the live demo."""
+    the weave of the live demo; 0.23-0.25 m once the base answered with the live chain's delay and
+    lag (and the rollouts modelled it)."""
     import torch
 
     from hilo.planner.train_policy import load_policy

@@ -437,3 +437,25 @@ def test_walk_dir_low_pass_holds_the_goal_ahead_through_the_sway():
     # a first-order low pass at tau 0.5 s passes a 0.6 Hz sway at 1 / sqrt(1 + (2 pi 0.6 0.5)^2) = 0.47
     gain = 1 / math.sqrt(1 + (2 * math.pi * 0.6 * 0.5) ** 2)
     assert spread[0.0] > 0.7 and spread[0.5] == pytest.approx(gain * spread[0.0], rel=0.15), spread
+
+
+def test_rollouts_model_the_bases_response():
+    """PlannerConfig.response_delay_s / response_tau_s: the command in effect runs the first part of the
+    first step, then the velocity closes on the setpoint as the stepped base's (BaseConfig) does."""
+    dt = 0.028
+    p = Planner(PlannerConfig(mode="mpc", dt_s=dt, response_delay_s=0.02))
+    p.last_action = np.array([0.2, 0.0])
+    u = torch.ones(1, 4, 2)
+    got = p._realised(u, np.array([0.2, 0.0]))[0]
+    f = 0.02 / dt
+    assert got[0].tolist() == pytest.approx([f * 0.2 + (1 - f), f * 0.0 + (1 - f)], rel=1e-6)
+    assert got[1:].flatten().tolist() == pytest.approx([1.0] * 6)
+    tau = 0.035
+    p = Planner(PlannerConfig(mode="mpc", dt_s=dt, response_tau_s=tau))
+    got = p._realised(u, np.array([0.0, 0.0]))[0, :, 0].numpy()
+    # the mean over each step of 1 - exp(-t / tau)
+    k = np.arange(4)
+    want = 1 - tau / dt * (np.exp(-k * dt / tau) - np.exp(-(k + 1) * dt / tau))
+    assert got == pytest.approx(want, rel=1e-5)
+    off = Planner(PlannerConfig(mode="mpc"))._realised(u, np.zeros(2))
+    assert math.isclose(off.sum().item(), 8.0)  # off: u itself

@@ -308,6 +308,37 @@ def test_base_acceleration_limits_and_arc():
     assert B.wheel_speeds(1.0, 1.0, cfg) == pytest.approx((1 - 0.275, 1 + 0.275))
 
 
+def test_base_response_delays_the_command_then_lags_it():
+    """BaseConfig's live response: a command takes effect cmd_delay_s into its step (the last one runs
+    until then), the setpoint moves under the limits, the velocity follows it through a first-order lag."""
+    fast = dict(a_max_mps2=1e4, alpha_max_radps2=1e4)  # the limits out of the way
+    # delay alone: the first step covers v (dt - delay), the next ones v dt
+    cfg = B.BaseConfig(cmd_delay_s=0.02, **fast)
+    s = B.step(B.BaseState(), 1.0, 0.0, DT, cfg)
+    sub = cfg.substep_s  # (the step integrates in substeps: a jump is placed to within one)
+    assert s.x == pytest.approx(1.0 * (DT - 0.02), abs=sub) and s.v == pytest.approx(1.0)
+    x0 = s.x
+    s = B.step(s, 1.0, 0.0, DT, cfg)
+    assert s.x - x0 == pytest.approx(1.0 * DT, abs=1e-9)
+    # ... and a new command waits the delay too: braking to 0 still runs 20 ms at the old speed
+    x0 = s.x
+    s = B.step(s, 0.0, 0.0, DT, cfg)
+    assert s.x - x0 == pytest.approx(0.02, abs=sub) and s.v == 0.0
+    # lag alone: the turn rate closes on its command as 1 - exp(-t / tau)
+    cfg = B.BaseConfig(response_tau_s=0.035, **fast)
+    s = B.BaseState()
+    for k in range(1, 6):
+        s = B.step(s, 0.0, 0.8, DT, cfg)
+        assert s.w == pytest.approx(0.8 * (1 - np.exp(-k * DT / 0.035)), rel=0.02)
+    assert s.setpoint == pytest.approx((0.0, 0.8)) and s.command == (0.0, 0.8)
+    # the limits act on the setpoint: with no lag, the speed ramps at a_max after the delay
+    cfg = B.BaseConfig(cmd_delay_s=0.01)
+    s = B.step(B.BaseState(), 1.0, 0.0, DT, cfg)
+    assert s.v == pytest.approx(cfg.a_max_mps2 * (DT - 0.01), abs=1e-9)
+    with pytest.raises(ValueError, match="cmd_delay_s"):
+        B.step(B.BaseState(), 1.0, 0.0, DT, B.BaseConfig(cmd_delay_s=DT))
+
+
 # ---- gait model and profiles ----
 
 

@@ -52,6 +52,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "hilo.planner.eval_following:main",
         "closed loop in simulation, every mode, like Table II",
     ),
+    "eval base-response": (
+        "hilo.evaluation.base_response:main",
+        "command delay and velocity lag of the base, fitted on a recording",
+    ),
     "bench planner": ("hilo.planner.bench_planner:main", "planner tick time against N_s and policy size"),
     "bench chain": (
         "hilo.tools.bench_chain:main",

@@ -138,6 +138,13 @@ class PlannerConfig:
     #: sets off (DriveLimits: 0.8 up, 0.5 down): a rollout that brakes at 0.8 predicts the robot back
     #: in place sooner than it gets there, and the next ticks brake on, too late and too long.
     decel_v_mps2: float = 0.0
+    #: The base's response in the rollouts, as the stepped evaluation's base has it (BaseConfig's
+    #: cmd_delay_s and response_tau_s; 0: off): the command still in effect runs the first
+    #: response_delay_s of the first step, and the velocity follows the limited setpoint through a
+    #: first-order lag, from the measured (v, w). Live, commands reach the wheels 25 ms after their
+    #: scan and the velocity lags them by 35 ms (eval_following.LIVE_CMD_DELAY_S, LIVE_RESPONSE_TAU_S).
+    response_delay_s: float = 0.0
+    response_tau_s: float = 0.0
     v_min: float = 0.0  # m/s: a rollator in front of its user does not back into them
     v_max: float = 1.5  # m/s: the walking users of the real data reach 1.2-1.6 m/s
     w_max: float = 1.2  # rad/s
@@ -278,6 +285,32 @@ class Planner:
         return torch.stack([u[..., 0].clamp(c.v_min, c.v_max), u[..., 1].clamp(-c.w_max, c.w_max)], dim=-1)
 
     def _realised(self, u: torch.Tensor, vw: np.ndarray) -> torch.Tensor:
+        """The base's mean velocities over each step under `u` (N, T, 2) from `vw`: the setpoints the
+        accel limits let it reach, through its response (`response_delay_s`, `response_tau_s`)."""
+        return self._responded(self._limited(u, vw), vw)
+
+    def _responded(self, sp: torch.Tensor, vw: np.ndarray) -> torch.Tensor:
+        c = self.config
+        if c.response_delay_s <= 0 and c.response_tau_s <= 0:
+            return sp
+        dt = c.dt_s
+        if c.response_delay_s > 0:  # the first step: the command in effect until the new one arrives
+            f = min(c.response_delay_s, dt) / dt
+            sp = sp.clone()
+            sp[:, 0] = f * torch.as_tensor(self.last_action, dtype=sp.dtype) + (1.0 - f) * sp[:, 0]
+        if c.response_tau_s <= 0:
+            return sp
+        decay = math.exp(-dt / c.response_tau_s)
+        mean_gain = c.response_tau_s / dt * (1.0 - decay)  # the step's mean of an exponential approach
+        y = torch.as_tensor(vw, dtype=sp.dtype).expand(sp.shape[0], 2)
+        out = []
+        for k in range(sp.shape[1]):  # over the T steps, never over samples
+            target = sp[:, k]
+            out.append(target + (y - target) * mean_gain)
+            y = target + (y - target) * decay
+        return torch.stack(out, dim=1)
+
+    def _limited(self, u: torch.Tensor, vw: np.ndarray) -> torch.Tensor:
         """The velocities the base reaches under `u` (N, T, 2) from `vw` within the accel limits."""
         c = self.config
         if c.accel_v_mps2 <= 0 and c.accel_w_radps2 <= 0:

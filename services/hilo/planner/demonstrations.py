@@ -137,7 +137,7 @@ class DemoConfig:
     #:   imitation 0.146 / 0.297 (w 0.251 / 0.286);
     #: - along 0.3, lateral 0.5, heading 0.4 (test L1 0.086): 0.126 / 0.259, imitation 0.150 / 0.282
     #:   (w 0.253 / 0.301).
-    #: Held out (Table II, 3 seeds), see services/hilo/planner/results/table2_*_real_perception.txt.
+    #: Held out (Table II, 3 seeds, the bare base): services/hilo/planner/results/table2_*_bare_base.txt.
     corrective_label: str = "tracking"
     #: (k_x 1/s, k_y 1/m^2, k_th 1/m): k_x the kinematic baseline's separation gain; k_y and k_th put
     #: the lateral error's response at natural frequency 2 v_r rad/s, critically damped.

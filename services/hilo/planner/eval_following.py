@@ -87,6 +87,7 @@ def closed_loop(
     perception: str = "real",
     stop: tuple[float, float] | None = None,
     reference: ReferenceConfig | None = None,
+    live_response: bool = True,
 ) -> Run:
     """One walk under one profile with one planner. `perception="real"`: the planner sees the leg
     tracker's estimate on the simulated scans and the intention models' forecasts (odometry exact);
@@ -94,7 +95,8 @@ def closed_loop(
     tracker has lost the user, the base gets `hilo planner`'s smooth stop, as live (`stop`: its
     deceleration and turn-rate decay; default: the deployed service's). `reference`: the world's
     reference rollator, the ground truth and the robot's start (default: the committed one, which the
-    policy's demonstrations follow)."""
+    policy's demonstrations follow). `live_response`: the base answers as the live chain's does (its
+    command delay and velocity lag, `deployed_base_config`); off: at once, under the limits alone."""
     stop_decel, stop_decay = stop if stop is not None else deployed_stop()
     user = user_from_trajectory(traj, profile=ProfileConfig(name=profile, seed=seed))
     if max_s is not None and user.t[-1] > max_s:
@@ -106,7 +108,11 @@ def closed_loop(
             user.heading[:n],
         )
         user.legs, user.feet = user.legs[:n], user.feet[:n]
-    wcfg = WorldConfig(seed=seed, base=deployed_base_config(v_max), reference=reference or ReferenceConfig())
+    wcfg = WorldConfig(
+        seed=seed,
+        base=deployed_base_config(v_max, live_response=live_response),
+        reference=reference or ReferenceConfig(),
+    )
     world = WalkerWorld(user, base="unicycle", cfg=wcfg)
     planner.config.v_max = v_max
     if planner.config.accel_v_mps2 > 0 or planner.config.accel_w_radps2 > 0:
@@ -115,6 +121,9 @@ def closed_loop(
         planner.config.accel_w_radps2 = world.cfg.base.alpha_max_radps2
         if planner.config.decel_v_mps2 > 0:  # braking: the base's own limit, else its acceleration's
             planner.config.decel_v_mps2 = world.cfg.base.d_max_mps2 or world.cfg.base.a_max_mps2
+    if planner.config.response_delay_s > 0 or planner.config.response_tau_s > 0:  # ... and its response
+        planner.config.response_delay_s = world.cfg.base.cmd_delay_s
+        planner.config.response_tau_s = world.cfg.base.response_tau_s
     T, dt = planner.config.horizon, world.dt
     tracker = NoisyTruthTracker(dt, seed=seed + 1)
     live = None
@@ -170,10 +179,24 @@ def closed_loop(
     return Run(pos, v, w, sep, ms, path if keep_path else None)
 
 
-def deployed_base_config(v_max: float | None = None, path: Path = DEPLOYED_DRIVE) -> BaseConfig:
+#: The live chain's response, measured on `make demo` (2026-12-24, one 38 s run, its MCAP): the
+#: truth's base velocity over each scan tick against the commands, fitted by the stepped base itself
+#: (`BaseConfig.cmd_delay_s` and `response_tau_s` over a grid, the drive's limits on): the best fit
+#: took effect 25 ms after the scan and followed with a 35 ms lag (rms residual v 0.023 m/s, w
+#: 0.028 rad/s; the bare unicycle, 0 and 0: 0.037 and 0.134). The scan-to-command latency alone was
+#: 12.6 ms p50 (15.3 p90); then drive's 10 ms tick, CAN, and the emulated ODrive's velocity loop.
+LIVE_CMD_DELAY_S = 0.025
+LIVE_RESPONSE_TAU_S = 0.035
+
+
+def deployed_base_config(
+    v_max: float | None = None, path: Path = DEPLOYED_DRIVE, live_response: bool = True
+) -> BaseConfig:
     """The stepped base under the twist limits of `hilo drive` as `path` configures it (the
     [wheels.limits] and [wheels.geometry] tables over `DriveLimits` / `DiffDriveGeometry`),
-    `v_max` overriding its speed limit. Read without importing the drive service (python-can)."""
+    `v_max` overriding its speed limit, and with `live_response` the live chain's command delay and
+    velocity lag (LIVE_CMD_DELAY_S, LIVE_RESPONSE_TAU_S). Read without importing the drive service
+    (python-can)."""
     import tomllib
 
     from hilo.algorithms.drive_control import DiffDriveGeometry, DriveLimits
@@ -182,7 +205,10 @@ def deployed_base_config(v_max: float | None = None, path: Path = DEPLOYED_DRIVE
     wheels = tomllib.loads(path.read_text()).get("wheels", {}) if path.exists() else {}
     limits = config.from_dict(DriveLimits, wheels.get("limits", {}), "wheels.limits.")
     geometry = config.from_dict(DiffDriveGeometry, wheels.get("geometry", {}), "wheels.geometry.")
-    return BaseConfig.from_drive(limits, geometry, v_max)
+    base = BaseConfig.from_drive(limits, geometry, v_max)
+    if live_response:
+        base.cmd_delay_s, base.response_tau_s = LIVE_CMD_DELAY_S, LIVE_RESPONSE_TAU_S
+    return base
 
 
 @functools.cache
@@ -237,6 +263,7 @@ def evaluate(
     perception="real",
     base=None,
     reference=None,
+    live_response=True,
 ):
     """{mode: {profile: [Run, ...]}} over all sources. Walk i runs with seed `seed * SEED_STRIDE + i` (the
     profile's draws, the tracker's, the planner's and torch's), so that runs of different seeds never
@@ -259,6 +286,7 @@ def evaluate(
                 max_s=max_s,
                 perception=perception,
                 reference=reference,
+                live_response=live_response,
             )
         )
     return out
@@ -497,6 +525,12 @@ def main(argv: list[str] | None = None) -> int:
         "sway (ReferenceConfig.walk_cutoff_hz 0: its walking direction the CoM's instantaneous velocity), "
         "the one results before 2026-12-21's sway-free default were measured against",
     )
+    ap.add_argument(
+        "--bare-base",
+        action="store_true",
+        help="the base takes each command at once under the drive's limits, without the live chain's command "
+        "delay and velocity lag (LIVE_CMD_DELAY_S, LIVE_RESPONSE_TAU_S), as results before 2026-12-24 were measured",
+    )
     ap.add_argument("--seed", type=int, default=0, help="first seed; it also picks the ETH/UCY tracks")
     ap.add_argument(
         "--seeds",
@@ -574,7 +608,8 @@ def main(argv: list[str] | None = None) -> int:
     per_seed = {}
     for seed in seeds:
         r = evaluate(sources, profiles, args.modes, policy, gains, seed, args.max_seconds,
-                     perception=args.perception, base=base, reference=reference)  # fmt: skip
+                     perception=args.perception, base=base, reference=reference,
+                     live_response=not args.bare_base)  # fmt: skip
         per_seed[seed] = pooled_rmse(r, profiles)
         for m in args.modes:
             for p in profiles:
@@ -609,7 +644,13 @@ def main(argv: list[str] | None = None) -> int:
         f"planner input: {'; '.join(flags)}",
         *held_note,
         f"base and planner speed limit {EVAL_V_MAX_MPS} m/s (the trials' healthy adults walk up to ~1.65 m/s); "
-        f"the base's other limits those of `hilo drive` ({DEPLOYED_DRIVE.name})",
+        f"the base's other limits those of `hilo drive` ({DEPLOYED_DRIVE.name}); "
+        + (
+            "it takes each command at once (--bare-base)"
+            if args.bare_base
+            else f"it answers as the live chain: each command {LIVE_CMD_DELAY_S * 1e3:.0f} ms after its scan, "
+            f"the velocity through a {LIVE_RESPONSE_TAU_S * 1e3:.0f} ms lag"
+        ),
         f"kinematic gains: {asdict(gains)}",
         f"planner settings: {args.planner_config or 'PlannerConfig defaults'}",
         f"reference rollator: {asdict(reference)}"
@@ -635,6 +676,7 @@ def main(argv: list[str] | None = None) -> int:
             "planner": asdict(dataclasses.replace(base, kinematic=gains)),
             "planner_config": str(args.planner_config or ""),
             "reference": asdict(reference),
+            "base": asdict(deployed_base_config(EVAL_V_MAX_MPS, live_response=not args.bare_base)),
             "input": flags,
             "faster_than_real_time": True,
         },

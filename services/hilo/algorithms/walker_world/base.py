@@ -1,4 +1,6 @@
-"""The rollator base: a differential drive as a unicycle with velocity and acceleration limits."""
+"""The rollator base: a differential drive as a unicycle with velocity and acceleration limits, and
+optionally the live chain's response: a command that reaches the wheels some time after the scan it
+answers, and wheels that follow their setpoint through their own velocity loop (first order)."""
 
 from __future__ import annotations
 
@@ -18,6 +20,15 @@ class BaseConfig:
     wheel_base_m: float = 0.55  # track width of a rollator; for wheel speeds
     #: Braking limit; None: a_max_mps2 (`hilo drive` brakes more gently than it sets off).
     d_max_mps2: float | None = None
+    #: How long after the start of a step its command takes effect (the previous one runs until
+    #: then): in the live chain, the services' computing from the scan on, drive's tick and CAN. Less
+    #: than one step. 0: at once, as the paper's unicycle.
+    cmd_delay_s: float = 0.0
+    #: The wheels' velocity loop, as a first-order lag (time constant, s) from the limited setpoint
+    #: to the base's velocity. 0: the setpoint is the velocity.
+    response_tau_s: float = 0.0
+    #: Integration step when either of the two above is on.
+    substep_s: float = 0.002
 
     @classmethod
     def from_drive(
@@ -42,6 +53,10 @@ class BaseState:
     theta: float = 0.0
     v: float = 0.0
     w: float = 0.0
+    #: With BaseConfig's response on: the setpoint under the drive's limits, which (v, w) lag, and the
+    #: command still in effect until the next one arrives (None: the setpoint is (v, w), no command yet).
+    setpoint: tuple[float, float] | None = None
+    command: tuple[float, float] | None = None
 
     @property
     def pose(self) -> tuple[float, float, float]:
@@ -73,8 +88,32 @@ def integrate(state: BaseState, v: float, w: float, dt: float) -> BaseState:
 
 
 def step(state: BaseState, cmd_v: float, cmd_w: float, dt: float, cfg: BaseConfig) -> BaseState:
-    v, w = limit(cmd_v, cmd_w, state, dt, cfg)
-    return integrate(state, v, w, dt)
+    if cfg.cmd_delay_s <= 0 and cfg.response_tau_s <= 0:
+        v, w = limit(cmd_v, cmd_w, state, dt, cfg)
+        return integrate(state, v, w, dt)
+    return _step_with_response(state, (cmd_v, cmd_w), dt, cfg)
+
+
+def _step_with_response(state: BaseState, cmd: tuple[float, float], dt: float, cfg: BaseConfig) -> BaseState:
+    """The step in substeps: the previous command until cmd_delay_s, then `cmd`; each substep the
+    setpoint moves towards the command under the limits and the velocity towards the setpoint."""
+    if not 0 <= cfg.cmd_delay_s < dt:
+        raise ValueError(f"cmd_delay_s must be in [0, {dt:g}) s, the step; got {cfg.cmd_delay_s:g}")
+    n = max(1, int(round(dt / cfg.substep_s)))
+    h = dt / n
+    a = 1.0 - np.exp(-h / cfg.response_tau_s) if cfg.response_tau_s > 0 else 1.0
+    sp = state.setpoint if state.setpoint is not None else (state.v, state.w)
+    old = state.command if state.command is not None else sp
+    s = BaseState(state.x, state.y, state.theta, state.v, state.w)
+    for i in range(n):
+        target = old if i * h < cfg.cmd_delay_s - 1e-12 else cmd
+        sp = limit(*target, BaseState(v=sp[0], w=sp[1]), h, cfg)
+        v = s.v + a * (sp[0] - s.v)
+        w = s.w + a * (sp[1] - s.w)
+        s = integrate(s, 0.5 * (s.v + v), 0.5 * (s.w + w), h)  # the substep's mean speeds
+        s.v, s.w = v, w
+    s.setpoint, s.command = sp, (float(cmd[0]), float(cmd[1]))
+    return s
 
 
 def wheel_speeds(v: float, w: float, cfg: BaseConfig) -> tuple[float, float]:

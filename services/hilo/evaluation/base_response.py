@@ -1,0 +1,194 @@
+"""`hilo eval base-response FILE.mcap`: how the base answers its velocity commands, from a recording.
+
+The model is the stepped base's (`walker_world.base.BaseConfig`): each command takes effect
+`cmd_delay_s` after the scan it answers (its source stamp), the setpoint moves towards it under
+`hilo drive`'s limits, and the velocity follows the setpoint through a first-order lag
+`response_tau_s`. The two are fitted over a grid against the base's measured (v, w): the
+simulator's ground truth when the recording has it (the robot's motion over each scan tick), else
+`hilo drive`'s odometry (the wheels' encoder estimates), which a recording on the robot has. The
+fitted pair is what `hilo eval following` gives its stepped base (`eval_following.LIVE_CMD_DELAY_S`,
+`LIVE_RESPONSE_TAU_S`) and what `hilo planner`'s rollouts model (`PlannerConfig.response_delay_s`,
+`response_tau_s`): measure it on the robot before trusting either there.
+
+Simulated at 2 ms, every grid point at once (numpy over the grid); the residual is the rms
+difference of the model's velocity (its mean over each tick, for the truth) and the measured one
+over the stretch from the first command to the last."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hilo.core.report import emit, format_table, run_info
+
+DEFAULT_DELAYS_S = tuple(np.round(np.arange(0.0, 0.0501, 0.005), 4))
+DEFAULT_TAUS_S = tuple(np.round(np.arange(0.0, 0.1001, 0.005), 4))
+SIM_STEP_S = 0.002
+
+
+@dataclass
+class Limits:
+    """The drive's twist limits the setpoint moves under (`DriveLimits` names)."""
+
+    max_accel_mps2: float = 0.8
+    max_decel_mps2: float = 0.5
+    max_yaw_accel_radps2: float = 3.0
+
+
+def simulate(
+    cmd_t: np.ndarray, cmd: np.ndarray, t0: float, t1: float, delays, taus, limits: Limits, h=SIM_STEP_S
+) -> tuple[np.ndarray, np.ndarray]:
+    """(times (K,), velocities (G, K, 2)) of the model for every (delay, tau) in the grid delays x
+    taus (G = len(delays) * len(taus), delay-major), from rest at t0 to t1. Commands cmd (N, 2) take
+    effect at cmd_t + delay and hold until the next."""
+    d = np.repeat(np.asarray(delays, float), len(taus))
+    tau = np.tile(np.asarray(taus, float), len(delays))
+    a = np.where(tau > 0, 1.0 - np.exp(-h / np.where(tau > 0, tau, 1.0)), 1.0)
+    times = np.arange(t0, t1, h)
+    # index of the command in effect at each time, per grid point: (G, K)
+    idx = np.searchsorted(cmd_t, times[None, :] - d[:, None], side="right") - 1
+    target = np.where((idx >= 0)[..., None], cmd[np.clip(idx, 0, None)], 0.0)  # (G, K, 2)
+    sp = np.zeros((len(d), 2))
+    vel = np.zeros((len(d), 2))
+    out = np.empty((len(d), len(times), 2))
+    up = np.array([limits.max_accel_mps2, limits.max_yaw_accel_radps2]) * h
+    down = np.array([limits.max_decel_mps2, limits.max_yaw_accel_radps2]) * h
+    for k in range(len(times)):
+        step = target[:, k] - sp
+        braking = step * sp < 0  # |v| falling: the drive's braking limit (w: the same either way)
+        lim = np.where(braking, down, up)
+        sp = sp + np.clip(step, -lim, lim)
+        vel = vel + a[:, None] * (sp - vel)
+        out[:, k] = vel
+    return times, out
+
+
+def fit(cmd_t, cmd, meas_t, meas, limits: Limits, delays=DEFAULT_DELAYS_S, taus=DEFAULT_TAUS_S,
+        meas_window_s: np.ndarray | None = None) -> dict:  # fmt: skip
+    """Best (delay, tau) by the sum of v's and w's rms residuals, each relative to its best over the
+    grid. meas (M, 2) at meas_t; meas_window_s (M,): each measurement is the mean over that long
+    before its stamp (the truth's motion over a tick), else the value at its stamp (odometry)."""
+    cmd_t, cmd, meas_t, meas = (np.asarray(x, float) for x in (cmd_t, cmd, meas_t, meas))
+    sel = (meas_t > cmd_t[0] + 1.0) & (meas_t <= cmd_t[-1])  # after a second of commands: settled
+    if sel.sum() < 20:
+        raise ValueError(f"too few measurements while commands ran ({int(sel.sum())}): nothing to fit")
+    times, vel = simulate(cmd_t, cmd, cmd_t[0] - 0.5, meas_t[sel][-1] + SIM_STEP_S, delays, taus, limits)
+    if meas_window_s is None:
+        pred = np.stack(
+            [np.stack([np.interp(meas_t[sel], times, g[:, j]) for j in range(2)], 1) for g in vel]
+        )
+    else:  # mean over the window: difference of the running integral
+        csum = np.cumsum(vel, axis=1) * SIM_STEP_S
+        ends, starts = meas_t[sel], meas_t[sel] - np.asarray(meas_window_s, float)[sel]
+        i1 = np.clip(np.searchsorted(times, ends) - 1, 0, len(times) - 1)
+        i0 = np.clip(np.searchsorted(times, starts) - 1, 0, len(times) - 1)
+        pred = (csum[:, i1] - csum[:, i0]) / np.maximum(times[i1] - times[i0], SIM_STEP_S)[None, :, None]
+    err = np.sqrt(np.mean((pred - meas[sel][None]) ** 2, axis=1))  # (G, 2)
+    score = err[:, 0] / err[:, 0].min() + err[:, 1] / err[:, 1].min()
+    grid = [(float(d), float(t)) for d in delays for t in taus]
+    order = np.argsort(score)
+    bare = grid.index((0.0, 0.0)) if (0.0, 0.0) in grid else None
+    best = int(order[0])
+    return {
+        "cmd_delay_s": grid[best][0],
+        "response_tau_s": grid[best][1],
+        "v_residual_rms_mps": float(err[best, 0]),
+        "w_residual_rms_radps": float(err[best, 1]),
+        "bare_v_residual_rms_mps": float(err[bare, 0]) if bare is not None else math.nan,
+        "bare_w_residual_rms_radps": float(err[bare, 1]) if bare is not None else math.nan,
+        "measurements_count": int(sel.sum()),
+        "top": [
+            {
+                "cmd_delay_ms": 1e3 * grid[i][0],
+                "response_tau_ms": 1e3 * grid[i][1],
+                "v_residual_rms_mps": float(err[i, 0]),
+                "w_residual_rms_radps": float(err[i, 1]),
+            }
+            for i in order[:5]
+        ],  # fmt: skip
+    }
+
+
+def from_recording(path: Path, source: str = "auto", limits: Limits | None = None) -> dict:
+    """Commands and the measured motion from a recording, fitted (`fit`); source: truth | odom | auto."""
+    from hilo.core import messages as m
+    from hilo.tools.mcap_io import iter_messages
+
+    cmds, truth, odom = [], [], []
+    for r in iter_messages(path):
+        try:
+            msg = m.decode(r.payload, r.encoding)
+        except m.InvalidMessage:
+            continue
+        if isinstance(msg, m.VelocityCommand):
+            cmds.append((msg.header.source_stamp_ns * 1e-9, msg.v, msg.w))
+        elif isinstance(msg, m.SimTruth) and not msg.walk_ended:
+            truth.append((msg.header.source_stamp_ns * 1e-9, msg.robot.x, msg.robot.y, msg.robot.theta))
+        elif isinstance(msg, m.Odometry):
+            odom.append((msg.header.source_stamp_ns * 1e-9, msg.v, msg.w))
+    if len(cmds) < 20:
+        raise ValueError(
+            f"{path}: {len(cmds)} velocity commands; a recording of the robot following is needed"
+        )
+    if source == "auto":
+        source = "truth" if len(truth) > 20 else "odom"
+    cmd = np.array(sorted(cmds))
+    limits = limits or Limits()
+    if source == "truth":
+        if len(truth) < 20:
+            raise ValueError(f"{path}: no simulator ground truth (hilo/<robot>/truth/world) to fit against")
+        tr = np.array(sorted(truth))
+        dt = np.diff(tr[:, 0])
+        v = np.hypot(*np.diff(tr[:, 1:3], axis=0).T) / dt
+        w = np.diff(np.unwrap(tr[:, 3])) / dt
+        res = fit(cmd[:, 0], cmd[:, 1:], tr[1:, 0], np.stack([v, w], 1), limits, meas_window_s=dt)
+    elif source == "odom":
+        if len(odom) < 20:
+            raise ValueError(f"{path}: no odometry (hilo/<robot>/odom) to fit against")
+        od = np.array(sorted(odom))
+        res = fit(cmd[:, 0], cmd[:, 1:], od[:, 0], od[:, 1:], limits)
+    else:
+        raise ValueError(f"source must be truth, odom or auto, got {source!r}")
+    res["source"] = source
+    res["commands_count"] = len(cmd)
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="hilo eval base-response", description=__doc__.splitlines()[0])
+    ap.add_argument("recording", type=Path, help="an MCAP with hilo/<robot>/cmd and the truth or odometry")
+    ap.add_argument("--source", default="auto", choices=("auto", "truth", "odom"),
+                    help="what the motion is measured by (auto: the truth if recorded, else odometry)")  # fmt: skip
+    ap.add_argument("--drive-config", type=Path, default=Path("deploy/sim/drive.toml"),
+                    help="the drive whose [wheels.limits] the setpoint moves under")  # fmt: skip
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    from hilo.planner.eval_following import deployed_base_config
+
+    try:
+        b = deployed_base_config(path=args.drive_config, live_response=False)
+        limits = Limits(b.a_max_mps2, b.d_max_mps2 or b.a_max_mps2, b.alpha_max_radps2)
+        res = from_recording(args.recording, args.source, limits)
+    except (ValueError, OSError) as e:
+        print(f"hilo eval base-response: {e}")
+        return 2
+    metrics = {k: v for k, v in res.items() if k not in ("top", "source")}
+    text = "\n".join(
+        [
+            f"{args.recording}: {res['commands_count']} commands, {res['measurements_count']} measurements "
+            f"({res['source']}), the setpoint under {limits}",
+            f"best fit: each command {1e3 * res['cmd_delay_s']:.0f} ms after its scan, the velocity through a "
+            f"{1e3 * res['response_tau_s']:.0f} ms lag; rms residual v {res['v_residual_rms_mps']:.4f} m/s, "
+            f"w {res['w_residual_rms_radps']:.4f} rad/s (at once, 0 and 0: {res['bare_v_residual_rms_mps']:.4f} "
+            f"and {res['bare_w_residual_rms_radps']:.4f})",
+            "",
+            format_table(res["top"]),
+        ]
+    )
+    emit(metrics, run_info({"recording": str(args.recording), "source": res["source"]}, files=[str(args.recording)]),
+         as_json=args.json, text=text)  # fmt: skip
+    return 0

@@ -1,0 +1,80 @@
+"""`hilo eval base-response`: the command delay and velocity lag fitted from a recording recover what
+the stepped base (walker_world.base) was given, from its motion per tick (as the simulator's truth) or
+from velocity samples (as odometry), through a real MCAP file."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hilo.algorithms.walker_world import base as B
+from hilo.evaluation import base_response as R
+
+DT = 0.028
+
+
+def _commands(n: int, seed: int = 0) -> np.ndarray:
+    """A planner's commands, one per scan: smooth speed changes with tick-to-tick jitter in w."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DT
+    v = np.clip(0.7 + 0.4 * np.sin(0.5 * t) + 0.05 * rng.standard_normal(n), 0.0, 1.5)
+    w = 0.6 * np.sin(0.8 * t) + 0.15 * rng.standard_normal(n)
+    return np.stack([v, w], 1)
+
+
+def _stepped(cmds: np.ndarray, delay: float, tau: float) -> np.ndarray:
+    """The stepped base's mean (v, w) over each tick (what the truth's poses give)."""
+    cfg = B.BaseConfig(v_max_mps=2.0, a_max_mps2=0.8, d_max_mps2=0.5, alpha_max_radps2=3.0,
+                       w_max_radps=2.0, cmd_delay_s=delay, response_tau_s=tau)  # fmt: skip
+    s, out = B.BaseState(), []
+    for c in cmds:
+        s0 = B.BaseState(0.0, 0.0, 0.0, s.v, s.w, s.setpoint, s.command)
+        s = B.step(s0, *c, DT, cfg)
+        out.append((np.hypot(s.x, s.y) / DT, s.theta / DT))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("delay, tau", [(0.025, 0.035), (0.01, 0.06), (0.0, 0.0)])
+def test_fit_recovers_the_stepped_bases_response_from_its_motion_per_tick(delay, tau):
+    cmds = _commands(600)
+    t = np.arange(len(cmds)) * DT
+    meas = _stepped(cmds, delay, tau)  # mean over [t_k, t_k + DT], stamped at its end
+    res = R.fit(t, cmds, t + DT, meas, R.Limits(), meas_window_s=np.full(len(t), DT))
+    assert res["cmd_delay_s"] == pytest.approx(delay, abs=0.0051)
+    assert res["response_tau_s"] == pytest.approx(tau, abs=0.0051)
+    if delay or tau:  # the same model, integrated alike (the bare step jumps to its limited speed at
+        # the tick's start instead, which the 2 ms simulation ramps: 0.03 rad/s apart on these w)
+        assert res["w_residual_rms_radps"] < 0.01
+        assert res["bare_w_residual_rms_radps"] > 3 * res["w_residual_rms_radps"]
+
+
+def test_cli_fits_a_recording_of_commands_and_odometry(tmp_path, capsys):
+    from hilo.core import messages as m
+    from hilo.tools.mcap_io import McapWriter
+
+    cmds = _commands(500, seed=1)
+    t = np.arange(len(cmds)) * DT
+    # odometry every 10 ms: the model's own velocity, sampled (delay 20 ms, lag 40 ms)
+    times, vel = R.simulate(t, cmds, -0.5, t[-1] + DT, [0.02], [0.04], R.Limits())
+    t0 = 1_800_000_000_000_000_000
+    path = tmp_path / "run.mcap"
+    with McapWriter(path) as w:
+        events = [(tk, "cmd", c) for tk, c in zip(t, cmds, strict=True)]
+        events += [(tk, "odom", vel[0, i]) for i, tk in enumerate(times) if i % 5 == 0 and tk > 0]
+        for tk, kind, x in sorted(events, key=lambda e: e[0]):
+            msg = m.VelocityCommand(v=x[0], w=x[1]) if kind == "cmd" else m.Odometry(v=x[0], w=x[1])
+            msg.header.source_stamp_ns = msg.header.publish_stamp_ns = t0 + int(round(tk * 1e9))
+            w.write_message(f"hilo/walker1/{kind}", msg)
+    assert R.main([str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["run"]["config"]["source"] == "odom"
+    assert out["metrics"]["cmd_delay_s"] == pytest.approx(0.02, abs=0.0051)
+    assert out["metrics"]["response_tau_s"] == pytest.approx(0.04, abs=0.0051)
+    # a recording without commands is refused clearly
+    empty = tmp_path / "empty.mcap"
+    with McapWriter(empty):
+        pass
+    assert R.main([str(empty)]) == 2
+    assert "velocity commands" in capsys.readouterr().out
