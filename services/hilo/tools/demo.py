@@ -132,6 +132,20 @@ def run_until_walk_ends(command: list[str], router: str, robot: str, poll_s: flo
             bus.close()
 
 
+def base_response(path: Path) -> dict:
+    """How this run's base answered its commands (`hilo eval base-response`): the stepped evaluation
+    assumes the delay and lag of the run it was fitted on (eval_following.LIVE_CMD_DELAY_S,
+    LIVE_RESPONSE_TAU_S); a slower machine shows here as a longer delay."""
+    from hilo.evaluation.base_response import from_recording
+
+    try:
+        r = from_recording(path, "truth")
+    except ValueError as e:  # too short a run to fit: said, not fatal
+        print(f"hilo demo: no base response fitted: {e}", file=sys.stderr)
+        return {}
+    return {k: r[k] for k in ("cmd_delay_s", "response_tau_s", "w_residual_rms_radps")}
+
+
 def load_run(path: Path):
     from hilo.evaluation.walk_summary import WalkRun
     from hilo.tools.mcap_io import iter_messages
@@ -180,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
 
     run = load_run(out / "demo.mcap")
     metrics, series = summarise(run)
+    metrics["base_response"] = base_response(out / "demo.mcap")
     plot(series, str(out / "demo_paths.png"), title="hilo demo: the simulated walker on a real ETH/UCY walk")
     rows = [{"what": f"{group}.{k}", "value": v} for group, d in metrics.items() for k, v in d.items()]
     text = "\n".join(
