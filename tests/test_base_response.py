@@ -24,15 +24,16 @@ def _commands(n: int, seed: int = 0) -> np.ndarray:
     return np.stack([v, w], 1)
 
 
-def _stepped(cmds: np.ndarray, delay: float, tau: float) -> np.ndarray:
-    """The stepped base's mean (v, w) over each tick (what the truth's poses give)."""
+def _stepped(cmds: np.ndarray, delay: float, tau: float, end_velocity: bool = False) -> np.ndarray:
+    """The stepped base's mean (v, w) over each tick (what the truth's poses give), or with
+    end_velocity its (v, w) at the end of each tick (what odometry samples)."""
     cfg = B.BaseConfig(v_max_mps=2.0, a_max_mps2=0.8, d_max_mps2=0.5, alpha_max_radps2=3.0,
                        w_max_radps=2.0, cmd_delay_s=delay, response_tau_s=tau)  # fmt: skip
     s, out = B.BaseState(), []
     for c in cmds:
         s0 = B.BaseState(0.0, 0.0, 0.0, s.v, s.w, s.setpoint, s.command)
         s = B.step(s0, *c, DT, cfg)
-        out.append((np.hypot(s.x, s.y) / DT, s.theta / DT))
+        out.append((s.v, s.w) if end_velocity else (np.hypot(s.x, s.y) / DT, s.theta / DT))
     return np.array(out)
 
 
@@ -42,8 +43,8 @@ def test_fit_recovers_the_stepped_bases_response_from_its_motion_per_tick(delay,
     t = np.arange(len(cmds)) * DT
     meas = _stepped(cmds, delay, tau)  # mean over [t_k, t_k + DT], stamped at its end
     res = R.fit(t, cmds, t + DT, meas, R.Limits(), meas_window_s=np.full(len(t), DT))
-    assert res["cmd_delay_s"] == pytest.approx(delay, abs=0.0051)
-    assert res["response_tau_s"] == pytest.approx(tau, abs=0.0051)
+    assert res["cmd_delay_s"] == pytest.approx(delay, abs=1e-9)  # points of the 5 ms grid
+    assert res["response_tau_s"] == pytest.approx(tau, abs=1e-9)
     if delay or tau:  # the same model, integrated alike (the bare step jumps to its limited speed at
         # the tick's start instead, which the 2 ms simulation ramps: 0.03 rad/s apart on these w)
         assert res["w_residual_rms_radps"] < 0.01
@@ -56,13 +57,13 @@ def test_cli_fits_a_recording_of_commands_and_odometry(tmp_path, capsys):
 
     cmds = _commands(500, seed=1)
     t = np.arange(len(cmds)) * DT
-    # odometry every 10 ms: the model's own velocity, sampled (delay 20 ms, lag 40 ms)
-    times, vel = R.simulate(t, cmds, -0.5, t[-1] + DT, [0.02], [0.04], R.Limits())
+    # odometry: the stepped base's velocity (delay 20 ms, lag 40 ms), sampled at the end of each tick
+    vel = _stepped(cmds, 0.02, 0.04, end_velocity=True)
     t0 = 1_800_000_000_000_000_000
     path = tmp_path / "run.mcap"
     with McapWriter(path) as w:
         events = [(tk, "cmd", c) for tk, c in zip(t, cmds, strict=True)]
-        events += [(tk, "odom", vel[0, i]) for i, tk in enumerate(times) if i % 5 == 0 and tk > 0]
+        events += [(tk + DT, "odom", v) for tk, v in zip(t, vel, strict=True)]
         for tk, kind, x in sorted(events, key=lambda e: e[0]):
             msg = m.VelocityCommand(v=x[0], w=x[1]) if kind == "cmd" else m.Odometry(v=x[0], w=x[1])
             msg.header.source_stamp_ns = msg.header.publish_stamp_ns = t0 + int(round(tk * 1e9))
@@ -70,8 +71,11 @@ def test_cli_fits_a_recording_of_commands_and_odometry(tmp_path, capsys):
     assert R.main([str(path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["run"]["config"]["source"] == "odom"
-    assert out["metrics"]["cmd_delay_s"] == pytest.approx(0.02, abs=0.0051)
-    assert out["metrics"]["response_tau_s"] == pytest.approx(0.04, abs=0.0051)
+    assert out["metrics"]["cmd_delay_s"] == pytest.approx(0.02, abs=1e-9)  # the 5 ms grid's own point
+    assert out["metrics"]["response_tau_s"] == pytest.approx(0.04, abs=1e-9)
+    # a drive configuration that is not there is refused, not replaced by defaults
+    assert R.main([str(path), "--drive-config", str(tmp_path / "no_such_drive.toml")]) == 2
+    assert "no such file" in capsys.readouterr().out
     # a recording without commands is refused clearly
     empty = tmp_path / "empty.mcap"
     with McapWriter(empty):

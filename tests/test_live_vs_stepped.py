@@ -78,13 +78,14 @@ def test_policy_mpc_follows_the_demo_straight_without_weaving_under_the_drive_li
     """Closed loop, stepped, as `hilo demo` runs it (deployed planner settings, the drive's limits,
     the leg tracker and intention models on simulated scans). Measured: position RMSE 0.21-0.22 m
     (seeds 0-2) with the deployed limits, 0.51-0.62 m with the former 1.0 rad/s and 1.0 rad/s^2,
-    the weave of the live demo; 0.23-0.25 m once the base answered with the live chain's delay and
-    lag (and the rollouts modelled it)."""
+    the weave of the live demo; once the base answered with the live chain's delay and lag (and the
+    rollouts modelled it) 0.23-0.30 m over unseeded repeats, 0.265 m seeded as here."""
     import torch
 
     from hilo.planner.train_policy import load_policy
 
     torch.set_num_threads(1)
+    torch.manual_seed(0)  # the MC-dropout masks, as `evaluate` seeds each run
     traj = _west_straight()
     planner = E.make_planner(
         "policy_mpc",

@@ -440,15 +440,16 @@ def test_walk_dir_low_pass_holds_the_goal_ahead_through_the_sway():
 
 
 def test_rollouts_model_the_bases_response():
-    """PlannerConfig.response_delay_s / response_tau_s: the command in effect runs the first part of the
-    first step, then the velocity closes on the setpoint as the stepped base's (BaseConfig) does."""
+    """PlannerConfig.response_delay_s / response_tau_s: the last command as sent blends into the first
+    part of the first step (see Planner._realised for why not the stepped base's limited setpoint), and
+    the velocity closes on the setpoints through the first-order lag."""
     dt = 0.028
     p = Planner(PlannerConfig(mode="mpc", dt_s=dt, response_delay_s=0.02))
     p.last_action = np.array([0.2, 0.0])
     u = torch.ones(1, 4, 2)
     got = p._realised(u, np.array([0.2, 0.0]))[0]
     f = 0.02 / dt
-    assert got[0].tolist() == pytest.approx([f * 0.2 + (1 - f), f * 0.0 + (1 - f)], rel=1e-6)
+    assert got[0].tolist() == pytest.approx([f * 0.2 + (1 - f), f * 0.0 + (1 - f)], rel=1e-6)  # no limits
     assert got[1:].flatten().tolist() == pytest.approx([1.0] * 6)
     tau = 0.035
     p = Planner(PlannerConfig(mode="mpc", dt_s=dt, response_tau_s=tau))

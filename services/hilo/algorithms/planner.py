@@ -285,21 +285,35 @@ class Planner:
         return torch.stack([u[..., 0].clamp(c.v_min, c.v_max), u[..., 1].clamp(-c.w_max, c.w_max)], dim=-1)
 
     def _realised(self, u: torch.Tensor, vw: np.ndarray) -> torch.Tensor:
-        """The base's mean velocities over each step under `u` (N, T, 2) from `vw`: the setpoints the
-        accel limits let it reach, through its response (`response_delay_s`, `response_tau_s`)."""
-        return self._responded(self._limited(u, vw), vw)
+        """The base's velocities over each step under `u` (N, T, 2) from `vw`: the setpoints the accel
+        limits let it reach, through its response. With `response_delay_s` the first step's setpoint is
+        the last command (as sent, unlimited) for that part of the step and u's limited first for the
+        rest; with `response_tau_s` the velocity lags the setpoints.
 
-    def _responded(self, sp: torch.Tensor, vw: np.ndarray) -> torch.Tensor:
+        That first step is not the stepped base's (which moves its setpoint towards the last command
+        under the limits, from where the drive's setpoint was): two models that follow it were measured
+        and lost (2026-12-24, 3 seeds). The limits through the delay from the measured vw: Table II
+        walking 0.274 / 0.230 / 0.296 / 0.186 with 12 per-profile cells lost, against 0.263 / 0.225 /
+        0.306 / 0.173 and 8 with this one (ETH/UCY 0.268 / 0.205 / 0.316 / 0.212 and 4, against 0.272 /
+        0.208 / 0.316 / 0.218 and 4); that and the drive's setpoint carried between ticks from the
+        planner's own commands: walking 0.275 / 0.228 / 0.296 / 0.188, 11 lost, ETH/UCY 0.270 / 0.206 /
+        0.311 / 0.217, 5 lost, and on the `--tune-mpc` training subset (seed 0) 1.071 against this one's
+        1.033 (ETH/UCY's training tracks 1.030 against 0.945)."""
         c = self.config
-        if c.response_delay_s <= 0 and c.response_tau_s <= 0:
-            return sp
-        dt = c.dt_s
+        sp = self._limited(u, vw)
         if c.response_delay_s > 0:  # the first step: the command in effect until the new one arrives
-            f = min(c.response_delay_s, dt) / dt
+            f = min(c.response_delay_s, c.dt_s) / c.dt_s
             sp = sp.clone()
             sp[:, 0] = f * torch.as_tensor(self.last_action, dtype=sp.dtype) + (1.0 - f) * sp[:, 0]
+        return self._lagged(sp, vw)
+
+    def _lagged(self, sp: torch.Tensor, vw: np.ndarray) -> torch.Tensor:
+        """The velocity through a first-order lag (`response_tau_s`) of the setpoints sp (N, T, 2), from
+        vw: per step its mean over the step, which the rollout integrates."""
+        c = self.config
         if c.response_tau_s <= 0:
             return sp
+        dt = c.dt_s
         decay = math.exp(-dt / c.response_tau_s)
         mean_gain = c.response_tau_s / dt * (1.0 - decay)  # the step's mean of an exponential approach
         y = torch.as_tensor(vw, dtype=sp.dtype).expand(sp.shape[0], 2)
@@ -315,10 +329,11 @@ class Planner:
         c = self.config
         if c.accel_v_mps2 <= 0 and c.accel_w_radps2 <= 0:
             return u
+        dt = c.dt_s
         inf = float("inf")
         step = torch.tensor(
-            [c.accel_v_mps2 * c.dt_s if c.accel_v_mps2 > 0 else inf,
-             c.accel_w_radps2 * c.dt_s if c.accel_w_radps2 > 0 else inf]
+            [c.accel_v_mps2 * dt if c.accel_v_mps2 > 0 else inf,
+             c.accel_w_radps2 * dt if c.accel_w_radps2 > 0 else inf]
         )  # fmt: skip
         cur = torch.as_tensor(vw, dtype=torch.float32).expand(u.shape[0], 2)
         out = []
@@ -327,7 +342,7 @@ class Planner:
                 cur = cur + (u[:, k] - cur).clamp(-step, step)
                 out.append(cur)
             return torch.stack(out, dim=1)
-        up_v, down_v = float(step[0]), c.decel_v_mps2 * c.dt_s
+        up_v, down_v = float(step[0]), c.decel_v_mps2 * dt
         if c.v_min >= 0 and vw[0] >= 0:
             # forward only (u is clamped to v_min): braking is v falling, and no step crosses zero
             up, down = torch.tensor([up_v, float(step[1])]), torch.tensor([down_v, float(step[1])])

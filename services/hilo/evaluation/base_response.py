@@ -43,14 +43,25 @@ def simulate(
     cmd_t: np.ndarray, cmd: np.ndarray, t0: float, t1: float, delays, taus, limits: Limits, h=SIM_STEP_S
 ) -> tuple[np.ndarray, np.ndarray]:
     """(times (K,), velocities (G, K, 2)) of the model for every (delay, tau) in the grid delays x
-    taus (G = len(delays) * len(taus), delay-major), from rest at t0 to t1. Commands cmd (N, 2) take
-    effect at cmd_t + delay and hold until the next."""
-    d = np.repeat(np.asarray(delays, float), len(taus))
-    tau = np.tile(np.asarray(taus, float), len(delays))
+    taus (G = len(delays) * len(taus), delay-major): `simulate_points` over that grid."""
+    points = [(float(d), float(t)) for d in delays for t in taus]
+    return simulate_points(cmd_t, cmd, t0, t1, points, limits, h)
+
+
+def simulate_points(
+    cmd_t: np.ndarray, cmd: np.ndarray, t0: float, t1: float, points, limits: Limits, h=SIM_STEP_S
+) -> tuple[np.ndarray, np.ndarray]:
+    """(times (K,), velocities (G, K, 2)) of the model for each (delay, tau) in points, all at once,
+    from rest at t0 to t1, each velocity at the end of its substep. Commands cmd (N, 2) take effect
+    at cmd_t + delay and hold until the next. (Not clipped to the drive's speed limits, as
+    `walker_world.base` clips them: the planner's commands already lie within.)"""
+    d = np.array([p[0] for p in points], float)
+    tau = np.array([p[1] for p in points], float)
     a = np.where(tau > 0, 1.0 - np.exp(-h / np.where(tau > 0, tau, 1.0)), 1.0)
-    times = np.arange(t0, t1, h)
-    # index of the command in effect at each time, per grid point: (G, K)
-    idx = np.searchsorted(cmd_t, times[None, :] - d[:, None], side="right") - 1
+    starts = np.arange(t0, t1, h)  # each substep from its start, its velocity stamped at its end
+    times = starts + h
+    # index of the command in effect in each substep, per point: (G, K)
+    idx = np.searchsorted(cmd_t, starts[None, :] - d[:, None], side="right") - 1
     target = np.where((idx >= 0)[..., None], cmd[np.clip(idx, 0, None)], 0.0)  # (G, K, 2)
     sp = np.zeros((len(d), 2))
     vel = np.zeros((len(d), 2))
@@ -67,6 +78,22 @@ def simulate(
     return times, out
 
 
+GRID_CHUNK = 16  # grid points simulated at once
+
+
+def _residuals(cmd_t, cmd, meas_t, meas, window, points, limits: Limits) -> np.ndarray:
+    """(len(points), 2) rms residuals of v and w of the model at each (delay, tau) in points."""
+    times, vel = simulate_points(cmd_t, cmd, cmd_t[0] - 0.5, meas_t[-1] + SIM_STEP_S, points, limits)
+    if window is None:
+        pred = np.stack([np.stack([np.interp(meas_t, times, g[:, k]) for k in range(2)], 1) for g in vel])
+    else:  # mean over the window: difference of the running integral
+        csum = np.cumsum(vel, axis=1) * SIM_STEP_S
+        i1 = np.clip(np.searchsorted(times, meas_t) - 1, 0, len(times) - 1)
+        i0 = np.clip(np.searchsorted(times, meas_t - window) - 1, 0, len(times) - 1)
+        pred = (csum[:, i1] - csum[:, i0]) / np.maximum(times[i1] - times[i0], SIM_STEP_S)[None, :, None]
+    return np.sqrt(np.mean((pred - meas[None]) ** 2, axis=1))
+
+
 def fit(cmd_t, cmd, meas_t, meas, limits: Limits, delays=DEFAULT_DELAYS_S, taus=DEFAULT_TAUS_S,
         meas_window_s: np.ndarray | None = None) -> dict:  # fmt: skip
     """Best (delay, tau) by the sum of v's and w's rms residuals, each relative to its best over the
@@ -76,20 +103,13 @@ def fit(cmd_t, cmd, meas_t, meas, limits: Limits, delays=DEFAULT_DELAYS_S, taus=
     sel = (meas_t > cmd_t[0] + 1.0) & (meas_t <= cmd_t[-1])  # after a second of commands: settled
     if sel.sum() < 20:
         raise ValueError(f"too few measurements while commands ran ({int(sel.sum())}): nothing to fit")
-    times, vel = simulate(cmd_t, cmd, cmd_t[0] - 0.5, meas_t[sel][-1] + SIM_STEP_S, delays, taus, limits)
-    if meas_window_s is None:
-        pred = np.stack(
-            [np.stack([np.interp(meas_t[sel], times, g[:, j]) for j in range(2)], 1) for g in vel]
-        )
-    else:  # mean over the window: difference of the running integral
-        csum = np.cumsum(vel, axis=1) * SIM_STEP_S
-        ends, starts = meas_t[sel], meas_t[sel] - np.asarray(meas_window_s, float)[sel]
-        i1 = np.clip(np.searchsorted(times, ends) - 1, 0, len(times) - 1)
-        i0 = np.clip(np.searchsorted(times, starts) - 1, 0, len(times) - 1)
-        pred = (csum[:, i1] - csum[:, i0]) / np.maximum(times[i1] - times[i0], SIM_STEP_S)[None, :, None]
-    err = np.sqrt(np.mean((pred - meas[sel][None]) ** 2, axis=1))  # (G, 2)
-    score = err[:, 0] / err[:, 0].min() + err[:, 1] / err[:, 1].min()
     grid = [(float(d), float(t)) for d in delays for t in taus]
+    err = np.concatenate(
+        [_residuals(cmd_t, cmd, meas_t[sel], meas[sel], None if meas_window_s is None else
+                    np.asarray(meas_window_s, float)[sel], grid[i : i + GRID_CHUNK], limits)
+         for i in range(0, len(grid), GRID_CHUNK)]
+    )  # fmt: skip  # (G, 2), in chunks of the grid: memory grows with the recording's length only
+    score = err[:, 0] / max(err[:, 0].min(), 1e-12) + err[:, 1] / max(err[:, 1].min(), 1e-12)
     order = np.argsort(score)
     bare = grid.index((0.0, 0.0)) if (0.0, 0.0) in grid else None
     best = int(order[0])
@@ -163,14 +183,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("recording", type=Path, help="an MCAP with hilo/<robot>/cmd and the truth or odometry")
     ap.add_argument("--source", default="auto", choices=("auto", "truth", "odom"),
                     help="what the motion is measured by (auto: the truth if recorded, else odometry)")  # fmt: skip
-    ap.add_argument("--drive-config", type=Path, default=Path("deploy/sim/drive.toml"),
-                    help="the drive whose [wheels.limits] the setpoint moves under")  # fmt: skip
+    ap.add_argument("--drive-config", type=Path, default=None,
+                    help="the drive whose [wheels.limits] the setpoint moves under (default: the simulated walker's, "
+                    "deploy/sim/drive.toml)")  # fmt: skip
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    from hilo.planner.eval_following import deployed_base_config
+    from hilo.planner.eval_following import DEPLOYED_DRIVE, deployed_base_config
 
+    drive = args.drive_config or DEPLOYED_DRIVE
     try:
-        b = deployed_base_config(path=args.drive_config, live_response=False)
+        if not drive.is_file():
+            raise ValueError(f"--drive-config {drive}: no such file")
+        b = deployed_base_config(path=drive, live_response=False)
         limits = Limits(b.a_max_mps2, b.d_max_mps2 or b.a_max_mps2, b.alpha_max_radps2)
         res = from_recording(args.recording, args.source, limits)
     except (ValueError, OSError) as e:
@@ -189,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
             format_table(res["top"]),
         ]
     )
-    emit(metrics, run_info({"recording": str(args.recording), "source": res["source"]}, files=[str(args.recording)]),
+    emit(metrics, run_info({"recording": str(args.recording), "source": res["source"], "drive_config": str(drive)},
+                           files=[str(args.recording)]),
          as_json=args.json, text=text)  # fmt: skip
     return 0

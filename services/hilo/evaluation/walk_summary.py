@@ -102,7 +102,7 @@ def summarise(run: WalkRun) -> tuple[dict, dict]:
             if len(robot)
             else float("nan"),
             "separation_rmse_m": float(np.sqrt(np.mean((sep - ref_sep) ** 2))) if len(sep) else float("nan"),
-            "commands_count": len(run.cmd),
+            "commands_count": sum(c.header.source_stamp_ns <= walk_end_ns for c in run.cmd),
         },
     }
     series = {"estimate": est, "truth_at_estimates": tru, "user": user, "robot": robot, "reference": ref}

@@ -179,12 +179,14 @@ def closed_loop(
     return Run(pos, v, w, sep, ms, path if keep_path else None)
 
 
-#: The live chain's response, measured on `make demo` (2026-12-24, one 38 s run, its MCAP): the
-#: truth's base velocity over each scan tick against the commands, fitted by the stepped base itself
-#: (`BaseConfig.cmd_delay_s` and `response_tau_s` over a grid, the drive's limits on): the best fit
-#: took effect 25 ms after the scan and followed with a 35 ms lag (rms residual v 0.023 m/s, w
-#: 0.028 rad/s; the bare unicycle, 0 and 0: 0.037 and 0.134). The scan-to-command latency alone was
-#: 12.6 ms p50 (15.3 p90); then drive's 10 ms tick, CAN, and the emulated ODrive's velocity loop.
+#: The live chain's response, measured on `make demo` (2026-12-24, its MCAP): the truth's base
+#: velocity over each scan tick against the commands, the stepped base's model (`BaseConfig`'s
+#: cmd_delay_s and response_tau_s, the drive's limits on) fitted over a grid, once with the stepped
+#: base's own `step` and since by `hilo eval base-response` (the same model simulated at 2 ms): each
+#: command took effect 25 ms after its scan and the velocity followed with a 35 ms lag (rms residual v
+#: 0.023 m/s, w 0.028 rad/s; the bare unicycle, 0 and 0: 0.037 and 0.134). Runs since fitted 25-30 ms
+#: and 30-35 ms, the same ~60 ms in all. The scan-to-command latency alone was 12.6 ms p50 (15.3 p90);
+#: then drive's 10 ms tick, CAN, and the emulated ODrive's velocity loop.
 LIVE_CMD_DELAY_S = 0.025
 LIVE_RESPONSE_TAU_S = 0.035
 

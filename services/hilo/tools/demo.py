@@ -26,6 +26,8 @@ from hilo.core.report import emit, format_table, run_info
 from hilo.data.paths import REPO_ROOT
 
 MANIFEST = REPO_ROOT / "deploy" / "sim.toml"
+#: How long a launch gets to stop when the demo itself fails: past its manifest's stop_timeout_s (6.8 s).
+LAUNCH_STOP_WAIT_S = 10.0
 
 
 def _toml_value(v) -> str:
@@ -130,6 +132,13 @@ def run_until_walk_ends(command: list[str], router: str, robot: str, poll_s: flo
     finally:
         if bus is not None:
             bus.close()
+        if launch.poll() is None:  # this function failed (or was interrupted again): never orphan the launch
+            launch.send_signal(signal.SIGINT)
+            try:
+                launch.wait(LAUNCH_STOP_WAIT_S)
+            except subprocess.TimeoutExpired:
+                launch.kill()
+                launch.wait()
 
 
 def base_response(path: Path) -> dict:
