@@ -160,6 +160,18 @@ class AssistEvalConfig:
     # from second best to worst on the second five seeds: the differences are within the seed-to-seed
     # spread of ten seeds, so b stays 0.
     exploration: float = 0.0
+    # From the second iteration on, the model keeps every random_stride-th transition of the random
+    # episodes (1: all of them) beside every policy episode: the random torques (mean 5 N m against
+    # the 0-1.7 N m an assisting policy gives) hold the arm where no assisting policy goes, and with
+    # all 150 of them the model misjudged the region the search works in. Measured (2026-12-24, one
+    # run per seed, the same seeds side by side), final %MVC ratio mean / median, cost ratio <= 0.5,
+    # %MVC ratio <= 0.25, seeds 0-14: all (1) 0.714 / 0.549, 11, 0; every 5th 0.509 / 0.325, 12, 1;
+    # the first 90 / 60 / 30 / none of them 0.547 / 0.500, 14, 0; 0.613 / 0.520, 12, 1; 0.612 /
+    # 0.265, 12, 5; 0.703 / 0.388, 11, 2 (fewer: better typical seeds, more that lose the model's way).
+    # Every 5th, chosen on those seeds, then on seeds 15-29: 0.763 / 0.629, 10, 0 against all's 0.930 /
+    # 0.756, 6, 0, better on 10 of 15 (over the 30 seeds: mean 0.636 against 0.822). Still far from
+    # the 0.25 target: the fewer random transitions, the more seeds stray where the model has no data.
+    random_stride: int = 5
     # bounded by evaluations alone: a wall-clock limit made the result depend on the machine's load
     # (seed 0, 50 inducing inputs, with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502;
     # alone: 0.189 / 0.334)
@@ -226,8 +238,13 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
         data.append((xs[:-1], us, xs[1:]))
         interaction += steps * dt
     rows = []
+    n_random = len(data)  # the random episodes come first
     for it in range(1, cfg.iterations + 1):
-        X, U, XN = (np.concatenate([d[k] for d in data]) for k in range(3))
+        model_data = data
+        if it > 1 and cfg.random_stride > 1:  # see AssistEvalConfig.random_stride
+            thin = [tuple(a[:: cfg.random_stride] for a in d) for d in data[:n_random]]
+            model_data = thin + data[n_random:]
+        X, U, XN = (np.concatenate([d[k] for d in model_data]) for k in range(3))
         fit = agent.fit_dynamics(X, U, XN)
         x0s = np.array([d[0][0] for d in data])
         m0 = np.array([0.0, 0.0, 1.5, 1.5])  # paper's mu_0
