@@ -82,12 +82,9 @@ transform for noise that grows with the signal) with the search's cost linear in
 sqrt E, weights matched to the paper's at the unassisted E), mean %MVC ratio 0.922 (cost 0.657); a
 linear prior mean under the GPs (least squares on the data, the GPs on its residual; its moments are
 exact, checked against Monte Carlo), 1.138 (0.776): its first policies cost 25.7-28.9 against 11.5
-unassisted, the linear trend of the random data (u ~ N(5, 3^2)) carried far outside it. Nor is it
-the random data crowding the model: from the second iteration on, only 60 of the 150 random
-transitions (its first two episodes) beside every policy episode (seeds 0-14, one run each side by
-side, 2026-12-24): mean %MVC ratio 0.613 (median 0.520, cost ratio 0.357, 12 of 15 <= 0.5) against
-0.714 (0.549, 0.422, 11 of 15) with all of them, better on 9 of the 15 seeds: within their spread,
-not kept."""
+unassisted, the linear trend of the random data (u ~ N(5, 3^2)) carried far outside it. What did
+help: thinning the random data once policy episodes come in (AssistEvalConfig.random_stride, measured
+over 30 seeds there)."""
 
 from __future__ import annotations
 
