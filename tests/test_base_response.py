@@ -11,6 +11,7 @@ import pytest
 
 from hilo.algorithms.walker_world import base as B
 from hilo.evaluation import base_response as R
+from hilo.planner.eval_following import deployed_base_config
 
 DT = 0.028
 
@@ -42,7 +43,8 @@ def test_fit_recovers_the_stepped_bases_response_from_its_motion_per_tick(delay,
     cmds = _commands(600)
     t = np.arange(len(cmds)) * DT
     meas = _stepped(cmds, delay, tau)  # mean over [t_k, t_k + DT], stamped at its end
-    res = R.fit(t, cmds, t + DT, meas, R.Limits(), meas_window_s=np.full(len(t), DT))
+    limits = deployed_base_config(live_response=False)  # the drive's: 0.8 / 0.5 m/s^2, 3 rad/s^2, as _stepped
+    res = R.fit(t, cmds, t + DT, meas, limits, meas_window_s=np.full(len(t), DT))
     assert res["cmd_delay_s"] == pytest.approx(delay, abs=1e-9)  # points of the 5 ms grid
     assert res["response_tau_s"] == pytest.approx(tau, abs=1e-9)
     if delay or tau:  # the same model, integrated alike (the bare step jumps to its limited speed at

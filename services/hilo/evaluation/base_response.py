@@ -10,7 +10,7 @@ fitted pair is what `hilo eval following` gives its stepped base (`eval_followin
 `LIVE_RESPONSE_TAU_S`) and what `hilo planner`'s rollouts model (`PlannerConfig.response_delay_s`,
 `response_tau_s`): measure it on the robot before trusting either there.
 
-Simulated at 2 ms, every grid point at once (numpy over the grid); the residual is the rms
+Simulated at 2 ms, a chunk of the grid at once (numpy over its points); the residual is the rms
 difference of the model's velocity (its mean over each tick, for the truth) and the measured one
 over the stretch from the first command to the last."""
 
@@ -18,11 +18,11 @@ from __future__ import annotations
 
 import argparse
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from hilo.algorithms.walker_world.base import BaseConfig
 from hilo.core.report import emit, format_table, run_info
 
 DEFAULT_DELAYS_S = tuple(np.round(np.arange(0.0, 0.0501, 0.005), 4))
@@ -30,28 +30,11 @@ DEFAULT_TAUS_S = tuple(np.round(np.arange(0.0, 0.1001, 0.005), 4))
 SIM_STEP_S = 0.002
 
 
-@dataclass
-class Limits:
-    """The drive's twist limits the setpoint moves under (`DriveLimits` names)."""
-
-    max_accel_mps2: float = 0.8
-    max_decel_mps2: float = 0.5
-    max_yaw_accel_radps2: float = 3.0
-
-
 def simulate(
-    cmd_t: np.ndarray, cmd: np.ndarray, t0: float, t1: float, delays, taus, limits: Limits, h=SIM_STEP_S
-) -> tuple[np.ndarray, np.ndarray]:
-    """(times (K,), velocities (G, K, 2)) of the model for every (delay, tau) in the grid delays x
-    taus (G = len(delays) * len(taus), delay-major): `simulate_points` over that grid."""
-    points = [(float(d), float(t)) for d in delays for t in taus]
-    return simulate_points(cmd_t, cmd, t0, t1, points, limits, h)
-
-
-def simulate_points(
-    cmd_t: np.ndarray, cmd: np.ndarray, t0: float, t1: float, points, limits: Limits, h=SIM_STEP_S
+    cmd_t: np.ndarray, cmd: np.ndarray, t0: float, t1: float, points, base: BaseConfig, h=SIM_STEP_S
 ) -> tuple[np.ndarray, np.ndarray]:
     """(times (K,), velocities (G, K, 2)) of the model for each (delay, tau) in points, all at once,
+    under `base`'s acceleration limits,
     from rest at t0 to t1, each velocity at the end of its substep. Commands cmd (N, 2) take effect
     at cmd_t + delay and hold until the next. (Not clipped to the drive's speed limits, as
     `walker_world.base` clips them: the planner's commands already lie within.)"""
@@ -66,8 +49,8 @@ def simulate_points(
     sp = np.zeros((len(d), 2))
     vel = np.zeros((len(d), 2))
     out = np.empty((len(d), len(times), 2))
-    up = np.array([limits.max_accel_mps2, limits.max_yaw_accel_radps2]) * h
-    down = np.array([limits.max_decel_mps2, limits.max_yaw_accel_radps2]) * h
+    up = np.array([base.a_max_mps2, base.alpha_max_radps2]) * h
+    down = np.array([base.d_max_mps2 or base.a_max_mps2, base.alpha_max_radps2]) * h
     for k in range(len(times)):
         step = target[:, k] - sp
         braking = step * sp < 0  # |v| falling: the drive's braking limit (w: the same either way)
@@ -81,9 +64,9 @@ def simulate_points(
 GRID_CHUNK = 16  # grid points simulated at once
 
 
-def _residuals(cmd_t, cmd, meas_t, meas, window, points, limits: Limits) -> np.ndarray:
+def _residuals(cmd_t, cmd, meas_t, meas, window, points, base: BaseConfig) -> np.ndarray:
     """(len(points), 2) rms residuals of v and w of the model at each (delay, tau) in points."""
-    times, vel = simulate_points(cmd_t, cmd, cmd_t[0] - 0.5, meas_t[-1] + SIM_STEP_S, points, limits)
+    times, vel = simulate(cmd_t, cmd, cmd_t[0] - 0.5, meas_t[-1] + SIM_STEP_S, points, base)
     if window is None:
         pred = np.stack([np.stack([np.interp(meas_t, times, g[:, k]) for k in range(2)], 1) for g in vel])
     else:  # mean over the window: difference of the running integral
@@ -94,10 +77,10 @@ def _residuals(cmd_t, cmd, meas_t, meas, window, points, limits: Limits) -> np.n
     return np.sqrt(np.mean((pred - meas[None]) ** 2, axis=1))
 
 
-def fit(cmd_t, cmd, meas_t, meas, limits: Limits, delays=DEFAULT_DELAYS_S, taus=DEFAULT_TAUS_S,
+def fit(cmd_t, cmd, meas_t, meas, base: BaseConfig, delays=DEFAULT_DELAYS_S, taus=DEFAULT_TAUS_S,
         meas_window_s: np.ndarray | None = None) -> dict:  # fmt: skip
     """Best (delay, tau) by the sum of v's and w's rms residuals, each relative to its best over the
-    grid. meas (M, 2) at meas_t; meas_window_s (M,): each measurement is the mean over that long
+    grid, under `base`'s acceleration limits (its own delay and lag are not used). meas (M, 2) at meas_t; meas_window_s (M,): each measurement is the mean over that long
     before its stamp (the truth's motion over a tick), else the value at its stamp (odometry)."""
     cmd_t, cmd, meas_t, meas = (np.asarray(x, float) for x in (cmd_t, cmd, meas_t, meas))
     sel = (meas_t > cmd_t[0] + 1.0) & (meas_t <= cmd_t[-1])  # after a second of commands: settled
@@ -106,7 +89,7 @@ def fit(cmd_t, cmd, meas_t, meas, limits: Limits, delays=DEFAULT_DELAYS_S, taus=
     grid = [(float(d), float(t)) for d in delays for t in taus]
     err = np.concatenate(
         [_residuals(cmd_t, cmd, meas_t[sel], meas[sel], None if meas_window_s is None else
-                    np.asarray(meas_window_s, float)[sel], grid[i : i + GRID_CHUNK], limits)
+                    np.asarray(meas_window_s, float)[sel], grid[i : i + GRID_CHUNK], base)
          for i in range(0, len(grid), GRID_CHUNK)]
     )  # fmt: skip  # (G, 2), in chunks of the grid: memory grows with the recording's length only
     score = err[:, 0] / max(err[:, 0].min(), 1e-12) + err[:, 1] / max(err[:, 1].min(), 1e-12)
@@ -133,44 +116,45 @@ def fit(cmd_t, cmd, meas_t, meas, limits: Limits, delays=DEFAULT_DELAYS_S, taus=
     }
 
 
-def from_recording(path: Path, source: str = "auto", limits: Limits | None = None) -> dict:
-    """Commands and the measured motion from a recording, fitted (`fit`); source: truth | odom | auto."""
-    from hilo.core import messages as m
-    from hilo.tools.mcap_io import iter_messages
+def _stamp_s(msg) -> float:
+    return msg.header.source_stamp_ns * 1e-9
 
-    cmds, truth, odom = [], [], []
-    for r in iter_messages(path):
-        try:
-            msg = m.decode(r.payload, r.encoding)
-        except m.InvalidMessage:
-            continue
-        if isinstance(msg, m.VelocityCommand):
-            cmds.append((msg.header.source_stamp_ns * 1e-9, msg.v, msg.w))
-        elif isinstance(msg, m.SimTruth) and not msg.walk_ended:
-            truth.append((msg.header.source_stamp_ns * 1e-9, msg.robot.x, msg.robot.y, msg.robot.theta))
-        elif isinstance(msg, m.Odometry):
-            odom.append((msg.header.source_stamp_ns * 1e-9, msg.v, msg.w))
-    if len(cmds) < 20:
+
+def from_recording(path: Path, source: str = "auto", base: BaseConfig | None = None) -> dict:
+    """`from_run` on a recording."""
+    from hilo.evaluation.walk_summary import WalkRun
+
+    return from_run(WalkRun.from_mcap(path), source, base, name=str(path))
+
+
+def from_run(run, source: str = "auto", base: BaseConfig | None = None, name: str = "the run") -> dict:
+    """Commands and the measured motion of a `WalkRun`, fitted (`fit`); source: truth | odom | auto.
+    base: the limits (default: the simulated walker's drive)."""
+    truth = [t for t in run.truth if not t.walk_ended]
+    if len(run.cmd) < 20:
         raise ValueError(
-            f"{path}: {len(cmds)} velocity commands; a recording of the robot following is needed"
+            f"{name}: {len(run.cmd)} velocity commands; a recording of the robot following is needed"
         )
     if source == "auto":
         source = "truth" if len(truth) > 20 else "odom"
-    cmd = np.array(sorted(cmds))
-    limits = limits or Limits()
+    if base is None:
+        from hilo.planner.eval_following import deployed_base_config
+
+        base = deployed_base_config(live_response=False)
+    cmd = np.array([(_stamp_s(c), c.v, c.w) for c in run.cmd])  # WalkRun sorts each list by source stamp
     if source == "truth":
         if len(truth) < 20:
-            raise ValueError(f"{path}: no simulator ground truth (hilo/<robot>/truth/world) to fit against")
-        tr = np.array(sorted(truth))
+            raise ValueError(f"{name}: no simulator ground truth (hilo/<robot>/truth/world) to fit against")
+        tr = np.array([(_stamp_s(t), t.robot.x, t.robot.y, t.robot.theta) for t in truth])
         dt = np.diff(tr[:, 0])
         v = np.hypot(*np.diff(tr[:, 1:3], axis=0).T) / dt
         w = np.diff(np.unwrap(tr[:, 3])) / dt
-        res = fit(cmd[:, 0], cmd[:, 1:], tr[1:, 0], np.stack([v, w], 1), limits, meas_window_s=dt)
+        res = fit(cmd[:, 0], cmd[:, 1:], tr[1:, 0], np.stack([v, w], 1), base, meas_window_s=dt)
     elif source == "odom":
-        if len(odom) < 20:
-            raise ValueError(f"{path}: no odometry (hilo/<robot>/odom) to fit against")
-        od = np.array(sorted(odom))
-        res = fit(cmd[:, 0], cmd[:, 1:], od[:, 0], od[:, 1:], limits)
+        if len(run.odom) < 20:
+            raise ValueError(f"{name}: no odometry (hilo/<robot>/odom) to fit against")
+        od = np.array([(_stamp_s(o), o.v, o.w) for o in run.odom])
+        res = fit(cmd[:, 0], cmd[:, 1:], od[:, 0], od[:, 1:], base)
     else:
         raise ValueError(f"source must be truth, odom or auto, got {source!r}")
     res["source"] = source
@@ -194,9 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not drive.is_file():
             raise ValueError(f"--drive-config {drive}: no such file")
-        b = deployed_base_config(path=drive, live_response=False)
-        limits = Limits(b.a_max_mps2, b.d_max_mps2 or b.a_max_mps2, b.alpha_max_radps2)
-        res = from_recording(args.recording, args.source, limits)
+        base = deployed_base_config(path=drive, live_response=False)
+        res = from_recording(args.recording, args.source, base)
     except (ValueError, OSError) as e:
         print(f"hilo eval base-response: {e}")
         return 2
@@ -204,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join(
         [
             f"{args.recording}: {res['commands_count']} commands, {res['measurements_count']} measurements "
-            f"({res['source']}), the setpoint under {limits}",
+            f"({res['source']}), the setpoint under the limits of {drive}: accel {base.a_max_mps2:g} m/s^2, "
+            f"braking {base.d_max_mps2 or base.a_max_mps2:g} m/s^2, yaw {base.alpha_max_radps2:g} rad/s^2",
             f"best fit: each command {1e3 * res['cmd_delay_s']:.0f} ms after its scan, the velocity through a "
             f"{1e3 * res['response_tau_s']:.0f} ms lag; rms residual v {res['v_residual_rms_mps']:.4f} m/s, "
             f"w {res['w_residual_rms_radps']:.4f} rad/s (at once, 0 and 0: {res['bare_v_residual_rms_mps']:.4f} "

@@ -41,6 +41,20 @@ class WalkRun:
             lst.sort(key=lambda x: x.header.source_stamp_ns)
         return run
 
+    @classmethod
+    def from_mcap(cls, path) -> WalkRun:
+        """From a recording (`hilo record`), skipping samples that do not decode."""
+        from hilo.tools.mcap_io import iter_messages
+
+        def decoded():
+            for r in iter_messages(path):
+                try:
+                    yield r.key, m.decode(r.payload, r.encoding)
+                except m.InvalidMessage:
+                    continue
+
+        return cls.from_messages(decoded())
+
 
 def _pose_mat(x: float, y: float, th: float) -> np.ndarray:
     c, s = math.cos(th), math.sin(th)

@@ -21,7 +21,6 @@ import tomllib
 from pathlib import Path
 
 from hilo.core import keys
-from hilo.core import messages as m
 from hilo.core.report import emit, format_table, run_info
 from hilo.data.paths import REPO_ROOT
 
@@ -141,32 +140,18 @@ def run_until_walk_ends(command: list[str], router: str, robot: str, poll_s: flo
                 launch.wait()
 
 
-def base_response(path: Path) -> dict:
+def base_response(run) -> dict:
     """How this run's base answered its commands (`hilo eval base-response`): the stepped evaluation
     assumes the delay and lag of the run it was fitted on (eval_following.LIVE_CMD_DELAY_S,
     LIVE_RESPONSE_TAU_S); a slower machine shows here as a longer delay."""
-    from hilo.evaluation.base_response import from_recording
+    from hilo.evaluation.base_response import from_run
 
     try:
-        r = from_recording(path, "truth")
+        r = from_run(run, "truth")
     except ValueError as e:  # too short a run to fit: said, not fatal
         print(f"hilo demo: no base response fitted: {e}", file=sys.stderr)
         return {}
     return {k: r[k] for k in ("cmd_delay_s", "response_tau_s", "w_residual_rms_radps")}
-
-
-def load_run(path: Path):
-    from hilo.evaluation.walk_summary import WalkRun
-    from hilo.tools.mcap_io import iter_messages
-
-    def decoded():
-        for r in iter_messages(path):
-            try:
-                yield r.key, m.decode(r.payload, r.encoding)
-            except m.InvalidMessage:
-                continue
-
-    return WalkRun.from_messages(decoded())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -199,11 +184,11 @@ def main(argv: list[str] | None = None) -> int:
     if code != 0:
         print(f"hilo demo: the walk did not complete (launch exited {code})", file=sys.stderr)
         return code
-    from hilo.evaluation.walk_summary import plot, summarise
+    from hilo.evaluation.walk_summary import WalkRun, plot, summarise
 
-    run = load_run(out / "demo.mcap")
+    run = WalkRun.from_mcap(out / "demo.mcap")
     metrics, series = summarise(run)
-    metrics["base_response"] = base_response(out / "demo.mcap")
+    metrics["base_response"] = base_response(run)
     plot(series, str(out / "demo_paths.png"), title="hilo demo: the simulated walker on a real ETH/UCY walk")
     rows = [{"what": f"{group}.{k}", "value": v} for group, d in metrics.items() for k, v in d.items()]
     text = "\n".join(
