@@ -118,6 +118,7 @@ class _LosesTheUser:
 
     def __init__(self, *args, **kwargs):
         self.k = 0
+        self.gait_phase = float("nan")  # no gait seen
 
     def update(self, ranges, stamp_s, pose):
         self.k += 1

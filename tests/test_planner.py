@@ -460,3 +460,74 @@ def test_rollouts_model_the_bases_response():
     assert got == pytest.approx(want, rel=1e-5)
     off = Planner(PlannerConfig(mode="mpc"))._realised(u, np.zeros(2))
     assert math.isclose(off.sum().item(), 8.0)  # off: u itself
+
+
+def _swaying_walk(k: int, dt: float, sway_m: float, period_s: float, curvature: float = 0.0):
+    """A user at 1 m/s along a circle of the given curvature (0: the x axis), their pelvis swaying
+    sway_m across the path once per stride: the forecast's states (10, 4) at tick k and the gait phase."""
+    t = k * dt
+    phase = 2 * math.pi * t / period_s
+    heading = curvature * t
+    base = (
+        np.array([t, 0.0])
+        if curvature == 0
+        else np.array([math.sin(heading), 1 - math.cos(heading)]) / curvature
+    )
+    along = np.array([math.cos(heading), math.sin(heading)])
+    across = np.array([-along[1], along[0]])
+    p = base + sway_m * math.sin(phase) * across
+    v = along + sway_m * 2 * math.pi / period_s * math.cos(phase) * across
+    return np.array([[*(p + i * dt * v), *v] for i in range(10)]), phase % (2 * math.pi)
+
+
+@pytest.mark.parametrize("bins", [0, 16])
+def test_sway_filter_takes_the_stride_sway_off_the_policy_input(bins):
+    """A 3 cm sway at a 1.1 s stride along a straight path, tau 2 s: what the filter passes on keeps
+    under a third of the sway (measured 0.27 with the low pass, 0.34 with the phase template; a
+    first-order low pass would keep 0.09, see SwayFilter), and the path itself is left alone."""
+    from hilo.algorithms.planner import SwayFilter
+
+    dt = 0.028
+    f = SwayFilter(2.0, bins, 0.2, dt, 0.1)
+    raw, kept = [], []
+    for k in range(800):
+        states, phase = _swaying_walk(k, dt, 0.03, 1.1)
+        out = f.update(states, phase)
+        raw.append(states[0, 1])
+        kept.append(out[0, 1])
+    raw_amp, kept_amp = np.ptp(raw[400:]) / 2, np.ptp(kept[400:]) / 2
+    assert raw_amp == pytest.approx(0.03, rel=0.02)
+    assert kept_amp < 0.4 * raw_amp, (raw_amp, kept_amp)
+    assert abs(np.mean(kept[400:])) < 0.003  # centred on the path
+    assert np.allclose(out[:, 0], states[:, 0], atol=0.01)  # nothing taken along the path
+
+
+def test_sway_filter_template_passes_a_turn_without_lag():
+    """A steady turn without sway (radius 5 m): the low pass alone holds the user a few cm outside the
+    turn (its lag), the gait-phase template, which keeps only what is locked to the stride, does not."""
+    from hilo.algorithms.planner import SwayFilter
+
+    dt = 0.028
+    bias = {}
+    for bins in (0, 16):
+        f = SwayFilter(0.5, bins, 0.2, dt, 0.1)
+        for k in range(600):
+            states, phase = _swaying_walk(k, dt, 0.0, 1.1, curvature=0.2)
+            out = f.update(states, phase)
+        bias[bins] = float(np.hypot(*(out[0, :2] - states[0, :2])))
+    assert bias[0] > 0.02 and bias[16] < 0.003, bias
+
+
+def test_sway_filter_passes_states_unchanged_when_off_standing_or_without_phase():
+    from hilo.algorithms.planner import SwayFilter
+
+    states, phase = _swaying_walk(5, 0.028, 0.03, 1.1)
+    assert SwayFilter(0.0, 16, 0.2, 0.028, 0.1).update(states, phase) is states
+    f = SwayFilter(0.5, 16, 0.2, 0.028, 0.1)
+    f.update(states, phase)
+    assert f.update(states, None) is states and f.update(states, math.nan) is states
+    standing = states.copy()
+    standing[:, 2:] = 0.0
+    g = SwayFilter(0.5, 0, 0.2, 0.028, 0.1)
+    g.update(standing)
+    assert g.update(standing) is standing

@@ -160,6 +160,24 @@ class PlannerConfig:
     #: turns). The kinematic law's w fell from 0.175 to 0.146 / 0.117 rad/s, but it lost more users
     #: (position 1.78 -> 1.92 / 2.32 m).
     walk_dir_tau_s: float = 0.0
+    #: The policy's input without the pelvis's sway (`SwayFilter`; 0 off): the line the user progresses
+    #: along, low-passed across with this time constant (s); with sway_phase_bins > 0 the sway is the
+    #: user's offset from it averaged per gait-phase bin (sway_phase_gain per visit), so that a turn
+    #: passes without the low pass's lag. Imitation and policy_mpc's samples see the filtered states;
+    #: the goal and the heading cost keep the forecast (the reference rollator moves with the user's
+    #: sway; it does not turn with it). Off. Measured 2026-12-24 (AMD EPYC): on the `--tune-mpc`
+    #: subset (seed 0) against the deployed settings' 1.033, the low pass at 0.3 / 0.8 / 1.5 s 1.021 /
+    #: 1.040 / 1.121 (w falls, position rises with the lag in turns), the phase template at 0.3 / 0.5
+    #: / 1.0 s 1.004 / 1.000 / 1.026 (0.996 with 8 bins, 0.997 at gain 0.4), and with the goal from the
+    #: filtered states too 1.045 (low pass 0.3) and 1.024 (template 0.5). On the held-out walks
+    #: (Table II, 3 seeds) neither holds up: the low pass at 0.3 s lost 6 + 5 per-profile cells (walking,
+    #: ETH/UCY; pooled walking 0.261 / 0.223 / 0.269 / 0.168, ETH/UCY 0.289 / 0.212 / 0.260 / 0.233),
+    #: the template at 0.5 s 10 + 6 (0.266 / 0.226 / 0.287 / 0.175; 0.278 / 0.211 / 0.281 / 0.226),
+    #: against 8 + 4 off: policy_mpc's turn rate improves, and imitation, which the filter helps as
+    #: much, gains cells against it.
+    sway_filter_tau_s: float = 0.0
+    sway_phase_bins: int = 0
+    sway_phase_gain: float = 0.2
     seed: int = 0
     kinematic: KinematicGains = field(default_factory=KinematicGains)
 
@@ -244,6 +262,58 @@ def formation_control(
     return v, w
 
 
+class SwayFilter:
+    """The user's forecast states without the pelvis's sideways sway, for the policy's input.
+
+    The progression line: a point that follows the user's position at once along the user's low-passed
+    velocity (time constant tau_s) and through the same low pass across it. That direction carries
+    the low-passed sway velocity, so the line follows more of the sway than a first-order low pass
+    would: it passes 0.62 of a 0.9 Hz sway at tau_s 0.5 s and 0.27 at 2 s (against 0.33 and 0.09;
+    measured on the test's walk). With phase_bins = 0 the user's offset across that line (and the
+    velocity's) is the sway. With phase_bins > 0 the sway is that offset's mean at the gait phase
+    (rad, 0 at the left heel strike): a running average per phase bin (gain per visit), less its mean
+    over the stride, so what is not locked to the gait (a turn, which offsets every phase alike)
+    passes without the low pass's lag. Standing (low-passed speed under min_speed) or without a gait
+    phase, the states pass unchanged. The same offset is taken off all T states: the sway at the
+    forecast's start."""
+
+    def __init__(self, tau_s: float, phase_bins: int, gain: float, dt_s: float, min_speed: float):
+        self.tau_s, self.bins, self.gain, self.dt_s, self.min_speed = tau_s, phase_bins, gain, dt_s, min_speed
+        self._point: np.ndarray | None = None
+        self._velocity: np.ndarray | None = None
+        self._template = np.zeros((max(phase_bins, 1), 2))  # per phase bin: offset (m), velocity (m/s)
+
+    def update(self, states: np.ndarray, gait_phase: float | None = None) -> np.ndarray:
+        """states (T, 4) [x, y, vx, vy], one call per forecast tick (dt_s apart)."""
+        if self.tau_s <= 0:
+            return states
+        p, v = states[0, :2], states[0, 2:4]
+        if self._point is None:
+            self._point, self._velocity = p.copy(), v.copy()
+            return states
+        a = 1.0 - math.exp(-self.dt_s / self.tau_s)
+        self._velocity = self._velocity + a * (v - self._velocity)
+        speed = math.hypot(*self._velocity)
+        if speed < self.min_speed:
+            self._point = p.copy()
+            return states
+        along = self._velocity / speed
+        across = np.array([-along[1], along[0]])
+        # along the progression the point is the user's position; across it, the low pass
+        self._point = p - (1.0 - a) * ((p - self._point) @ across) * across
+        offset = np.array([(p - self._point) @ across, (v - self._velocity) @ across])
+        if self.bins > 0:
+            if gait_phase is None or not math.isfinite(gait_phase):
+                return states
+            b = int(gait_phase % (2 * math.pi) / (2 * math.pi) * self.bins) % self.bins
+            self._template[b] += self.gain * (offset - self._template[b])
+            offset = self._template[b] - self._template.mean(axis=0)
+        out = states.copy()
+        out[:, :2] -= offset[0] * across
+        out[:, 2:4] -= offset[1] * across
+        return out
+
+
 class Planner:
     def __init__(self, config: PlannerConfig | None = None, policy: FollowPolicy | None = None):
         self.config = config or PlannerConfig()
@@ -266,6 +336,10 @@ class Planner:
         self._prev_plan: torch.Tensor | None = None  # (T, 2) the last tick's plan, for warm_start
         self._walk_v: np.ndarray | None = None  # the low-passed user velocity (walk_dir_tau_s)
         self._walk_dir: float | None = None
+        c = self.config
+        self._sway = SwayFilter(
+            c.sway_filter_tau_s, c.sway_phase_bins, c.sway_phase_gain, c.dt_s, c.min_walk_speed_mps
+        )
 
     def _walking_direction(self, states: np.ndarray, fallback: float) -> np.ndarray:
         c = self.config
@@ -419,15 +493,17 @@ class Planner:
         coupling: np.ndarray,
         orientation: float | None = None,
         vw: np.ndarray | None = None,
+        gait_phase: float | None = None,
     ) -> PlanResult:
         """pose [x, y, theta]; states (T, 4) predicted human CoM states; coupling (T, 2) separation and
         bearing; orientation: the tracker's walking direction, used while the user stands; vw: the
         base's measured (v, w) (odometry), the start of the rollouts' ramps (default: the last
-        command)."""
+        command); gait_phase: the tracker's (rad; None or NaN unknown), for the sway filter."""
         t0 = time.perf_counter()
         c = self.config
         T = min(c.horizon, len(states))
         states, coupling = np.asarray(states[:T], float), np.asarray(coupling[:T], float)
+        pstates = self._sway.update(states, gait_phase)  # the policy's view (PlannerConfig.sway_filter_tau_s)
         fallback = orientation if orientation is not None else float(pose[2])
         walk = self._walking_direction(states, fallback)
         goal = goal_positions(states, coupling, walk)
@@ -437,7 +513,7 @@ class Planner:
             self.last_action = np.array([v, w])
             return PlanResult(v, w, c.mode, goal, tick_ms=(time.perf_counter() - t0) * 1e3)
         if c.mode == "imitation":
-            x = torch.as_tensor(to_robot_frame(states, pose), dtype=torch.float32)
+            x = torch.as_tensor(to_robot_frame(pstates, pose), dtype=torch.float32)
             with torch.inference_mode():
                 u = self._clamp(self.policy(x.unsqueeze(0)))[0]
             v, w = float(u[0, 0]), float(u[0, 1])
@@ -448,7 +524,7 @@ class Planner:
         n = c.n_samples
         p0 = None
         if c.mode == "policy_mpc":
-            u, p0 = self._policy_samples(states, pose, n)
+            u, p0 = self._policy_samples(pstates, pose, n)
             noise = torch.randn(n, T, 2, generator=self.gen) * torch.tensor(
                 [c.explore_v_std, c.explore_w_std]
             )

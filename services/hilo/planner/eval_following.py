@@ -156,7 +156,14 @@ def closed_loop(
                     cmd = smooth_stop_step(*cmd, dt, stop_decel, stop_decay)
                     planner.reset()
                 else:
-                    r = planner.plan(tr.robot_pose, states, coupling, orientation=orientation, vw=tr.robot_vw)
+                    r = planner.plan(
+                        tr.robot_pose,
+                        states,
+                        coupling,
+                        orientation=orientation,
+                        vw=tr.robot_vw,
+                        gait_phase=live.gait_phase,
+                    )
                     cmd = (r.v, r.w)
         else:
             est, step_m = tracker.update(tr)

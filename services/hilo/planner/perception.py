@@ -29,9 +29,13 @@ class LivePerception:
         self.predictor = predictor
         self.desired = DesiredCoupling()
         self._last = None
+        self.gait_phase = math.nan  # the tracker's, rad (NaN: unknown)
 
     def update(self, ranges: np.ndarray, stamp_s: float, odom_pose: np.ndarray):
         est, odom = self.tracker.update(ranges, stamp_s, odom_pose)
+        # as the planner service reads hilo sensing's message: a phase once a stride is known
+        known = est.found and math.isfinite(est.stride_estimate_m) and est.stride_estimate_m > 0
+        self.gait_phase = est.gait_phase_rad if known else math.nan
         if not est.found or odom is None:
             self.predictor.forget("user")
             self.desired.reset()

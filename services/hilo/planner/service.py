@@ -142,9 +142,13 @@ class PlannerService(Service):
             return
         states = np.array([[s.x, s.y, s.vx, s.vy] for s in msg.states])
         coupling = np.array([[c.separation, c.bearing] for c in msg.coupling])
+        # hilo sensing sends phase 0 and stride 0 until it has seen a stride: no phase then
+        phase = msg.current.gait_phase if msg.current.stride_length > 0 else None
         with self._lock:
             pose = self._pose.copy()
-            res = self.planner.plan(pose, states, coupling, orientation=msg.current.orientation, vw=self._vw)
+            res = self.planner.plan(
+                pose, states, coupling, orientation=msg.current.orientation, vw=self._vw, gait_phase=phase
+            )
             version = self.policy_version
         self._lost = False
         self._forecast_t = time.monotonic()
