@@ -168,6 +168,12 @@ class AssistEvalConfig:
     # Every 5th, chosen on those seeds, then on seeds 15-29: 0.763 / 0.629, 10, 0 against all's 0.930 /
     # 0.756, 6, 0, better on 10 of 15 (over the 30 seeds: mean 0.636 against 0.822). Still far from
     # the 0.25 target: the fewer random transitions, the more seeds stray where the model has no data.
+    # Keeping instead the 30 random transitions nearest the policy episodes' (scaled distance in
+    # (x, u)), seeds 0-14 against every 5th side by side: 0.664 / 0.503, 12, 2 (better on 4 of 15).
+    # Warm-starting each search from the policy with the lowest real cost so far instead of the last
+    # one (the previous one's real cost is known by then): 0.500 / 0.283, 12, 3 (better on 8 of 15,
+    # equal where the last was the best; seeds 2 and 14 drifted from their best to 6.1 and 5.1).
+    # Neither kept (2026-12-24, AMD EPYC).
     random_stride: int = 5
     # bounded by evaluations alone: a wall-clock limit made the result depend on the machine's load
     # (seed 0, 50 inducing inputs, with 19 s and two other jobs on the 2 cores: ratios 0.358 / 0.502;
