@@ -55,6 +55,24 @@ def test_typed_pubsub_in_process_drops_bad_samples(router):
         assert d["stamp_backwards"] == 1
 
 
+def test_a_handler_publishing_while_its_bus_closes_is_no_error(router):
+    """A handler still running on a Zenoh thread when its service closes the bus publishes into an
+    undeclared publisher: that put goes nowhere, quietly, once the bus is closing; before that, a put
+    into an undeclared publisher is still an error."""
+    import zenoh
+
+    k = keys.key("t1", keys.HUMAN)
+    bus = Bus(robot="t1", service="a")
+    pub = bus.publisher(k)
+    other = bus.publisher(keys.key("t2", keys.HUMAN))
+    other.undeclare()
+    with pytest.raises(zenoh.ZError):
+        other.put(_human(0.0))
+    bus.close()
+    pub.put(_human(1.0))  # undeclared by close(): dropped without an error
+    other.put(_human(2.0))
+
+
 def test_publisher_stamps_and_a_failing_handler(router):
     """The publisher keeps a source stamp it is given or finds, stamps its own sends, counts them in
     seq, and refuses another type; a handler that raises is counted and the subscriber goes on."""

@@ -114,9 +114,18 @@ class Publisher:
     sequence number itself (a lock-free tally), because each Python step costs several times its
     warm-loop price when it runs once per round trip on a core woken for it."""
 
-    def __init__(self, pub: zenoh.Publisher, key: str, msg_type: type[Message], frame_id: str, counters):
+    def __init__(
+        self,
+        pub: zenoh.Publisher,
+        key: str,
+        msg_type: type[Message],
+        frame_id: str,
+        counters,
+        closing: Callable[[], bool] = lambda: False,
+    ):
         self._put = pub.put
         self._pub = pub
+        self._closing = closing
         self.key = key
         self.msg_type = msg_type
         self.frame_id = frame_id
@@ -137,7 +146,13 @@ class Publisher:
         h.publish_stamp_ns = now
         if self.frame_id and not h.frame_id:  # reading h.frame_id builds a str: only when there is one to set
             h.frame_id = self.frame_id
-        self._put(msg.SerializeToString())
+        try:
+            self._put(msg.SerializeToString())
+        except zenoh.ZError:
+            # a handler still running on a Zenoh thread while its bus closes publishes into a publisher
+            # already undeclared: the message goes nowhere, as it would a moment later
+            if not self._closing():
+                raise
 
     def has_subscribers(self) -> bool:
         """Whether Zenoh knows of a subscriber matching this key (puts before that go nowhere)."""
@@ -201,7 +216,7 @@ class Bus:
             express=express,
         )
         self._declared.append(pub)
-        return Publisher(pub, key, msg_type, frame_id, self.counters)
+        return Publisher(pub, key, msg_type, frame_id, self.counters, closing=lambda: self._closed)
 
     def raw_publisher(self, key: str, *, block: bool = True, express: bool = False) -> RawPublisher:
         pub = self._session.declare_publisher(
