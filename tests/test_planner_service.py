@@ -135,3 +135,25 @@ def test_kinematic_mode_takes_the_tuned_gains(router, tmp_path):
             svc.stop()
         got = (g.k_separation, g.k_heading, g.k_bearing)
         assert got == want
+
+
+def test_the_tracked_gait_phase_reaches_the_planner_once_a_stride_is_known(router):
+    """hilo sensing sends gait phase 0 and stride 0 until it has seen a stride: the planner gets no
+    phase then, and the tracker's phase after (the sway filter keys on it)."""
+    from hilo.core import config
+    from hilo.planner.service import PlannerService, PlannerServiceConfig
+
+    cfg = config.load(PlannerServiceConfig, None, [f'robot="{R}"'])
+    with Bus(robot=R, service="planner") as bus:
+        svc = PlannerService(cfg, bus)
+        svc.start()
+        seen = []
+        plan = svc.planner.plan
+        svc.planner.plan = lambda *a, **kw: (seen.append(kw.get("gait_phase")), plan(*a, **kw))[1]
+        f = _forecast(0.0)
+        f.header.source_stamp_ns = m.now_ns()
+        svc.on_forecast(f, keys.key(R, keys.FORECAST))
+        f.current.gait_phase, f.current.stride_length = 2.5, 1.2
+        svc.on_forecast(f, keys.key(R, keys.FORECAST))
+        svc.stop()
+    assert seen == [None, pytest.approx(2.5)]
