@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from hilo.algorithms.planner import Planner, PlannerConfig, goal_positions, to_robot_frame, walking_direction
+from hilo.algorithms.planner import (
+    Planner,
+    PlannerConfig,
+    SwayFilter,
+    goal_positions,
+    to_robot_frame,
+    walking_direction,
+)
 from hilo.algorithms.unicycle import rollout
 from hilo.models.policy import FollowPolicy, build
 
@@ -483,10 +490,8 @@ def _swaying_walk(k: int, dt: float, sway_m: float, period_s: float, curvature: 
 @pytest.mark.parametrize("bins", [0, 16])
 def test_sway_filter_takes_the_stride_sway_off_the_policy_input(bins):
     """A 3 cm sway at a 1.1 s stride along a straight path, tau 2 s: what the filter passes on keeps
-    under a third of the sway (measured 0.27 with the low pass, 0.34 with the phase template; a
+    under 0.4 of the sway (measured 0.27 with the low pass, 0.34 with the phase template; a
     first-order low pass would keep 0.09, see SwayFilter), and the path itself is left alone."""
-    from hilo.algorithms.planner import SwayFilter
-
     dt = 0.028
     f = SwayFilter(2.0, bins, 0.2, dt, 0.1)
     raw, kept = [], []
@@ -505,8 +510,6 @@ def test_sway_filter_takes_the_stride_sway_off_the_policy_input(bins):
 def test_sway_filter_template_passes_a_turn_without_lag():
     """A steady turn without sway (radius 5 m): the low pass alone holds the user a few cm outside the
     turn (its lag), the gait-phase template, which keeps only what is locked to the stride, does not."""
-    from hilo.algorithms.planner import SwayFilter
-
     dt = 0.028
     bias = {}
     for bins in (0, 16):
@@ -519,8 +522,6 @@ def test_sway_filter_template_passes_a_turn_without_lag():
 
 
 def test_sway_filter_passes_states_unchanged_when_off_standing_or_without_phase():
-    from hilo.algorithms.planner import SwayFilter
-
     states, phase = _swaying_walk(5, 0.028, 0.03, 1.1)
     assert SwayFilter(0.0, 16, 0.2, 0.028, 0.1).update(states, phase) is states
     f = SwayFilter(0.5, 16, 0.2, 0.028, 0.1)

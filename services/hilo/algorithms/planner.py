@@ -503,7 +503,8 @@ class Planner:
         c = self.config
         T = min(c.horizon, len(states))
         states, coupling = np.asarray(states[:T], float), np.asarray(coupling[:T], float)
-        pstates = self._sway.update(states, gait_phase)  # the policy's view (PlannerConfig.sway_filter_tau_s)
+        # the policy's view (PlannerConfig.sway_filter_tau_s): only the modes that ask the policy
+        pstates = self._sway.update(states, gait_phase) if c.mode in ("policy_mpc", "imitation") else states
         fallback = orientation if orientation is not None else float(pose[2])
         walk = self._walking_direction(states, fallback)
         goal = goal_positions(states, coupling, walk)

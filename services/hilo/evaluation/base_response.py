@@ -34,9 +34,8 @@ def simulate(
     cmd_t: np.ndarray, cmd: np.ndarray, t0: float, t1: float, points, base: BaseConfig, h=SIM_STEP_S
 ) -> tuple[np.ndarray, np.ndarray]:
     """(times (K,), velocities (G, K, 2)) of the model for each (delay, tau) in points, all at once,
-    under `base`'s acceleration limits,
-    from rest at t0 to t1, each velocity at the end of its substep. Commands cmd (N, 2) take effect
-    at cmd_t + delay and hold until the next. (Not clipped to the drive's speed limits, as
+    under `base`'s acceleration limits, from rest at t0 to t1, each velocity at the end of its
+    substep. Commands cmd (N, 2) take effect at cmd_t + delay and hold until the next. (Not clipped to the drive's speed limits, as
     `walker_world.base` clips them: the planner's commands already lie within.)"""
     d = np.array([p[0] for p in points], float)
     tau = np.array([p[1] for p in points], float)
@@ -80,8 +79,8 @@ def _residuals(cmd_t, cmd, meas_t, meas, window, points, base: BaseConfig) -> np
 def fit(cmd_t, cmd, meas_t, meas, base: BaseConfig, delays=DEFAULT_DELAYS_S, taus=DEFAULT_TAUS_S,
         meas_window_s: np.ndarray | None = None) -> dict:  # fmt: skip
     """Best (delay, tau) by the sum of v's and w's rms residuals, each relative to its best over the
-    grid, under `base`'s acceleration limits (its own delay and lag are not used). meas (M, 2) at meas_t; meas_window_s (M,): each measurement is the mean over that long
-    before its stamp (the truth's motion over a tick), else the value at its stamp (odometry)."""
+    grid, under `base`'s acceleration limits (its own delay and lag are not used). meas (M, 2) at
+    meas_t; meas_window_s (M,): each measurement is the mean over that long before its stamp (the truth's motion over a tick), else the value at its stamp (odometry)."""
     cmd_t, cmd, meas_t, meas = (np.asarray(x, float) for x in (cmd_t, cmd, meas_t, meas))
     sel = (meas_t > cmd_t[0] + 1.0) & (meas_t <= cmd_t[-1])  # after a second of commands: settled
     if sel.sum() < 20:
