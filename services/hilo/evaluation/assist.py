@@ -76,7 +76,12 @@ and at a cost minimum on the edge of the data (E >= 0) variance only raises the 
 saturating cost: the search stays on the side it has seen. Predicting E_r, E_l as absolute next
 values instead of changes (PILCO's `difi` complement; E has no inertia of its own) was worse on
 seeds 0-1 (ratios 1.77 and 2.55): far from the data such a GP reverts to E = 0, the cost's minimum,
-and the search went there. Two more models, seeds 0-4 on the AMD EPYC against the default's 0.608
+and the search went there. Around the data's mean instead (the GP fitted on E' less the mean of E' over the data, so
+that far from it the prediction reverts to a typical E; its moments checked against Monte Carlo), seeds
+0-14 on the AMD EPYC: mean %MVC ratio 0.699, median 0.571, 10 of 15 cost ratios <= 0.5, against the
+default's 0.509 / 0.325 / 12 on the same seeds; and with E_r, E_l out of the GPs' inputs as well (the
+next window's E as a function of theta, theta_dot and u alone), seeds 0-7 and 9: 0.953 against 0.554,
+four of nine above the unassisted %MVC. Neither kept (2026-12-24). Two more models, seeds 0-4 on the AMD EPYC against the default's 0.608
 (cost ratio 0.252) in the same runs, neither kept: the GPs on sqrt(E) (the variance-stabilising
 transform for noise that grows with the signal) with the search's cost linear in E (quadratic in
 sqrt E, weights matched to the paper's at the unassisted E), mean %MVC ratio 0.922 (cost 0.657); a
