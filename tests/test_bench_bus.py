@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 from support import spawn
 
@@ -37,6 +38,25 @@ def test_bench_json_line_has_the_metrics():
         )
         assert metrics[f"p99_{label}_ratio"] > 0
         assert len(metrics[f"p50_{label}_per_round_ratio"]) == 4
+        lo, hi = metrics[f"p50_{label}_ci95_ratio"]
+        assert 0 < lo <= hi
     assert metrics["round_trips_count"] + metrics["lost_count"] == 6 * 40
     assert doc["run"]["config"]["round_trips"] == 40
     assert doc["run"]["config"]["payload_bytes"] == {"64b": 64, "16kib": 16384, "16kib_floats": 16384}
+
+
+def test_ratio_interval_resamples_whole_rounds():
+    """Rounds whose latency drifts (x1 to x3) with typed 1.2 x bare in each: the interval holds 1.2 and
+    stays narrow, because typed and bare are resampled together with their round; a single round gives
+    no interval."""
+    rng = np.random.default_rng(0)
+    bare, typed, ends = [], [], []
+    for r in range(10):
+        drift = 1.0 + 2.0 * r / 9
+        bare.append(drift * rng.normal(200.0, 5.0, 200))
+        typed.append(1.2 * drift * rng.normal(200.0, 5.0, 200))
+        ends.append(200 * (r + 1))
+    lo, hi = bench_bus.ratio_ci95(np.concatenate(typed), np.concatenate(bare), ends, ends)
+    assert lo < 1.2 < hi and hi - lo < 0.05
+    lo, hi = bench_bus.ratio_ci95(typed[0], bare[0], [200], [200])
+    assert math.isnan(lo) and math.isnan(hi)

@@ -221,6 +221,7 @@ def run_ping(connect: str, cfg: BenchConfig) -> int:
     lost = [0]
     rtt: dict[str, dict[str, list[int]]] = {mode: {label: [] for label in SIZES} for mode in MODES}
     per_round: list[dict[str, float]] = []
+    round_ends: list[dict[str, int]] = []  # per round, where its samples end in rtt[mode][label]
     base, extra = divmod(cfg.round_trips, cfg.rounds)
     for r in range(cfg.rounds):
         n = base + (1 if r < extra else 0)
@@ -233,12 +234,20 @@ def run_ping(connect: str, cfg: BenchConfig) -> int:
                 got = rtt[mode][label][before:]
                 this_round[f"{mode}_{label}"] = float(np.median(got)) if got else float("nan")
         per_round.append(this_round)
+        round_ends.append({f"{mode}_{label}": len(rtt[mode][label]) for mode in MODES for label in SIZES})
     dropped = bus.counters.total_dropped()
     bare.close()
     bus.close()
     print(
         json.dumps(
-            {"rtt_ns": rtt, "per_round": per_round, "lost": lost[0], "dropped": dropped, "sizes": sizes}
+            {
+                "rtt_ns": rtt,
+                "per_round": per_round,
+                "round_ends": round_ends,
+                "lost": lost[0],
+                "dropped": dropped,
+                "sizes": sizes,
+            }  # fmt: skip
         )
     )
     return 0
@@ -281,6 +290,33 @@ def measure_round_trips(cfg: BenchConfig) -> dict[str, Any]:
                 terminate(p, 3.0)
 
 
+#: Resamples of the rounds for the p50 ratio's confidence interval.
+BOOTSTRAP_RESAMPLES = 2000
+
+
+def ratio_ci95(
+    typed_us: np.ndarray, bare_us: np.ndarray, typed_ends: list[int], bare_ends: list[int], seed: int = 0
+) -> tuple[float, float]:
+    """95 % interval of the p50 ratio typed / bare, by a bootstrap over the rounds: a resample draws
+    whole rounds with replacement, each with its typed and its bare round trips (they ran side by side,
+    so the machine's drift, which is what varies from round to round, stays paired); round trips within
+    a round are not independent draws and are not resampled one by one."""
+    tb = np.split(np.asarray(typed_us, float), typed_ends[:-1])
+    bb = np.split(np.asarray(bare_us, float), bare_ends[:-1])
+    keep = [i for i in range(len(tb)) if len(tb[i]) and len(bb[i])]
+    if len(keep) < 2:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    ratios = np.empty(BOOTSTRAP_RESAMPLES)
+    for b in range(BOOTSTRAP_RESAMPLES):
+        pick = rng.choice(keep, size=len(keep))
+        ratios[b] = np.median(np.concatenate([tb[i] for i in pick])) / np.median(
+            np.concatenate([bb[i] for i in pick])
+        )
+    lo, hi = np.percentile(ratios, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
 def latency_metrics(raw: Mapping[str, Any]) -> dict[str, Any]:
     metrics: dict[str, Any] = {}
     for label in SIZES:
@@ -297,6 +333,16 @@ def latency_metrics(raw: Mapping[str, Any]) -> dict[str, Any]:
         metrics[f"p50_{label}_per_round_ratio"] = [
             r[f"typed_{label}"] / r[f"bare_{label}"] for r in raw["per_round"]
         ]
+        ends = raw.get("round_ends")
+        if ends:
+            metrics[f"p50_{label}_ci95_ratio"] = list(
+                ratio_ci95(
+                    raw["rtt_ns"]["typed"][label],
+                    raw["rtt_ns"]["bare"][label],
+                    [e[f"typed_{label}"] for e in ends],
+                    [e[f"bare_{label}"] for e in ends],
+                )  # fmt: skip
+            )
     metrics["round_trips_count"] = sum(len(v) for per in raw["rtt_ns"].values() for v in per.values())
     metrics["lost_count"] = int(raw["lost"])
     metrics["typed_dropped_count"] = int(raw["dropped"])
@@ -315,6 +361,11 @@ def recorder_metrics(rate_hz: float, payload_bytes: int, seconds: float) -> dict
     return dict(result)
 
 
+def _ci(metrics: Mapping[str, Any], label: str) -> str:
+    lo, hi = metrics.get(f"p50_{label}_ci95_ratio", (float("nan"), float("nan")))
+    return f" (95 % CI {lo:.2f}-{hi:.2f})" if np.isfinite(lo) else ""
+
+
 def _text(metrics: Mapping[str, Any], raw: Mapping[str, Any], cfg: BenchConfig) -> str:
     rows = []
     for label in SIZES:
@@ -322,7 +373,7 @@ def _text(metrics: Mapping[str, Any], raw: Mapping[str, Any], cfg: BenchConfig) 
             f"  {label:>12} ({raw['sizes'][label]:>5} B)  "
             f"typed p50 {metrics[f'typed_p50_{label}_us']:8.1f}  p99 {metrics[f'typed_p99_{label}_us']:8.1f}   "
             f"bare p50 {metrics[f'bare_p50_{label}_us']:8.1f}  p99 {metrics[f'bare_p99_{label}_us']:8.1f}   "
-            f"ratio p50 {metrics[f'p50_{label}_ratio']:.3f}  p99 {metrics[f'p99_{label}_ratio']:.3f}"
+            f"ratio p50 {metrics[f'p50_{label}_ratio']:.3f}{_ci(metrics, label)}  p99 {metrics[f'p99_{label}_ratio']:.3f}"
         )
     lines = [
         "hilo bench bus: round-trip latency (us), ping process -> echo process -> ping process, loopback",
@@ -340,7 +391,8 @@ def _text(metrics: Mapping[str, Any], raw: Mapping[str, Any], cfg: BenchConfig) 
         "floats checked finite), stamped, serialised, decoded and validated on both hops; bare = "
         "zenoh-python put / subscriber callback of the same bytes, same session config, "
         "express, congestion DROP. ratio = typed / bare. Timing: perf_counter_ns in the ping process, "
-        "from put to the reply's callback waking the pinging thread.",
+        "from put to the reply's callback waking the pinging thread. CI: a bootstrap over the rounds "
+        f"({BOOTSTRAP_RESAMPLES} resamples of whole rounds, typed and bare paired).",
     ]
     if "recorder" in metrics:
         lines += ["", "recorder: " + ", ".join(f"{k} {v}" for k, v in metrics["recorder"].items())]
