@@ -143,7 +143,9 @@ class AssistEvalConfig:
     # sd fits at 0.005-0.02, against one-step errors of 0.14-0.86; the exact GP fits 0.1-0.75): a floor of
     # 0.05 / 0.15 x the targets' std (SparseGPConfig.noise_floor_rel, 1e-3 here) gave a mean %MVC ratio
     # of 0.576 / 0.601 on seeds 0-4 and 0.958 / 0.930 on seeds 5-9, against 0.659 and 0.582 (AMD EPYC).
-    # Not kept.
+    # Not kept. With random_stride 5 (below), the exact GP throughout (max_exact 300), seeds 0-14 on the AMD
+    # EPYC: mean / median %MVC ratio 0.701 / 0.481, cost ratio <= 0.5 on 9 (0.509 / 0.325, 12 as it
+    # stands; better on 7 of 15, two seeds at the %MVC target against one). Not kept (2026-12-24).
     n_inducing: int = 100
     # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts).
     # Tried on the AMD EPYC, seeds 0-4, final %MVC ratio: probing the warm start and both random ones for
