@@ -247,7 +247,7 @@ def run_ping(connect: str, cfg: BenchConfig) -> int:
                 "lost": lost[0],
                 "dropped": dropped,
                 "sizes": sizes,
-            }  # fmt: skip
+            }
         )
     )
     return 0
@@ -295,14 +295,15 @@ BOOTSTRAP_RESAMPLES = 2000
 
 
 def ratio_ci95(
-    typed_us: np.ndarray, bare_us: np.ndarray, typed_ends: list[int], bare_ends: list[int], seed: int = 0
+    typed: np.ndarray, bare: np.ndarray, typed_ends: list[int], bare_ends: list[int], seed: int = 0
 ) -> tuple[float, float]:
-    """95 % interval of the p50 ratio typed / bare, by a bootstrap over the rounds: a resample draws
+    """95 % interval of the p50 ratio typed / bare (round-trip times in one unit, in the order they ran,
+    each mode's rounds ending at *_ends), by a bootstrap over the rounds: a resample draws
     whole rounds with replacement, each with its typed and its bare round trips (they ran side by side,
     so the machine's drift, which is what varies from round to round, stays paired); round trips within
     a round are not independent draws and are not resampled one by one."""
-    tb = np.split(np.asarray(typed_us, float), typed_ends[:-1])
-    bb = np.split(np.asarray(bare_us, float), bare_ends[:-1])
+    tb = np.split(np.asarray(typed, float), typed_ends[:-1])
+    bb = np.split(np.asarray(bare, float), bare_ends[:-1])
     keep = [i for i in range(len(tb)) if len(tb[i]) and len(bb[i])]
     if len(keep) < 2:
         return float("nan"), float("nan")
@@ -341,7 +342,7 @@ def latency_metrics(raw: Mapping[str, Any]) -> dict[str, Any]:
                     raw["rtt_ns"]["bare"][label],
                     [e[f"typed_{label}"] for e in ends],
                     [e[f"bare_{label}"] for e in ends],
-                )  # fmt: skip
+                )
             )
     metrics["round_trips_count"] = sum(len(v) for per in raw["rtt_ns"].values() for v in per.values())
     metrics["lost_count"] = int(raw["lost"])
