@@ -164,7 +164,11 @@ class DemoConfig:
     #: default's 8 + 6, so not a choice made on the held-out walks alone; but `make demo` with it
     #: followed at position RMSE 0.627 m (separation 0.363) against 0.284 (0.179): it turned late
     #: and swung up to 1.5 m wide of the user's turns. A follower that loses its user's turns is worse
-    #: for that user than one that weaves, whatever the table counts: not deployed.
+    #: for that user than one that weaves, whatever the table counts: not deployed. The demo walk
+    #: stepped (`closed_loop` on recordings/ethucy_walk.csv, the live base's response, seeds 0 / 1)
+    #: shows the same in a minute: position 0.703 / 0.596 m against this default's 0.305 / 0.284, the
+    #: robot ahead of its user (separation bias +0.142 m against +0.023); more turn authority for the
+    #: MPC (explore_w_offset_std 0.3, and cost_terminal 20) brings it to 0.432 and 0.399 (seed 0).
     corrective_gains: tuple[float, float, float] = (1.5, 4.0, 4.0)
     noise: EstimateNoise = field(default_factory=EstimateNoise)  # input="standin" only
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
