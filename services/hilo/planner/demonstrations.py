@@ -167,8 +167,9 @@ class DemoConfig:
     #: for that user than one that weaves, whatever the table counts: not deployed. The demo walk
     #: stepped (`closed_loop` on recordings/ethucy_walk.csv, the live base's response, seeds 0 / 1)
     #: shows the same in a minute: position 0.703 / 0.596 m against this default's 0.305 / 0.284, the
-    #: robot ahead of its user (separation bias +0.142 m against +0.023); more turn authority for the
-    #: MPC (explore_w_offset_std 0.3, and cost_terminal 20) brings it to 0.432 and 0.399 (seed 0).
+    #: robot farther from its user than the reference (separation bias +0.142 m against +0.023, wide
+    #: in the turns); more turn authority for the MPC (explore_w_offset_std 0.3, and cost_terminal 20)
+    #: brings it to 0.432 and 0.399 (seed 0).
     corrective_gains: tuple[float, float, float] = (1.5, 4.0, 4.0)
     noise: EstimateNoise = field(default_factory=EstimateNoise)  # input="standin" only
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
