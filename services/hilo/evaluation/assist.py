@@ -145,7 +145,9 @@ class AssistEvalConfig:
     # of 0.576 / 0.601 on seeds 0-4 and 0.958 / 0.930 on seeds 5-9, against 0.659 and 0.582 (AMD EPYC).
     # Not kept. With random_stride 5 (below), the exact GP throughout (max_exact 300), seeds 0-14 on the AMD
     # EPYC: mean / median %MVC ratio 0.701 / 0.481, cost ratio <= 0.5 on 9 (0.509 / 0.325, 12 as it
-    # stands; better on 7 of 15, two seeds at the %MVC target against one). Not kept (2026-12-24).
+    # stands; better on 7 of 15, two seeds at the %MVC target against one). Not kept (2026-12-24). Five
+    # hyperparameter starts per GP fit instead of two (GPTrainConfig and SparseGPConfig restarts), the
+    # same seeds: 0.593 / 0.432, 12, one seed at the target, better on 7 of 15. Not kept either.
     n_inducing: int = 100
     # up to 2 screened random restarts when the warm start stalls before its budget (PilcoConfig.policy_restarts).
     # Tried on the AMD EPYC, seeds 0-4, final %MVC ratio: probing the warm start and both random ones for
