@@ -50,13 +50,12 @@ def test_ratio_interval_resamples_whole_rounds():
     stays narrow, because typed and bare are resampled together with their round; a single round gives
     no interval."""
     rng = np.random.default_rng(0)
-    bare, typed, ends = [], [], []
+    bare, typed = [], []
     for r in range(10):
         drift = 1.0 + 2.0 * r / 9
         bare.append(drift * rng.normal(200.0, 5.0, 200))
         typed.append(1.2 * drift * rng.normal(200.0, 5.0, 200))
-        ends.append(200 * (r + 1))
-    lo, hi = bench_bus.ratio_ci95(np.concatenate(typed), np.concatenate(bare), ends, ends)
+    lo, hi = bench_bus.ratio_ci95(typed, bare)
     assert lo < 1.2 < hi and hi - lo < 0.05
-    lo, hi = bench_bus.ratio_ci95(typed[0], bare[0], [200], [200])
+    lo, hi = bench_bus.ratio_ci95(typed[:1], bare[:1])
     assert math.isnan(lo) and math.isnan(hi)

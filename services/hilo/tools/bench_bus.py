@@ -220,20 +220,14 @@ def run_ping(connect: str, cfg: BenchConfig) -> int:
         _round_trips(side, cfg.warmup, None, lost)
     lost = [0]
     rtt: dict[str, dict[str, list[int]]] = {mode: {label: [] for label in SIZES} for mode in MODES}
-    per_round: list[dict[str, float]] = []
     round_ends: list[dict[str, int]] = []  # per round, where its samples end in rtt[mode][label]
     base, extra = divmod(cfg.round_trips, cfg.rounds)
     for r in range(cfg.rounds):
         n = base + (1 if r < extra else 0)
         order = MODES if r % 2 == 0 else MODES[::-1]  # A/B, then B/A: neither always goes first
-        this_round: dict[str, float] = {}
         for label in SIZES:
             for mode in order:
-                before = len(rtt[mode][label])
                 _round_trips(sides[(mode, label)], n, rtt[mode][label], lost)
-                got = rtt[mode][label][before:]
-                this_round[f"{mode}_{label}"] = float(np.median(got)) if got else float("nan")
-        per_round.append(this_round)
         round_ends.append({f"{mode}_{label}": len(rtt[mode][label]) for mode in MODES for label in SIZES})
     dropped = bus.counters.total_dropped()
     bare.close()
@@ -242,7 +236,6 @@ def run_ping(connect: str, cfg: BenchConfig) -> int:
         json.dumps(
             {
                 "rtt_ns": rtt,
-                "per_round": per_round,
                 "round_ends": round_ends,
                 "lost": lost[0],
                 "dropped": dropped,
@@ -294,16 +287,18 @@ def measure_round_trips(cfg: BenchConfig) -> dict[str, Any]:
 BOOTSTRAP_RESAMPLES = 2000
 
 
-def ratio_ci95(
-    typed: np.ndarray, bare: np.ndarray, typed_ends: list[int], bare_ends: list[int], seed: int = 0
-) -> tuple[float, float]:
-    """95 % interval of the p50 ratio typed / bare (round-trip times in one unit, in the order they ran,
-    each mode's rounds ending at *_ends), by a bootstrap over the rounds: a resample draws
-    whole rounds with replacement, each with its typed and its bare round trips (they ran side by side,
-    so the machine's drift, which is what varies from round to round, stays paired); round trips within
-    a round are not independent draws and are not resampled one by one."""
-    tb = np.split(np.asarray(typed, float), typed_ends[:-1])
-    bb = np.split(np.asarray(bare, float), bare_ends[:-1])
+def split_rounds(raw: Mapping[str, Any], mode: str, label: str) -> list[np.ndarray]:
+    """One mode's round trips for one size, per round (the ping process's `round_ends`)."""
+    ends = [e[f"{mode}_{label}"] for e in raw["round_ends"]]
+    return np.split(np.asarray(raw["rtt_ns"][mode][label], float), ends[:-1])
+
+
+def ratio_ci95(tb: list[np.ndarray], bb: list[np.ndarray], seed: int = 0) -> tuple[float, float]:
+    """95 % interval of the p50 ratio typed / bare from their round trips per round (tb, bb: one array
+    per round, in one unit), by a bootstrap over the rounds: a resample draws whole rounds with
+    replacement, each with its typed and its bare round trips (they ran side by side, so the machine's
+    drift, which is what varies from round to round, stays paired); round trips within a round are not
+    independent draws and are not resampled one by one."""
     keep = [i for i in range(len(tb)) if len(tb[i]) and len(bb[i])]
     if len(keep) < 2:
         return float("nan"), float("nan")
@@ -331,19 +326,12 @@ def latency_metrics(raw: Mapping[str, Any]) -> dict[str, Any]:
         metrics[f"typed_overhead_p50_{label}_us"] = (
             metrics[f"typed_p50_{label}_us"] - metrics[f"bare_p50_{label}_us"]
         )
+        tb, bb = split_rounds(raw, "typed", label), split_rounds(raw, "bare", label)
         metrics[f"p50_{label}_per_round_ratio"] = [
-            r[f"typed_{label}"] / r[f"bare_{label}"] for r in raw["per_round"]
+            float(np.median(t)) / float(np.median(b)) if len(t) and len(b) else float("nan")
+            for t, b in zip(tb, bb, strict=True)
         ]
-        ends = raw.get("round_ends")
-        if ends:
-            metrics[f"p50_{label}_ci95_ratio"] = list(
-                ratio_ci95(
-                    raw["rtt_ns"]["typed"][label],
-                    raw["rtt_ns"]["bare"][label],
-                    [e[f"typed_{label}"] for e in ends],
-                    [e[f"bare_{label}"] for e in ends],
-                )
-            )
+        metrics[f"p50_{label}_ci95_ratio"] = list(ratio_ci95(tb, bb))
     metrics["round_trips_count"] = sum(len(v) for per in raw["rtt_ns"].values() for v in per.values())
     metrics["lost_count"] = int(raw["lost"])
     metrics["typed_dropped_count"] = int(raw["dropped"])
