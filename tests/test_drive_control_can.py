@@ -38,11 +38,14 @@ class SimRig:
         self.net = CanSimpleNetwork(self.drive_bus, clock=lambda: self.t)
         axis_cfg = axis_cfg or {}
         self.emu = ODriveEmulator([ODriveAxisConfig(node_id=n, **axis_cfg) for n in nodes])
+        # The tests of other behaviours start from axes whose watchdog drive has already seen work: the
+        # self-test's own tests below set watchdog_self_test themselves.
         if joint:
-            self.ctl = JointDriveController(self.net.axis(nodes[0]), joint_cfg or JointDriveConfig())
+            cfg = joint_cfg or JointDriveConfig(watchdog_self_test=False)
+            self.ctl = JointDriveController(self.net.axis(nodes[0]), cfg)
         else:
             left, right = self.net.axis(nodes[0]), self.net.axis(nodes[1], direction=-1)
-            self.ctl = DriveController(left, right, drive_cfg or DriveConfig())
+            self.ctl = DriveController(left, right, drive_cfg or DriveConfig(watchdog_self_test=False))
         self.sniffed: list[tuple[float, cs.Frame]] = []
         self.odrive_up = True  # False: the ODrives are still powering up, drive's frames go unanswered
         self.frames_lost = False  # True: the ODrives run and send, but drive's frames never reach them
@@ -312,7 +315,8 @@ def test_drive_started_before_the_odrives_answer_arms_them_once_heard():
         r.odrive_up, r.frames_lost = True, True  # up; drive's first requests are lost on the way
         st = r.advance(0.8, on_tick=drive)
         t_heard = next(s.t for s in st if s.phase is Phase.CONTROL)
-        assert t_heard == pytest.approx(0.71)  # the first tick after their first frames (at 0.701)
+        # the second tick after their first frames (at 0.701): two encoder estimates that agree
+        assert t_heard == pytest.approx(0.72)
         r.frames_lost = False
         st = r.advance(3.0, on_tick=drive)
         assert st[-1].armed == (True, True) and st[-1].errors == (0, 0) and st[-1].fault == ""
@@ -411,7 +415,8 @@ def test_drive_restarted_with_the_wheels_coasting_arms_at_their_speed_and_brakes
         statuses += rig.advance(round(rig.t + 0.001, 9))
         truth.append(rig.wheel_speeds_mps())
     armed_at = next(s for s in statuses if s.in_control)
-    assert armed_at.t - t_restart <= 0.011 and armed_at.setpoint.stale  # no command yet: the stale ramp
+    # at the second estimate (two that agree), no command yet: the stale ramp
+    assert armed_at.t - t_restart <= 0.021 and armed_at.setpoint.stale
     # the first setpoints are the wheels' own speeds, as measured (a 10 ms old estimate of a coasting wheel)
     first = {f.node_id: f.vel_revps for _, f in rig.drive_frames(cs.Cmd.SET_INPUT_VEL, after=t_restart)[:2]}
     r = rig.ctl.config.geometry.wheel_radius_m

@@ -116,6 +116,16 @@ class _LiveDrive:
             next_t += 0.01
             time.sleep(max(0.0, next_t - time.monotonic()))
 
+    def arm(self, timeout_s: float = 5.0) -> None:
+        """Run until drive has armed both axes (its watchdog self-test first: ~0.6 s), bounded."""
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            self.run(0.05)
+            st = self.svc.status
+            if st is not None and st.in_control and st.armed == (True, True):
+                return
+        raise AssertionError(f"drive did not arm within {timeout_s} s: {self.svc.status}")
+
     def close(self) -> None:
         try:
             self.svc.stop()  # the shutdown ramp, from 0.3 m/s: about 1.2 s
@@ -131,6 +141,7 @@ def test_no_odometry_from_stale_encoder_estimates_and_health_says_why():
     shows in health too."""
     live = _LiveDrive()
     try:
+        live.arm()
         live.run(1.5)
         assert live.svc.status.armed == (True, True)
         assert live.published[-1][1] > 50
@@ -215,7 +226,8 @@ def test_odometry_goes_on_while_drive_ramps_down_on_stop():
     recording shows the ramp (it used to fall silent at the stop, the wheels still at speed)."""
     live = _LiveDrive()
     try:
-        live.run(1.5, v=0.3)
+        live.arm()
+        live.run(1.0, v=0.3)
         n_before = len(live.bus.sent(keys.ODOM))
         assert live.bus.sent(keys.ODOM)[-1].v == pytest.approx(0.3, abs=0.02)
     finally:
@@ -226,9 +238,34 @@ def test_odometry_goes_on_while_drive_ramps_down_on_stop():
     assert all(a.v >= b.v - 0.01 for a, b in zip(odo, odo[1:], strict=False))  # braking throughout
 
 
+def test_a_tick_that_raises_on_the_way_down_still_disarms_the_axes():
+    """SIGTERM, and the ramp's tick raises (a bug, a CAN error): drive disarms the axes anyway, and
+    closes the CAN interface. Before, the exception skipped both, and the axes kept their last setpoint
+    until their watchdog expired (forever without one)."""
+    live = _LiveDrive()
+    try:
+        live.arm()
+        live.run(1.0, v=0.3)
+        assert all(ax.armed for ax in live.emu.axes.values())
+
+        def broken(_t):
+            raise RuntimeError("tick failed")
+
+        live.svc.controller.tick = broken
+        live.svc.stop()
+        deadline = time.monotonic() + 1.0
+        while any(ax.armed for ax in live.emu.axes.values()) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not any(ax.armed for ax in live.emu.axes.values())
+    finally:
+        live.runner.stop()
+        live.emu_bus.shutdown()
+
+
 def test_health_is_error_when_an_axis_faults_in_control():
     live = _LiveDrive()
     try:
+        live.arm()
         live.run(1.0)
         with live.runner.lock:
             live.emu.axis(0).receive(cs.encode(cs.Estop(0)), live.emu.axis(0).t)

@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 class Phase(enum.Enum):
     STOPPED = "stopped"  # not started, or stopped cleanly
     WAITING = "waiting"  # started: waiting to hear every axis before arming
+    SELF_TEST = "self_test"  # the axes armed at zero without feeds: each must report its watchdog's expiry
     REFUSED = "refused"  # an axis has a latched fault drive may not clear: never armed
     CONTROL = "control"  # armed (or being armed): a setpoint and a watchdog feed every tick
     FAULT = "fault"  # an axis dropped out in control: the others brake to standstill
@@ -77,13 +78,28 @@ class ArmingConfig:
     # it from drive's own when it is 0.
     device_current_limit_a: float = 20.0
     device_vel_limit_radps: float = 0.0
+    # The ODrive watchdog is what stops the motors should drive die or hang (DESIGN.md, Safety), and the
+    # firmware ships it off: a drive killed at 1 m/s over axes without it left both wheels at 1 m/s.
+    # So before the first arming drive checks it on every axis that does not already show a lone
+    # watchdog expiry (what a dead drive leaves: proof that it works): it arms them at zero, sends
+    # nothing, and expects each to report WATCHDOG_TIMER_EXPIRED within watchdog_timeout_s (what the
+    # axes are configured to, axis.config.watchdog_timeout) + watchdog_test_margin_s (three heartbeat
+    # periods and the bus). An axis still in closed loop then has no working watchdog: drive disarms
+    # and refuses to arm (ERROR health). The wheels are tested only at standstill (armed at zero, a
+    # turning wheel would be braked at the current limit).
+    watchdog_self_test: bool = True
+    watchdog_timeout_s: float = 0.5
+    watchdog_test_margin_s: float = 0.35
 
     def device_vel_limit(self) -> float:
         """The axes' own speed limit at the output (rad/s)."""
         return self.device_vel_limit_radps
 
     def validate(self) -> None:
-        _require_positive(self, "heartbeat_timeout_s", "arm_timeout_s", "arm_retry_s", "arm_confirm_s")
+        _require_positive(
+            self, "heartbeat_timeout_s", "arm_timeout_s", "arm_retry_s", "arm_confirm_s",
+            "watchdog_timeout_s", "watchdog_test_margin_s",
+        )  # fmt: skip
         if not (math.isfinite(self.device_current_limit_a) and self.device_current_limit_a > 0):
             raise ValueError(
                 f"device_current_limit_a = {self.device_current_limit_a!r}: write in the motors' current "
@@ -104,6 +120,12 @@ class DriveConfig(ArmingConfig):
     # the wheel's velocity loop (~50 ms time constant) lags the ramp, and both axes end free rather
     # than one held and one coasting, on which a rollator pivots when pushed
     hold_before_disarm_s: float = 0.3
+    # Each wheel is armed at its own measured speed (see DriveController._try_arm), from two successive
+    # encoder estimates that agree within this (one corrupt frame must not become a setpoint), and
+    # only while within max_wheel_speed_radps: a wheel turning faster is waited for.
+    arm_estimate_agreement_radps: float = 1.0
+    # ... and the watchdog self-test waits until both wheels turn slower than this
+    self_test_standstill_radps: float = 0.3
 
     #: device_vel_limit_radps 0: the wheels' own limit is this much above drive's max_wheel_speed_radps
     #: (ODrive trips an overspeed error at vel_limit x vel_limit_tolerance, 1.2 by default: a rollator
@@ -119,7 +141,10 @@ class DriveConfig(ArmingConfig):
         self.geometry.validate()
         self.limits.validate()
         super().validate()
-        _require_positive(self, "estimate_timeout_s", "hold_before_disarm_s")
+        _require_positive(
+            self, "estimate_timeout_s", "hold_before_disarm_s", "arm_estimate_agreement_radps",
+            "self_test_standstill_radps",
+        )  # fmt: skip
         if self.device_vel_limit() < self.limits.max_wheel_speed_radps:
             raise ValueError(
                 f"device_vel_limit_radps = {self.device_vel_limit_radps!r} is below max_wheel_speed_radps "
@@ -164,6 +189,8 @@ class DriveController:
         self._t_start = 0.0
         self._waiting_for = ""
         self._t_hold: float | None = None
+        self._estimates: dict[str, tuple[AxisEstimate | None, AxisEstimate]] = {}  # (older, newer) per axis
+        self._self_tested = False
 
     @property
     def actuators(self) -> tuple[Actuator, Actuator]:
@@ -177,6 +204,8 @@ class DriveController:
         """Arm at the first tick that has heard both axes (see _try_arm); nothing is sent before."""
         self.phase, self.fault, self._t_start = Phase.WAITING, "", t
         self._waiting_for = ""
+        self._estimates = {}
+        self._self_tested = False
         log.info("drive started at t=%.3f: arming once both axes are heard", t)
 
     def command(self, v_mps: float, w_radps: float, t: float) -> bool:
@@ -187,6 +216,8 @@ class DriveController:
         fresh = self._update_odometry(t)
         if self.phase is Phase.WAITING:
             self._try_arm(t)
+        elif self.phase is Phase.SELF_TEST:
+            self._run_self_test(t)
         elif self.phase is Phase.CONTROL:
             lim = self.filter.limiter
             fault = self._watch.check(t, (lim.left, lim.right))
@@ -222,7 +253,10 @@ class DriveController:
         starts from there, so a drive (re)started with the wheels still turning (restarted after a
         crash, the wheels coasting) brakes them on the ramp, within the deceleration limit. Armed at
         zero instead, the wheels' velocity loops braked at the current limit: 6.6 m/s^2 from 1.1 m/s,
-        and overshot to 0.16 m/s backwards."""
+        and overshot to 0.16 m/s backwards. That speed is taken only from two successive estimates
+        that agree, and only within max_wheel_speed_radps: a single corrupt frame of 20 rad/s taken as
+        the first setpoint drove one wheel to 1.7 m/s with no command sent. First, unless each axis
+        shows that its watchdog works, the watchdog self-test (ArmingConfig.watchdog_self_test)."""
         c = self.config
         missing = []
         for a in self.actuators:
@@ -231,20 +265,66 @@ class DriveController:
                 missing.append(f"{a.name} heartbeat")
             if e is None or not (_fresh(e, t, c.estimate_timeout_s) and math.isfinite(e.vel_radps)):
                 missing.append(f"{a.name} encoder estimates")
+            else:
+                pair = self._estimates.get(a.name)
+                if pair is None or e.stamp_s != pair[1].stamp_s:
+                    self._estimates[a.name] = (pair[1] if pair else None, e)
+        if not missing:
+            missing = self._seed_issues()
         self._waiting_for = ", ".join(missing)
         if missing:
             return
-        refusal = self._watch.refusal()
+        refusal = self._watch.refusal(after_self_test=self._self_tested)
         if refusal:
             self.phase, self.fault = Phase.REFUSED, refusal
             log.error("drive: %s", refusal)
             return
-        vl, vr = self.left.estimate().vel_radps, self.right.estimate().vel_radps
+        vl, vr = (self._estimates[a.name][1].vel_radps for a in self.actuators)
+        if self._watch.needs_self_test():
+            if max(abs(vl), abs(vr)) > c.self_test_standstill_radps:
+                self._waiting_for = (
+                    f"standstill for the watchdog self-test (wheels at {vl:.2f}, {vr:.2f} rad/s)"
+                )
+                return
+            self._watch.start_self_test(t)
+            self.phase = Phase.SELF_TEST
+            return
         self.filter.limiter.reset(vl, vr)
         self.filter.t_last = t
-        self._watch.arm(t, (vl, vr))
+        self._watch.arm(t, (vl, vr), after_self_test=self._self_tested)
         self.phase = Phase.CONTROL
         log.info("drive armed (velocity mode) at t=%.3f at the wheels' speeds %.3f, %.3f rad/s", t, vl, vr)
+
+    def _seed_issues(self) -> list[str]:
+        """What is missing before the wheels' speeds may seed their first setpoints (see _try_arm)."""
+        c = self.config
+        out = []
+        for a in self.actuators:
+            older, newer = self._estimates.get(a.name, (None, None))
+            if older is None:
+                out.append(f"a second {a.name} encoder estimate")
+            elif abs(newer.vel_radps - older.vel_radps) > c.arm_estimate_agreement_radps:
+                out.append(
+                    f"{a.name} encoder estimates that agree ({older.vel_radps:.2f}, {newer.vel_radps:.2f} rad/s)"
+                )
+            elif abs(newer.vel_radps) > c.limits.max_wheel_speed_radps:
+                out.append(
+                    f"{a.name} wheel within max_wheel_speed_radps (turning at {newer.vel_radps:.1f} rad/s)"
+                )
+        return out
+
+    def _run_self_test(self, t: float) -> None:
+        result = self._watch.self_test(t)
+        if result is None:
+            return
+        if result:
+            self._watch.end_self_test()
+            self.phase, self.fault = Phase.REFUSED, result
+            log.error("drive: %s", result)
+            return
+        # passed: the axes disarmed themselves; arm for use as after any watchdog expiry
+        self._self_tested = True
+        self.phase = Phase.WAITING
 
     def _status(self, t: float, sp: DriveSetpoint, fresh: bool, held: float) -> DriveStatus:
         c = self.config
@@ -317,35 +397,104 @@ class _AxisWatch:
         self.actuators, self.kind, self.config = actuators, kind, config
         self.confirmed = [False] * len(actuators)
         self._t_first = self._t_last = -math.inf
+        self._after_test = False
+        self._tested: list[int] = []
+        self._t_test = -math.inf
 
-    def refusal(self) -> str:
+    def refusal(self, after_self_test: bool = False) -> str:
+        """Why the axes may not be armed (a latched fault drive may not clear), or "". After the
+        watchdog self-test, the expiry it left is drive's own to clear."""
         out = []
+        clear_expiry = self.config.clear_watchdog_error_on_start or after_self_test
         for a in self.actuators:
             st = a.status()
-            if (
-                st is not None
-                and st.error
-                and not (st.watchdog_only and self.config.clear_watchdog_error_on_start)
-            ):
+            if st is not None and st.error and not (st.watchdog_only and clear_expiry):
                 out.append(f"{a.name}: {st.error_text or hex(st.error)}")
         if not out:
             return ""
         return "latched fault, not arming (clear it on the axis, then restart drive): " + "; ".join(out)
 
-    def _arm(self, a: Actuator, setpoint: float) -> None:
+    # -- the watchdog self-test (ArmingConfig.watchdog_self_test) ------------------------------------
+    def needs_self_test(self) -> bool:
+        """Whether an axis is left whose watchdog has not shown that it works (a lone expiry latched)."""
+        return self.config.watchdog_self_test and any(not self._expired(a.status()) for a in self.actuators)
+
+    @staticmethod
+    def _expired(st) -> bool:
+        return st is not None and bool(st.error) and st.watchdog_only
+
+    def start_self_test(self, t: float) -> None:
+        """Arm the unproven axes at zero, then send them nothing (every frame to an axis feeds it)."""
+        self._tested = [i for i, a in enumerate(self.actuators) if not self._expired(a.status())]
+        self._t_test = t
+        for i in self._tested:
+            self._arm(self.actuators[i], 0.0)
+        log.info(
+            "drive: watchdog self-test: %s armed at zero without feeds, each must report its expiry within "
+            "%.2f s", ", ".join(self.actuators[i].name for i in self._tested),
+            self.config.watchdog_timeout_s + self.config.watchdog_test_margin_s,
+        )  # fmt: skip
+
+    def self_test(self, t: float) -> str | None:
+        """None while the self-test runs, "" once every tested axis reported its watchdog's expiry (out of
+        closed loop, in a heartbeat sent after the arm request), else why it failed."""
+        c = self.config
+        pending = []
+        for i in self._tested:
+            a = self.actuators[i]
+            st = a.status()
+            if st is None or st.stamp_s <= self._t_test:  # nothing heard since the arm request
+                pending.append(a)
+            elif st.error and not st.watchdog_only:
+                return f"{a.name}: {st.error_text or hex(st.error)} during the watchdog self-test"
+            elif not (st.watchdog_only and not st.armed):
+                pending.append(a)
+        if not pending:
+            log.info("drive: watchdog self-test passed: every axis disarmed itself without feeds")
+            return ""
+        limit = c.watchdog_timeout_s + c.watchdog_test_margin_s
+        if t - self._t_test < limit:
+            return None
+        running = [a.name for a in pending if (st := a.status()) is not None and st.armed]
+        if running:
+            return (
+                f"{', '.join(running)}: still in closed-loop control {limit:.2f} s without a watchdog feed: "
+                f"the watchdog is off or slower than {c.watchdog_timeout_s:g} s (set axis.config.enable_watchdog "
+                f"and axis.config.watchdog_timeout = {c.watchdog_timeout_s:g} on the ODrive, or "
+                "watchdog_timeout_s to its value); not arming"
+            )
+        return (
+            f"{', '.join(a.name for a in pending)}: no closed-loop control and no watchdog expiry within "
+            f"{limit:.2f} s of the self-test's arm request; not arming"
+        )
+
+    def end_self_test(self) -> None:
+        for i in self._tested:
+            self.actuators[i].disarm()
+
+    # -- arming -------------------------------------------------------------------------------------
+    def _arm(self, a: Actuator, setpoint: float, clear_expiry: bool = False) -> None:
         st = a.status()
-        if st is not None and st.error and st.watchdog_only and self.config.clear_watchdog_error_on_start:
+        if (
+            st is not None
+            and st.error
+            and st.watchdog_only
+            and (self.config.clear_watchdog_error_on_start or clear_expiry)
+        ):
             a.clear_errors()
         # the axis' own limits with every arm request: an ODrive power-cycled since (its configuration
         # reloaded from flash) gets them again
         a.set_limits(self.config.device_vel_limit(), self.config.device_current_limit_a)
         a.arm(self.kind, setpoint)
 
-    def arm(self, t: float, setpoints: tuple[float, ...]) -> None:
+    def arm(self, t: float, setpoints: tuple[float, ...], after_self_test: bool = False) -> None:
+        """Arm every axis at its setpoint; `after_self_test`: the expiry the self-test left is cleared
+        whatever clear_watchdog_error_on_start says (it is drive's own)."""
         self.confirmed = [False] * len(self.actuators)
         self._t_first = self._t_last = t
+        self._after_test = after_self_test
         for a, sp in zip(self.actuators, setpoints, strict=True):
-            self._arm(a, sp)
+            self._arm(a, sp, clear_expiry=after_self_test)
 
     def check(self, t: float, setpoints: tuple[float, ...]) -> str:
         c = self.config
@@ -371,7 +520,7 @@ class _AxisWatch:
             self._t_last = t
             for a, ok, sp in zip(self.actuators, self.confirmed, setpoints, strict=True):
                 if not ok:
-                    self._arm(a, sp)
+                    self._arm(a, sp, clear_expiry=self._after_test)
         return ""
 
 
@@ -424,14 +573,18 @@ class JointDriveController:
         self.tick_count = 0
         self._watch = _AxisWatch((actuator,), ControlKind.TORQUE, self.config)
         self._t_start = 0.0
+        self._self_tested = False
+        self._waiting_for = ""
 
     @property
     def in_control(self) -> bool:
         return self.phase is Phase.CONTROL
 
     def start(self, t: float) -> None:
-        """Arm, at zero torque, at the first tick with a fresh heartbeat (its latched errors)."""
+        """Arm, at zero torque, at the first tick with a fresh heartbeat (its latched errors), after the
+        watchdog self-test, and with end stops set only with the joint angle within them."""
         self.phase, self.fault, self._t_start = Phase.WAITING, "", t
+        self._self_tested = False
 
     def command(self, torque_nm: float, t: float) -> bool:
         return self.filter.command(torque_nm, t)
@@ -439,14 +592,30 @@ class JointDriveController:
     def tick(self, t: float) -> JointStatus:
         st = self.actuator.status()
         heard = st is not None and t - st.stamp_s <= self.config.heartbeat_timeout_s
+        self._waiting_for = "" if heard else f"{self.actuator.name} heartbeat"
         if self.phase is Phase.WAITING and heard:
-            refusal = self._watch.refusal()
+            refusal = self._watch.refusal(after_self_test=self._self_tested)
+            outside = self._outside_range(t)
             if refusal:
                 self.phase, self.fault = Phase.REFUSED, refusal
                 log.error("drive: %s", refusal)
+            elif outside:
+                self._waiting_for = outside
+            elif self._watch.needs_self_test():
+                self._watch.start_self_test(t)
+                self.phase = Phase.SELF_TEST
             else:
-                self._watch.arm(t, (0.0,))
+                self._watch.arm(t, (0.0,), after_self_test=self._self_tested)
                 self.phase = Phase.CONTROL
+        elif self.phase is Phase.SELF_TEST:
+            result = self._watch.self_test(t)
+            if result:
+                self._watch.end_self_test()
+                self.phase, self.fault = Phase.REFUSED, result
+                log.error("drive: %s", result)
+            elif result == "":  # passed: arm for use at the next tick, as after any watchdog expiry
+                self._self_tested = True
+                self.phase = Phase.WAITING
         elif self.phase is Phase.CONTROL:
             fault = self._watch.check(t, (0.0,))
             if fault:  # zero torque is what a fault leaves: no ramp to run, disarm at once
@@ -475,8 +644,26 @@ class JointDriveController:
             in_control=self.in_control,
             phase=self.phase,
             fault=self.fault,
-            waiting_for="" if heard or self.phase is not Phase.WAITING else f"{self.actuator.name} heartbeat",
+            waiting_for=self._waiting_for if self.phase is Phase.WAITING else "",
             waited_s=t - self._t_start if self.phase is Phase.WAITING else 0.0,
+        )
+
+    def _outside_range(self, t: float) -> str:
+        """With end stops set, why the joint may not be armed yet: its angle outside them. The stops are
+        in the encoder's frame (see TorqueLimits); an arm outside them at start means that frame or the
+        range is wrong, or the user is to bring it into range first. No fresh angle: "" (then the end
+        stops give no torque at all)."""
+        lim = self.config.limits
+        e = self.actuator.estimate()
+        if e is None or not t - e.stamp_s <= lim.angle_stale_s or not math.isfinite(e.pos_rad):
+            return ""
+        lo = -math.inf if lim.min_angle_rad is None else lim.min_angle_rad
+        hi = math.inf if lim.max_angle_rad is None else lim.max_angle_rad
+        if lo <= e.pos_rad <= hi:
+            return ""
+        return (
+            f"the joint angle within its end stops [{lo:g}, {hi:g}] rad (at {e.pos_rad:.2f} rad: bring the "
+            "joint into range, or check the encoder's zero)"
         )
 
     def stop(self) -> None:

@@ -198,25 +198,41 @@ class Drive(Service):
             except Exception:  # already gone with its session
                 pass
         ctl = getattr(self, "controller", None)
-        if ctl is not None:
-            # Keep ticking (and feeding the watchdog) until standstill has been held, then disarm.
-            limit = self.config.shutdown_time_s()
-            # its odometry goes on while it ramps: a recording shows the wheels come to standstill
-            ramped = ramp_to_standstill(
-                ctl,
-                time.monotonic,
-                time.sleep,
-                self.tick_period_s,
-                limit,
-                self._lock,
-                on_status=self._publish,
-            )
-            if not ramped:
-                log.error("drive: not at standstill %.1f s after SIGTERM (ticks starved?): disarming", limit)
-            ctl.stop()
-        net = getattr(self, "net", None)
-        if net is not None:
-            net.close()
+        try:
+            if ctl is not None:
+                # Keep ticking (and feeding the watchdog) until standstill has been held, then disarm.
+                limit = self.config.shutdown_time_s()
+                # its odometry goes on while it ramps: a recording shows the wheels come to standstill
+                ramped = ramp_to_standstill(
+                    ctl,
+                    time.monotonic,
+                    time.sleep,
+                    self.tick_period_s,
+                    limit,
+                    self._lock,
+                    on_status=self._publish,
+                )
+                if not ramped:
+                    log.error(
+                        "drive: not at standstill %.1f s after SIGTERM (ticks starved?): disarming", limit
+                    )
+        except Exception:  # a tick that raised: the axes must not keep their last setpoint
+            log.exception("drive: the ramp to standstill failed: disarming at once")
+        finally:
+            self._disarm_and_close(ctl)
+
+    def _disarm_and_close(self, ctl) -> None:
+        try:
+            if ctl is not None:
+                try:
+                    ctl.stop()
+                except Exception:
+                    log.exception("drive: disarming failed: sending an estop")
+                    ctl.estop()
+        finally:
+            net = getattr(self, "net", None)
+            if net is not None:
+                net.close()
 
 
 def ramp_to_standstill(ctl, clock, sleep, period_s: float, limit_s: float, lock=None, on_status=None) -> bool:
@@ -226,6 +242,8 @@ def ramp_to_standstill(ctl, clock, sleep, period_s: float, limit_s: float, lock=
     ``on_status`` gets each tick's status (drive publishes its odometry from it), and its failure
     does not stop the ramp."""
     hold = getattr(getattr(ctl, "config", None), "hold_before_disarm_s", 0.0)
+    if not ctl.in_control:  # not armed (waiting, self-testing, refused, halted): a tick could arm it
+        return True
     deadline = clock() + limit_s
     lock = lock or contextlib.nullcontext()
     while True:
@@ -266,6 +284,8 @@ def _arming_issues(st, arm_timeout_s: float) -> list[tuple[int, str]]:
         return [(_ERROR, f"{st.fault}: braking to standstill, then disarming")]
     if st.phase is Phase.HALTED:
         return [(_ERROR, f"{st.fault}: halted, axes disarmed (restart drive to arm again)")]
+    if st.phase is Phase.SELF_TEST:
+        return [(_STARTING, "watchdog self-test: axes armed at zero without feeds, each must disarm itself")]
     if st.phase is Phase.WAITING:
         if st.waited_s > arm_timeout_s:
             return [(_ERROR, f"not armed: no {st.waiting_for} for {st.waited_s:.1f} s")]
