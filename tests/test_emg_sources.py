@@ -282,3 +282,16 @@ def test_health_does_not_judge_flat_on_a_partial_window():
         t += 0.01
         state = mon.update(np.full((10, 1), 0.0123), t)
     assert state is EmgHealth.FLAT
+
+
+def test_a_front_end_clipping_below_the_adcs_full_scale_reads_saturated():
+    """The serial ADC reports its full scale (32.767 mV) as the rail; an amplifier in front of it
+    clipping at 2.5 mV (a fifth of the samples on its two edges) read OK, since a known rail skipped the
+    check of the tail's shape. Now both are judged."""
+    rng = np.random.default_rng(4)
+    mon = EmgHealthMonitor(1000.0, 1, rail_mv=32.767)
+    t, state = 0.0, None
+    for _ in range(60):
+        t += 0.01
+        state = mon.update(np.clip(rng.normal(0, 2.0, (10, 1)), -2.5, 2.5), t)
+    assert state is EmgHealth.SATURATED

@@ -151,7 +151,9 @@ def test_pipeline_calibrates_on_healthy_windows_only():
 
 def test_pipeline_uses_the_configured_rail():
     """Noise reaching +-1 mV without piling up on one value: saturated against a configured 1 mV rail,
-    which the rail-unknown check cannot tell; a rail the source reports wins over the configured one."""
+    which the rail-unknown check cannot tell; with a rail the source reports as well (its ADC's full
+    scale), the lower of the two is judged: the front end clips first (before, the source's won and a
+    front end clipping at 1 mV on a 10 mV ADC read OK)."""
     rng = np.random.default_rng(3)
 
     def health(cfg, rail_mv=None):
@@ -163,7 +165,9 @@ def test_pipeline_uses_the_configured_rail():
 
     assert health(PipelineConfig()) is EmgHealth.OK
     assert health(PipelineConfig(rail_mv=1.0)) is EmgHealth.SATURATED
-    assert health(PipelineConfig(rail_mv=1.0), rail_mv=10.0) is EmgHealth.OK
+    assert health(PipelineConfig(rail_mv=1.0), rail_mv=10.0) is EmgHealth.SATURATED
+    assert health(PipelineConfig(rail_mv=10.0), rail_mv=1.0) is EmgHealth.SATURATED
+    assert health(PipelineConfig(), rail_mv=10.0) is EmgHealth.OK
 
 
 def test_pipeline_stamps_each_e_at_its_window_end_inside_a_block():
@@ -394,6 +398,78 @@ def test_assist_publishes_no_transition_across_a_gap(assist):
     assert list(t.action) == [5.0]  # the states travel as float32
     assert list(t.robot_state) == pytest.approx([0.32, 0.1, 1.5, 1.5], rel=1e-6)
     assert list(t.next_state) == pytest.approx([0.33, 0.1, 1.4, 1.3], rel=1e-6)
+
+
+def test_assist_explores_for_the_papers_15_s_then_gives_zero_torque_until_a_policy_comes(assist):
+    """A learner that never delivers (dead, its fits failing) must not leave the user under random
+    torques: 150 exploration steps (15 s at 10 Hz), then zero torque and health DEGRADED, saying why;
+    the transitions go on (zero torque is data too)."""
+    from hilo.core import messages as m
+
+    a, clock = assist(explore_max_steps=3)
+    for k in range(6):
+        _at(a, clock, 0.1 * k, joint=(0.3 + 0.01 * k, 0.1))
+    assert [x.torque for x in _sent(a, "TORQUE")] == [5.0] * 3 + [0.0] * 3
+    assert a.mode == "explored" and a.explore_steps == 3 and len(_sent(a, "TRANSITIONS")) == 5
+    state, text = a.health_state()
+    assert state == m.health_pb2.SERVICE_STATE_DEGRADED and "exploration over after 3 steps" in text
+
+
+@pytest.mark.parametrize("e", [(60.0, 1.0), (1.0, -0.5), (float("nan"), 1.0), (1.0, float("inf"))])
+def test_assist_gives_zero_torque_for_an_envelope_no_muscle_makes(assist, e):
+    """E beyond the learner's bound (50, 10 x MVC), negative or non-finite, whatever its health says:
+    zero torque and no transition, as for an EMG fault."""
+    a, clock = assist()
+    _at(a, clock, 0.0, joint=(0.3, 0.1))
+    _at(a, clock, 0.1, joint=(0.31, 0.1), e=e)
+    assert _sent(a, "TORQUE")[-1].torque == 0.0 and a.mode == "fallback_emg"
+    assert _sent(a, "TRANSITIONS") == []
+
+
+def test_an_electrode_pop_reads_artefact_and_never_reaches_the_envelope():
+    """A subject at rest, then one 5 ms pop of 30 mV (below the serial ADC's 32.767 mV full scale):
+    before, the next envelopes read E = 77, 12, 7 (15 x E_max down), all health OK. Now the block never
+    reaches the filters and the health reads ARTEFACT for artefact_hold_s, then OK again."""
+    rng = np.random.default_rng(5)
+    p, t, envs = EmgPipeline(PipelineConfig()), 0.0, []
+    for k in range(150):  # 3 s of 20 ms blocks at 1000 Hz
+        t += 0.02
+        x = rng.normal(0, 0.008, (20, 2))
+        if k == 100:
+            x[5:10, 0] = 30.0
+        envs += [(t, e) for e in p.feed(x, 1000.0, t, int(t * 1e9), rail_mv=32.767)]
+    rest = [e.e[0] for tt, e in envs if 1.0 < tt < 2.0]
+    after = [(tt, e) for tt, e in envs if tt >= 2.02]
+    assert max(e.e[0] for _, e in after) < 2 * max(rest)  # no trace of the pop in E
+    art = [tt for tt, e in after if e.health is EmgHealth.ARTEFACT]
+    assert art and art[0] <= 2.1 + 1e-6 and 0.45 <= art[-1] - 2.02 <= 0.55  # the next E, for 0.5 s
+    assert all(e.health is EmgHealth.OK for tt, e in after if tt > art[-1] + 0.01)
+    assert p.artefact_blocks == 1
+
+
+def test_a_huge_envelope_against_a_measured_mvc_reads_artefact():
+    """With E_max measured (a calibration file), an envelope beyond artefact_e_factor x E_max is no
+    contraction; with the configured default E_max (another subject's), none is judged so."""
+    import json
+    import tempfile
+    from pathlib import Path
+
+    rng = np.random.default_rng(6)
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "mvc.json"
+        f.write_text(json.dumps({"e_max": [0.5, 0.5]}))
+
+        def run(mvc):
+            p, t, out = EmgPipeline(PipelineConfig(mvc=mvc)), 0.0, []
+            for _ in range(50):
+                t += 0.02
+                out += p.feed(rng.normal(0, 0.2, (5, 2)), 250.0, t, int(t * 1e9))  # E ~ 4
+            return {e.health for e in out[-5:]}
+
+        assert run(MvcConfig(file=str(f))) == {EmgHealth.ARTEFACT}
+        assert run(MvcConfig()) == {EmgHealth.OK}
+    with pytest.raises(ValueError, match="e_max"):
+        EmgPipeline(PipelineConfig(mvc=MvcConfig(e_max=(0.0, 5.0))))
 
 
 def test_joint_manifest_and_configs_load():

@@ -4,9 +4,10 @@ holds exactly one fresh E window), it evaluates the current policy on
 E: `emg/envelope`) and publishes the torque u on `torque` for the joint's `hilo drive`, and the
 transition (x_prev, u_prev, x) on `transitions` for the learner.
 
-- No policy yet: random exploration u ~ N(5, 3^2) (the paper's 15 s of initial interaction).
-- EMG health not OK, or the joint state or envelope stale: u = 0 (zero assistance) and no
-  transition (the state is not trustworthy).
+- No policy yet: random exploration u ~ N(5, 3^2), for the paper's 15 s of initial interaction
+  (`explore_max_steps`); then zero torque (health DEGRADED) until the learner's first policy comes.
+- EMG health not OK, an envelope outside [0, max_e], or the joint state or envelope stale: u = 0
+  (zero assistance) and no transition (the state is not trustworthy).
 - New weights on `weights/assist_policy` are checked (hilo.assist.policy_store: model, sha256,
   signature when keys are configured, finiteness, shapes, a finite in-range torque on a probe
   state, a version newer than the one in use); a policy that fails keeps the previous one. A good
@@ -42,6 +43,13 @@ class AssistConfig(ServiceConfig):
     explore_mean_nm: float = 5.0  # paper: u_int ~ N(5.0, 3.0^2)
     explore_sd_nm: float = 3.0
     explore: bool = True  # false: zero torque until a policy arrives
+    #: Exploration steps at most (150: the paper's 15 s at 10 Hz), counted over this process' life. A
+    #: learner that never delivers (dead, its fits failing) must not leave the user under random
+    #: torques of up to 10 N m: after them, zero torque and health DEGRADED, until a policy comes.
+    explore_max_steps: int = 150
+    #: An envelope beyond this is no muscle (the learner's own bound: 10 x MVC), whatever its health
+    #: says: zero torque, as for an EMG fault.
+    max_e: float = 50.0
     seed: int = 0
     #: A joint state older than this is stale: 3 missed 10 ms encoder cycles and more would be
     #: 30 ms; 0.1 s is one control period, what a policy can tolerate without acting blind.
@@ -73,12 +81,14 @@ class Assist(Service):
         self.rng = np.random.default_rng(config.seed)
         self.store = PolicyStore(config.policy, config.u_max_nm)
         self._lock = threading.Lock()  # control steps (Zenoh thread) vs policy swaps and ticks
+        self._update_lock = threading.Lock()  # weights updates, one at a time
         # theta, theta_dot, monotonic arrival, whether drive had the axis armed
         self._joint: tuple[float, float, float, bool] | None = None
         self._last_env_t = time.monotonic()
         self._prev: tuple[np.ndarray, float, float, str, int] | None = None  # x, u, t, version, stamp
         self.mode = "starting"
         self.steps = 0
+        self.explore_steps = 0
         self.mode_counts: dict[str, int] = {}
 
     def start(self) -> None:
@@ -93,18 +103,20 @@ class Assist(Service):
         self._joint = (msg.theta, msg.theta_dot, time.monotonic(), msg.armed)
 
     def on_weights(self, msg: m.ModelWeights, key: str) -> None:
+        # one update at a time, its save included (the version check then sees the last install);
         # checked outside the control lock (a step is never delayed by it), swapped under it
-        try:
-            pkg = from_message(msg)
-            ctrl = self.store.candidate(pkg)
-        except (wlib.WeightsRejected, ValueError) as e:  # ValueError: architecture is not JSON
-            self.counters.drop("rejected_weights", str(e), key)
-            return
-        if ctrl is None:
-            return  # the policy in use, republished
-        with self._lock:  # between two control steps
-            self.store.install(pkg, ctrl)
-        self.store.save(pkg)
+        with self._update_lock:
+            try:
+                pkg = from_message(msg)
+                ctrl = self.store.candidate(pkg)
+            except (wlib.WeightsRejected, ValueError) as e:  # ValueError: architecture is not JSON
+                self.counters.drop("rejected_weights", str(e), key)
+                return
+            if ctrl is None:
+                return  # the policy in use, republished
+            with self._lock:  # between two control steps
+                self.store.install(pkg, ctrl)
+            self.store.save(pkg)
 
     def on_envelope(self, msg: m.EmgEnvelope, key: str) -> None:
         now = time.monotonic()
@@ -116,7 +128,9 @@ class Assist(Service):
         c: AssistConfig = self.config
         j = self._joint
         x = None
-        if env.health != m.joint_pb2.EMG_HEALTH_OK:
+        if env.health != m.joint_pb2.EMG_HEALTH_OK or not (
+            0.0 <= env.e_r <= c.max_e and 0.0 <= env.e_l <= c.max_e
+        ):  # NaN fails both comparisons
             mode = "fallback_emg"
         elif j is None or now - j[2] > c.joint_stale_s:
             mode = "fallback_state"
@@ -126,7 +140,12 @@ class Assist(Service):
             mode = "fallback_unarmed"
         else:
             x = np.array([j[0], j[1], env.e_r, env.e_l])
-            mode = "policy" if self.store.controller is not None else ("explore" if c.explore else "wait")
+            if self.store.controller is not None:
+                mode = "policy"
+            elif c.explore and self.explore_steps < c.explore_max_steps:
+                mode = "explore"
+            else:
+                mode = "explored" if c.explore else "wait"
         u = 0.0
         if mode == "policy":
             try:
@@ -136,6 +155,7 @@ class Assist(Service):
                 mode, u = "fallback_policy", 0.0
         elif mode == "explore":
             u = float(self.rng.normal(c.explore_mean_nm, c.explore_sd_nm))
+            self.explore_steps += 1
         u = 0.0 if not math.isfinite(u) else max(-c.u_max_nm, min(c.u_max_nm, u))
         version = self.store.version_label
         stamp = env.header.source_stamp_ns
@@ -171,8 +191,13 @@ class Assist(Service):
         ok = self.mode in ("policy", "explore", "wait")
         state = m.health_pb2.SERVICE_STATE_OK if ok else m.health_pb2.SERVICE_STATE_DEGRADED
         s = self.store
+        done = (
+            f" (exploration over after {self.explore_steps} steps, no policy yet: zero torque)"
+            if self.mode == "explored"
+            else ""
+        )
         return state, (
-            f"mode {self.mode}, policy {s.version_label or 'none'}, accepted {s.accepted}, "
+            f"mode {self.mode}{done}, policy {s.version_label or 'none'}, accepted {s.accepted}, "
             f"rejected {s.rejected} ({s.last_rejection or '-'}), steps {self.steps}"
         )
 

@@ -34,13 +34,25 @@ class MvcConfig:
     percentile: float = 99.5  # rejects a single spike (100 is the paper's plain maximum)
     #: JSON with {"e_max": [r, l]}: loaded at start when calibration_s is 0 and it exists.
     file: str = ""
+    #: An envelope beyond this many times a measured E_max (a calibration trial's or its file's; not
+    #: the configured default, which another subject's EMG may well exceed) is no contraction: an
+    #: artefact the raw bound let through (HealthConfig.artefact_mv). Health ARTEFACT for its hold.
+    artefact_e_factor: float = 3.0
+
+    def validate(self) -> None:
+        e = np.asarray(self.e_max, dtype=float)
+        if e.shape != (2,) or not (np.all(np.isfinite(e)) and np.all(e > 0)):
+            raise ValueError(f"mvc.e_max = {self.e_max!r} must be two positive finite values (E_r, E_l)")
+        if not (np.isfinite(self.artefact_e_factor) and self.artefact_e_factor > 1):
+            raise ValueError(f"mvc.artefact_e_factor = {self.artefact_e_factor!r} must be above 1")
 
 
 @dataclass
 class PipelineConfig:
     #: Source columns for (E_r, E_l); -1: the channel is absent and reads 0 (one-channel files).
     channels: tuple[int, int] = (0, 1)
-    #: The ADC's rail in mV when the source does not know it (0: unknown, no saturation check).
+    #: Where the signal clips, in mV (0: unknown): the front end's limit when it is below the source's
+    #: own (an ADC's full scale); the lower of the two is judged.
     rail_mv: float = 0.0
     processing: EmgProcessingConfig = field(default_factory=EmgProcessingConfig)
     health: HealthConfig = field(default_factory=HealthConfig)
@@ -60,6 +72,7 @@ class EmgPipeline:
 
     def __init__(self, cfg: PipelineConfig | None = None):
         self.cfg = cfg or PipelineConfig()
+        self.cfg.mvc.validate()
         self.processor: EmgProcessor | None = None
         self.monitor: EmgHealthMonitor | None = None
         self.fs_in: float | None = None
@@ -67,10 +80,12 @@ class EmgPipeline:
         self.health = EmgHealth.NO_DATA_YET
         self._t_start: float | None = None  # the first time the pipeline was asked or fed
         self.nan_blocks = 0
+        self.artefact_blocks = 0
         self.blocks = 0
         self.calibration = MvcCalibration(np.asarray(self.cfg.mvc.e_max, dtype=float))
         self._calib_e: list[np.ndarray] = []
         self._calib_done = self.cfg.mvc.calibration_s <= 0
+        self.calibrated = False  # E_max measured on this subject (a trial, or its file), not configured
         self._calib_t0: float | None = None
         self._load_calibration()
 
@@ -88,6 +103,7 @@ class EmgPipeline:
                 )
                 return
             self.calibration = MvcCalibration(e_max)
+            self.calibrated = True
             log.info("MVC calibration loaded from %s: E_max %s", f, e_max)
 
     def _setup(self, fs: float, n_source: int, rail_mv: float | None) -> None:
@@ -100,7 +116,8 @@ class EmgPipeline:
         # it came at the old rate
         self.processor, self.monitor, self.fs_in, self.n_source_channels = None, None, None, None
         processor = EmgProcessor(fs, 2, c.processing)
-        rail = rail_mv if rail_mv else (c.rail_mv or None)
+        # the lower of the source's (its ADC's) and the configured one (an amplifier clipping first)
+        rail = min((r for r in (rail_mv, c.rail_mv) if r), default=None)
         present = [i for i, ch in enumerate(c.channels) if ch >= 0]  # an absent channel is not judged
         self.monitor = EmgHealthMonitor(fs, len(present), rail, c.health)
         self.processor, self._present = processor, present
@@ -134,13 +151,23 @@ class EmgPipeline:
         if not np.all(np.isfinite(y)):
             self.nan_blocks += 1
             y = np.zeros_like(y)  # keep the windows' timing, never the NaN in the filter state
+        elif np.any(np.abs(y) > self.cfg.health.artefact_mv):
+            self.artefact_blocks += 1
+            y = np.zeros_like(y)  # nor an artefact's energy, which the filters would ring with
         out = self.processor.process(y)
         if len(out.envelope) == 0:
             return []
         fs_out = self.processor.config.fs_out_hz
         total = self.processor._n_out
         res = []
+        bound = self.cfg.mvc.artefact_e_factor * self.calibration.e_max
         for e, end in zip(out.envelope, out.envelope_end_index, strict=True):
+            # not during the MVC trial: E_max is what it measures
+            beyond = [i for i, ch in enumerate(self._present) if self.calibrated and e[ch] > bound[ch]]
+            for i in beyond:
+                self.monitor.flag_artefact(i, now)
+            if beyond:
+                self.health = self.monitor.check(now)
             self._calibrate(e, now)
             pct = self.calibration.percent(e)
             stamp = stamp_ns - int((total - int(end)) / fs_out * 1e9)
@@ -181,6 +208,7 @@ class EmgPipeline:
         e_max = self.calibration.e_max.copy()
         e_max[present] = cal.e_max
         self.calibration = cal = MvcCalibration(e_max)
+        self.calibrated = True
         log.info("MVC calibration from %d windows: E_max %s", len(self._calib_e), cal.e_max)
         if self.cfg.mvc.file:
             p = Path(self.cfg.mvc.file)

@@ -29,7 +29,7 @@ import numpy as np
 
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.service import Service, ServiceConfig, run
+from hilo.core.service import BadConfiguration, Service, ServiceConfig, run
 from hilo.emg.pipeline import EmgPipeline, Envelope, PipelineConfig
 from hilo.emg.sources import EmgHealth
 
@@ -42,6 +42,7 @@ HEALTH_TO_PROTO = {
     EmgHealth.SATURATED: m.joint_pb2.EMG_HEALTH_SATURATED,
     EmgHealth.NAN: m.joint_pb2.EMG_HEALTH_NAN,
     EmgHealth.DISCONNECTED: m.joint_pb2.EMG_HEALTH_DISCONNECTED,
+    EmgHealth.ARTEFACT: m.joint_pb2.EMG_HEALTH_ARTEFACT,
 }
 
 
@@ -86,7 +87,10 @@ class EmgService(Service):
         super().__init__(config, bus)
         if config.source not in ("bus", "file", "serial"):
             raise SystemExit(f"hilo emg: source must be bus, file or serial, got {config.source!r}")
-        self.pipeline = EmgPipeline(config.pipeline)
+        try:
+            self.pipeline = EmgPipeline(config.pipeline)
+        except ValueError as e:  # E_max not two positive values, say: before anything is opened
+            raise BadConfiguration("emg", e) from None
         self._lock = threading.Lock()
         self._last_env = time.monotonic()
         self._last_pub_stamp = 0
@@ -134,7 +138,9 @@ class EmgService(Service):
         for block in src.blocks():
             if self.stop_event.is_set():
                 return
-            self._ingest(block * c.gain, src.fs_hz, m.now_ns(), src.rail_mv, publish_raw=True)
+            # the gain scales the recording's clipping level with it
+            rail = src.rail_mv * abs(c.gain) if src.rail_mv else src.rail_mv
+            self._ingest(block * c.gain, src.fs_hz, m.now_ns(), rail, publish_raw=True)
         log.info("end of %s: the source is silent now", path)
 
     def _run_serial(self) -> None:

@@ -40,6 +40,7 @@ from __future__ import annotations
 import binascii
 import enum
 import logging
+import math
 import os
 import select
 import struct
@@ -318,6 +319,7 @@ class EmgHealth(enum.Enum):
     NAN = "nan"  # non-finite samples
     SATURATED = "saturated"  # samples at the rail
     FLAT = "flat"  # no signal variation: electrode off or shorted, amplifier stuck
+    ARTEFACT = "artefact"  # a sample beyond any muscle's amplitude: an electrode pop, a knocked cable
 
     @property
     def assist_allowed(self) -> bool:
@@ -329,6 +331,7 @@ _SEVERITY = [
     EmgHealth.DISCONNECTED,
     EmgHealth.NAN,
     EmgHealth.SATURATED,
+    EmgHealth.ARTEFACT,
     EmgHealth.FLAT,
     EmgHealth.NO_DATA_YET,
 ]
@@ -353,6 +356,13 @@ class HealthConfig:
     clip_spike: float = 5.0
     # no data at all this long after start (a device that never opens, a file that never delivers)
     startup_timeout_s: float = 1.0
+    # A raw sample beyond this (mV) is no muscle: surface EMG peaks at a few mV (the UCI recordings
+    # stay within 0.07 mV, BITalino's range is +-1.64 mV, the simulated subject's within ~1 mV), an
+    # electrode pop or a knocked cable reaches tens. Such a block never reaches the filters (a 30 mV
+    # pop of 5 ms read as E = 77, 15x E_max, with health OK), and the health reads ARTEFACT for
+    # artefact_hold_s after it: what is left in the filters' state has died away by then.
+    artefact_mv: float = 10.0
+    artefact_hold_s: float = 0.5
 
 
 @dataclass
@@ -369,6 +379,7 @@ class EmgHealthMonitor:
         self._buf: deque[np.ndarray] = deque()
         self._n = 0
         self._last_data: float | None = None
+        self._artefact_until = [-math.inf] * self.n_channels
         self.channel_state: list[EmgHealth] = [EmgHealth.NO_DATA_YET] * self.n_channels
 
     def after_gap(self, now: float) -> bool:
@@ -382,11 +393,20 @@ class EmgHealthMonitor:
                 self._buf.clear()
                 self._n = 0
             self._last_data = now
+            with np.errstate(invalid="ignore"):
+                beyond = np.any(np.abs(x) > self.config.artefact_mv, axis=0)  # NaN compares False
+            for ch in np.flatnonzero(beyond):
+                self.flag_artefact(int(ch), now)
             self._buf.append(x)
             self._n += len(x)
             while self._n - len(self._buf[0]) >= self._win:
                 self._n -= len(self._buf.popleft())
         return self.check(now)
+
+    def flag_artefact(self, channel: int, now: float) -> None:
+        """Channel `channel` read as ARTEFACT from now for artefact_hold_s (a raw sample beyond
+        artefact_mv, or an envelope beyond any contraction: see EmgPipeline)."""
+        self._artefact_until[channel] = now + self.config.artefact_hold_s
 
     def check(self, now: float) -> EmgHealth:
         cfg = self.config
@@ -404,8 +424,10 @@ class EmgHealthMonitor:
                 states.append(EmgHealth.NAN)
                 continue
             levels = len(np.unique(v))  # distinct values in the window
-            if self._saturated(v, levels):
+            if self._saturated(v, levels):  # a clipping amplifier, more telling than its samples' size
                 states.append(EmgHealth.SATURATED)
+            elif now < self._artefact_until[ch]:
+                states.append(EmgHealth.ARTEFACT)
             elif len(x) >= self._win and (np.ptp(v) < cfg.flat_ptp_mv or levels <= cfg.flat_max_levels):
                 states.append(EmgHealth.FLAT)
             elif len(x) < self._win:
@@ -420,8 +442,14 @@ class EmgHealthMonitor:
 
     def _saturated(self, v: np.ndarray, levels: int) -> bool:
         cfg = self.config
-        if self.rail_mv is not None:
-            return bool(np.mean(np.abs(v) >= cfg.rail_frac * self.rail_mv) >= cfg.saturated_frac)
+        if (
+            self.rail_mv is not None
+            and np.mean(np.abs(v) >= cfg.rail_frac * self.rail_mv) >= cfg.saturated_frac
+        ):
+            return True
+        # With the rail known, the amplifier in front of the ADC can still clip below it (a 2.5 mV front
+        # end on the serial ADC's +-32.767 mV read OK with 21 % of its samples clipped): the tail's shape
+        # is judged whatever the rail.
         if len(v) < self._win or levels <= cfg.clip_min_levels:
             return False
         # clipping piles the tail onto one value: it holds saturated_frac of the window and at least
