@@ -295,3 +295,24 @@ def test_a_front_end_clipping_below_the_adcs_full_scale_reads_saturated():
         t += 0.01
         state = mon.update(np.clip(rng.normal(0, 2.0, (10, 1)), -2.5, 2.5), t)
     assert state is EmgHealth.SATURATED
+
+
+@pytest.mark.parametrize("fs", [250.0, 1000.0])
+def test_an_electrode_picking_up_the_mains_alone_reads_flat(fs):
+    """An electrode off picks up the mains hum and little else; the notch removes it and E reads as a
+    relaxed muscle, health OK. Now a window whose mains power dwarfs its EMG band's is FLAT; real EMG
+    with its own hum is not (the recordings' half seconds reach a ratio of 2.7 against 25)."""
+    rng = np.random.default_rng(7)
+    t = np.arange(int(3 * fs)) / fs
+    hum = 0.5 * np.sin(2 * np.pi * 50.0 * t) + 0.0005 * rng.standard_normal(len(t))
+    emg = rng.normal(0, 0.05, len(t)) + 0.05 * np.sin(2 * np.pi * 50.0 * t)  # EMG with as much hum
+    for x, want in ((hum, EmgHealth.FLAT), (emg, EmgHealth.OK)):
+        mon = EmgHealthMonitor(fs, 1, None, mains_hz=50.0)
+        n = int(0.02 * fs)
+        for i in range(0, len(x), n):
+            state = mon.update(x[i : i + n, None], (i + n) / fs)
+        assert state is want
+    mon = EmgHealthMonitor(fs, 1, None)  # without the mains frequency: not judged
+    for i in range(0, len(hum), n):
+        state = mon.update(hum[i : i + n, None], (i + n) / fs)
+    assert state is EmgHealth.OK

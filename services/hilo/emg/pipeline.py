@@ -119,7 +119,7 @@ class EmgPipeline:
         # the lower of the source's (its ADC's) and the configured one (an amplifier clipping first)
         rail = min((r for r in (rail_mv, c.rail_mv) if r), default=None)
         present = [i for i, ch in enumerate(c.channels) if ch >= 0]  # an absent channel is not judged
-        self.monitor = EmgHealthMonitor(fs, len(present), rail, c.health)
+        self.monitor = EmgHealthMonitor(fs, len(present), rail, c.health, c.processing.mains_hz)
         self.processor, self._present = processor, present
         self.fs_in, self.n_source_channels = fs, n_source
         log.info("EMG pipeline: %d source channel(s) at %.0f Hz, rail %s mV", n_source, fs, rail)

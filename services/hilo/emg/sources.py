@@ -318,7 +318,7 @@ class EmgHealth(enum.Enum):
     DISCONNECTED = "disconnected"  # nothing for longer than the timeout
     NAN = "nan"  # non-finite samples
     SATURATED = "saturated"  # samples at the rail
-    FLAT = "flat"  # no signal variation: electrode off or shorted, amplifier stuck
+    FLAT = "flat"  # no signal variation, or mains pickup alone: electrode off or shorted, amplifier stuck
     ARTEFACT = "artefact"  # a sample beyond any muscle's amplitude: an electrode pop, a knocked cable
 
     @property
@@ -345,6 +345,11 @@ class HealthConfig:
     # ... or this few distinct values in the window: a stuck channel flickering by a step or two. The
     # real recordings at rest hold at least 11 (UCI, 0.7 uV steps) and 42 (BioSPPy) per half second.
     flat_max_levels: int = 4
+    # ... or mains pickup alone: an electrode off picks up the mains and nothing else, which the notch
+    # then removes, and its E reads as a relaxed muscle (~0). Flat when the window's power at the mains
+    # frequency and its second harmonic (+-2 Hz) is this many times the EMG band's (20-110 Hz less
+    # +-5 Hz around them). The real recordings' half seconds reach 0.31 (UCI) and 2.7 (BioSPPy).
+    hum_ratio_max: float = 25.0
     rail_frac: float = 0.999  # a sample this close to the rail counts as clipped
     saturated_frac: float = 0.05  # 5 % clipped samples in the window: the amplifier is saturating
     # Rail unknown (a bus source, a file without one): clipping shows as saturated_frac of the window
@@ -373,6 +378,7 @@ class EmgHealthMonitor:
     n_channels: int
     rail_mv: float | None = None
     config: HealthConfig = field(default_factory=HealthConfig)
+    mains_hz: float | None = None  # None: no check for mains pickup alone
 
     def __post_init__(self) -> None:
         self._win = max(2, int(round(self.config.window_s * self.fs_hz)))
@@ -428,7 +434,9 @@ class EmgHealthMonitor:
                 states.append(EmgHealth.SATURATED)
             elif now < self._artefact_until[ch]:
                 states.append(EmgHealth.ARTEFACT)
-            elif len(x) >= self._win and (np.ptp(v) < cfg.flat_ptp_mv or levels <= cfg.flat_max_levels):
+            elif len(x) >= self._win and (
+                np.ptp(v) < cfg.flat_ptp_mv or levels <= cfg.flat_max_levels or self._hum_only(v)
+            ):
                 states.append(EmgHealth.FLAT)
             elif len(x) < self._win:
                 states.append(EmgHealth.NO_DATA_YET)  # not yet a full window to judge
@@ -439,6 +447,17 @@ class EmgHealthMonitor:
             if s in states:
                 return s
         return EmgHealth.OK
+
+    def _hum_only(self, v: np.ndarray) -> bool:
+        f0 = self.mains_hz
+        if f0 is None or not 2.5 * f0 < self.fs_hz:  # its band must fit below Nyquist
+            return False
+        w = (v - v.mean()) * np.hanning(len(v))
+        power = np.abs(np.fft.rfft(w)) ** 2
+        f = np.fft.rfftfreq(len(v), 1.0 / self.fs_hz)
+        near = lambda width: (np.abs(f - f0) < width) | (np.abs(f - 2 * f0) < width)  # noqa: E731
+        emg = power[(f >= 20.0) & (f <= 110.0) & ~near(5.0)].sum()
+        return bool(power[near(2.0)].sum() > self.config.hum_ratio_max * emg)
 
     def _saturated(self, v: np.ndarray, levels: int) -> bool:
         cfg = self.config
