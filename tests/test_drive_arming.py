@@ -16,6 +16,8 @@ from hilo.core import messages as m
 from hilo.drive.controller import DriveConfig, JointDriveConfig, Phase
 from hilo.drive.service import ramp_to_standstill, wheels_health
 
+TWO_PI = 2 * math.pi
+
 SETPOINT_CMDS = (cs.Cmd.SET_INPUT_VEL, cs.Cmd.SET_INPUT_TORQUE)
 
 
@@ -24,7 +26,7 @@ def _first(statuses, phase):
 
 
 def test_the_self_test_arms_at_zero_sends_nothing_until_each_axis_expires_then_arms_for_use():
-    """A cold start (no expiry latched): drive arms both axes at zero and sends them nothing; the
+    """A cold start (no expiry latched): drive arms both axes at zero torque and sends them nothing; the
     emulated ODrives' watchdogs (0.5 s) disarm them; drive clears that expiry and arms for use."""
     cfg = DriveConfig()
     r = SimRig(drive_cfg=cfg)
@@ -36,14 +38,10 @@ def test_the_self_test_arms_at_zero_sends_nothing_until_each_axis_expires_then_a
         t_armed = _first(st, Phase.CONTROL).t
         # the test's arm requests, then silence to both axes until each reported its expiry
         test_frames = [(t, f) for t, f in r.drive_frames() if t_test - 0.011 < t < t_armed]
-        assert {type(f) for _, f in test_frames} == {
-            cs.SetLimits,
-            cs.SetControllerMode,
-            cs.SetInputVel,
-            cs.SetAxisState,
-        }
+        kinds = {type(f) for _, f in test_frames}
+        assert kinds == {cs.SetLimits, cs.SetControllerMode, cs.SetInputTorque, cs.SetAxisState}
         assert all(t == pytest.approx(test_frames[0][0]) for t, _ in test_frames)
-        assert all(f.vel_revps == 0.0 for _, f in test_frames if isinstance(f, cs.SetInputVel))
+        assert all(f.torque_nm == 0.0 for _, f in test_frames if isinstance(f, cs.SetInputTorque))
         expired = [ax.watchdog_expired_at for ax in r.emu.axes.values()]
         assert all(x == pytest.approx(test_frames[0][0] + 0.5, abs=0.002) for x in expired)
         assert t_armed - t_test <= cfg.watchdog_timeout_s + cfg.watchdog_test_margin_s
@@ -120,25 +118,100 @@ def test_a_latched_expiry_is_proof_enough_and_a_watchdog_slower_than_configured_
         r.close()
 
 
-def test_the_self_test_waits_for_the_wheels_to_stand_still():
-    """Armed at zero, a turning wheel would be braked at the current limit: with the wheels pushed
-    (no expiry latched), drive waits, sending nothing, and tests once they are still."""
-    r = SimRig(drive_cfg=DriveConfig())
-    try:
-
-        def push(_t):  # someone pushes the rollator at 0.5 m/s
-            for ax in r.emu.axes.values():
-                ax.vel_radps = 5.0 if ax.node_id == 0 else -5.0
-
-        r.advance(0.2, on_tick=push)
+def _coast_from(speed_radps: float, drive: bool, **axis_cfg):
+    """A rig whose wheels turn at speed_radps, unarmed, and (drive) a drive started over them: the
+    wheel speeds (m/s) every 10 ms for 1.5 s, the statuses and the rig."""
+    r = SimRig(drive_cfg=DriveConfig(), axis_cfg=axis_cfg)
+    for ax in r.emu.axes.values():
+        ax.vel_radps = speed_radps if ax.node_id == 0 else -speed_radps
+    speeds, st = [], []
+    if drive:
         r.ctl.start(r.t)
-        st = r.advance(0.6, on_tick=push)
-        assert all(s.phase is Phase.WAITING for s in st) and r.drive_frames() == []
-        assert "standstill for the watchdog self-test" in st[-1].waiting_for
-        for ax in r.emu.axes.values():
-            ax.vel_radps = 0.0
-        st = r.advance(2.0)
+    for _ in range(150):
+        st += r.advance(round(r.t + 0.01, 9), tick_every=10 if drive else None)
+        speeds.append(r.wheel_speeds_mps())
+    return speeds, st, r
+
+
+def test_the_self_test_never_brakes_a_turning_wheel():
+    """The self-test arms in torque control at zero torque: wheels that turn (a rollator pushed while
+    drive starts) coast on exactly as with no drive at all, until the test has passed; then drive arms
+    them at their speed and the stale ramp brakes them within its limit."""
+    free, _, r0 = _coast_from(8.0, drive=False)
+    r0.close()
+    speeds, st, r = _coast_from(8.0, drive=True)
+    try:
+        t_test, t_armed = _first(st, Phase.SELF_TEST).t, _first(st, Phase.CONTROL).t
+        during = [k for k in range(150) if t_test + 0.01 <= 0.01 * (k + 1) < t_armed - 0.01]
+        assert len(during) > 40
+        for k in during:
+            assert speeds[k] == pytest.approx(free[k], abs=1e-6)  # not braked, not driven
+        modes = {f.control_mode for t, f in r.drive_frames(cs.Cmd.SET_CONTROLLER_MODE) if t < t_armed}
+        assert modes == {cs.ControlMode.TORQUE_CONTROL}
+        # armed for use at the speed the wheels coast at (their estimate, a tick old)
+        want = free[int(round(t_armed / 0.01)) - 2]
+        first = {f.node_id: f for _, f in r.drive_frames(cs.Cmd.SET_INPUT_VEL, after=t_armed - 1e-9)[:2]}
+        r_wheel = r.ctl.config.geometry.wheel_radius_m
+        for node in (0, 1):
+            assert abs(first[node].vel_revps) * TWO_PI * r_wheel == pytest.approx(want[node], abs=0.01)
+    finally:
+        r.close()
+
+
+def test_wheels_a_dead_drive_left_running_without_a_watchdog_coast_to_a_stop_and_drive_refuses():
+    """The runaway the self-test is for: a drive killed at 1 m/s over axes without a watchdog left both
+    wheels at 1 m/s. The new drive's self-test takes them to zero torque (they coast), finds them still
+    in closed loop, disarms them and refuses: they coast to a stop."""
+    r = SimRig(drive_cfg=DriveConfig(watchdog_self_test=False), axis_cfg={"watchdog_enabled": False})
+    try:
+        r.advance(0.2)
+        r.ctl.start(r.t)
+        r.advance(3.0, on_tick=lambda t: r.ctl.command(1.0, 0.0, t))
+        r.advance(5.0, tick_every=None)  # drive dead
+        assert r.wheel_speeds_mps() == pytest.approx((1.0, 1.0), abs=0.01)  # still running, no watchdog
+        from hilo.drive.controller import DriveController
+
+        r.ctl = DriveController(r.ctl.left, r.ctl.right, DriveConfig())
+        r.ctl.start(r.t)
+        st = r.advance(7.0)
+        assert st[-1].phase is Phase.REFUSED and "still in closed-loop control" in st[-1].fault
+        assert not any(ax.armed for ax in r.emu.axes.values())
+        assert max(r.wheel_speeds_mps()) < 0.9  # coasting down, nothing driving them
+    finally:
+        r.close()
+
+
+def test_a_lost_arm_request_is_sent_again_and_a_silent_axis_is_reported_lost():
+    """The self-test's arm request lost on the way (drive's frames not reaching the ODrives for 0.3 s):
+    it is sent again after arm_retry_s and the test passes from there. An axis whose heartbeats stop
+    during the test is reported lost, not as running without a watchdog."""
+    cfg = DriveConfig()
+    r = SimRig(drive_cfg=cfg)
+    try:
+        r.advance(0.2)
+        r.frames_lost = True
+        r.ctl.start(r.t)
+        st = r.advance(0.5)
+        r.frames_lost = False
+        st += r.advance(2.5)
+        requests = [t for t, f in r.drive_frames(cs.Cmd.SET_AXIS_STATE) if t < _first(st, Phase.CONTROL).t]
+        assert len(set(requests)) == 2 and max(requests) - min(requests) == pytest.approx(
+            cfg.arm_retry_s, abs=0.011
+        )
         assert st[-1].phase is Phase.CONTROL and st[-1].armed == (True, True)
+    finally:
+        r.close()
+    r = SimRig(drive_cfg=cfg)
+    try:
+        r.advance(0.2)
+        r.ctl.start(r.t)
+        st = r.advance(r.t + 0.2)
+        assert st[-1].phase is Phase.SELF_TEST
+        r.emu.axis(1).config.heartbeat_period_s = 0.0  # its heartbeats stop
+        st += r.advance(r.t + 1.0)
+        refused = _first(st, Phase.REFUSED)
+        assert "odrive1: no heartbeat for" in refused.fault and "axis lost" in refused.fault
+        assert "without a watchdog feed" not in refused.fault
     finally:
         r.close()
 

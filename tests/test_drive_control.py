@@ -177,6 +177,26 @@ def test_a_stop_commanded_in_a_turn_slows_no_wheel_faster_than_the_decel_limit()
             assert max(w_rates) == pytest.approx(L.max_yaw_accel_radps2, rel=1e-6)
 
 
+def test_a_turn_in_while_slowing_turns_at_the_turn_rate_limit():
+    """Cruising at 1 m/s, then a turn commanded while v falls a little (the planner's commands do): the
+    braking cap is for braking out of a turn, and capping this one (mostly the inner wheel's turn-rate
+    share) took 0.4-0.7 s to reach 0.8 rad/s instead of 0.27."""
+    for v_next in (1.0, 0.9999, 0.8):
+        f = VelocityCommandFilter(G, L)
+        dt, t = 0.01, 0.0
+        f.update(t)
+        for k in range(1, 301):
+            t = k * dt
+            f.command(1.0, 0.0, t)
+            f.update(t)
+        for k in range(301, 400):
+            t = k * dt
+            f.command(v_next, 0.8, t)
+            if f.update(t).w_radps >= 0.8 - 1e-9:
+                break
+        assert t - 3.0 <= 0.8 / L.max_yaw_accel_radps2 + dt + 1e-9
+
+
 def test_a_forced_stop_brakes_on_the_stale_ramp_whatever_the_commands():
     """update(t, stop=True) (an axis lost, drive shutting down): fresh commands keep coming, yet the
     setpoint brakes at the stale ramp's decel along the arc to a hold, and reports itself stale."""

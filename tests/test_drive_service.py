@@ -253,7 +253,7 @@ def test_a_tick_that_raises_on_the_way_down_still_disarms_the_axes():
 
         live.svc.controller.tick = broken
         live.svc.stop()
-        deadline = time.monotonic() + 1.0
+        deadline = time.monotonic() + 0.3  # under the watchdog's 0.5 s: drive's disarm, not the watchdog's
         while any(ax.armed for ax in live.emu.axes.values()) and time.monotonic() < deadline:
             time.sleep(0.01)
         assert not any(ax.armed for ax in live.emu.axes.values())

@@ -181,11 +181,13 @@ class TwistLimiter:
         step = max(abs(dl), abs(dr))
         if step > lim.max_wheel_accel_radps2 * dt:
             lam = lim.max_wheel_accel_radps2 * dt / step
-        if abs(v1) < abs(v0):
-            # braking: no wheel's rim slows faster than the deceleration limit either. Slewing v and w
-            # apart, a stop commanded in a turn, (0.8 m/s, 1 rad/s) -> (0, 0), slowed the outer wheel
-            # at 1.25 m/s^2 against 0.5 (the turn-rate limit's share on top); one common factor keeps
-            # both steps' proportion (as `brake` does for the stale ramp)
+        if abs(v1) < abs(v0) and abs(w1) <= abs(w0):
+            # braking out of a turn: no wheel's rim slows faster than the deceleration limit either.
+            # Slewing v and w apart, a stop commanded in a turn, (0.8 m/s, 1 rad/s) -> (0, 0), slowed the
+            # outer wheel at 1.25 m/s^2 against 0.5 (the turn-rate limit's share on top); one common
+            # factor keeps both steps' proportion (as `brake` does for the stale ramp). Not while |w|
+            # grows: a turn-in while slowing a little is mostly the inner wheel's turn-rate share, and
+            # capping it took 0.4-0.7 s to reach 0.8 rad/s instead of 0.27 (the weave of a slow turn rate)
             budget = decel * dt / self.g.wheel_radius_m
             for prev, d in ((self.left, dl), (self.right, dr)):
                 if prev * d < 0.0 and abs(d) > budget:  # this wheel slowing by more than the budget

@@ -85,8 +85,9 @@ class ArmingConfig:
     # nothing, and expects each to report WATCHDOG_TIMER_EXPIRED within watchdog_timeout_s (what the
     # axes are configured to, axis.config.watchdog_timeout) + watchdog_test_margin_s (three heartbeat
     # periods and the bus). An axis still in closed loop then has no working watchdog: drive disarms
-    # and refuses to arm (ERROR health). The wheels are tested only at standstill (armed at zero, a
-    # turning wheel would be braked at the current limit).
+    # and refuses to arm (ERROR health). The test arms in torque control at zero torque, so a wheel
+    # turning (pushed, or left running by a drive that died) coasts on unbraked meanwhile; after it, the
+    # wheels are armed at their speed as always. A refusal leaves them free.
     watchdog_self_test: bool = True
     watchdog_timeout_s: float = 0.5
     watchdog_test_margin_s: float = 0.35
@@ -124,8 +125,6 @@ class DriveConfig(ArmingConfig):
     # encoder estimates that agree within this (one corrupt frame must not become a setpoint), and
     # only while within max_wheel_speed_radps: a wheel turning faster is waited for.
     arm_estimate_agreement_radps: float = 1.0
-    # ... and the watchdog self-test waits until both wheels turn slower than this
-    self_test_standstill_radps: float = 0.3
 
     #: device_vel_limit_radps 0: the wheels' own limit is this much above drive's max_wheel_speed_radps
     #: (ODrive trips an overspeed error at vel_limit x vel_limit_tolerance, 1.2 by default: a rollator
@@ -141,10 +140,7 @@ class DriveConfig(ArmingConfig):
         self.geometry.validate()
         self.limits.validate()
         super().validate()
-        _require_positive(
-            self, "estimate_timeout_s", "hold_before_disarm_s", "arm_estimate_agreement_radps",
-            "self_test_standstill_radps",
-        )  # fmt: skip
+        _require_positive(self, "estimate_timeout_s", "hold_before_disarm_s", "arm_estimate_agreement_radps")
         if self.device_vel_limit() < self.limits.max_wheel_speed_radps:
             raise ValueError(
                 f"device_vel_limit_radps = {self.device_vel_limit_radps!r} is below max_wheel_speed_radps "
@@ -281,11 +277,6 @@ class DriveController:
             return
         vl, vr = (self._estimates[a.name][1].vel_radps for a in self.actuators)
         if self._watch.needs_self_test():
-            if max(abs(vl), abs(vr)) > c.self_test_standstill_radps:
-                self._waiting_for = (
-                    f"standstill for the watchdog self-test (wheels at {vl:.2f}, {vr:.2f} rad/s)"
-                )
-                return
             self._watch.start_self_test(t)
             self.phase = Phase.SELF_TEST
             return
@@ -400,6 +391,8 @@ class _AxisWatch:
         self._after_test = False
         self._tested: list[int] = []
         self._t_test = -math.inf
+        self._t_request: dict[int, float] = {}
+        self._seen_armed: dict[int, bool] = {}
 
     def refusal(self, after_self_test: bool = False) -> str:
         """Why the axes may not be armed (a latched fault drive may not clear), or "". After the
@@ -424,38 +417,67 @@ class _AxisWatch:
         return st is not None and bool(st.error) and st.watchdog_only
 
     def start_self_test(self, t: float) -> None:
-        """Arm the unproven axes at zero, then send them nothing (every frame to an axis feeds it)."""
+        """Arm the unproven axes in torque control at zero torque (a wheel coasts on as it was: a
+        pushed rollator is not braked, and a turning wheel needs no standstill first), then send them
+        nothing: every frame to an axis feeds its watchdog."""
         self._tested = [i for i, a in enumerate(self.actuators) if not self._expired(a.status())]
         self._t_test = t
+        self._t_request = {i: t for i in self._tested}  # each axis' last arm request
+        self._seen_armed = {i: False for i in self._tested}
         for i in self._tested:
-            self._arm(self.actuators[i], 0.0)
+            self._arm(self.actuators[i], 0.0, kind=ControlKind.TORQUE)
         log.info(
-            "drive: watchdog self-test: %s armed at zero without feeds, each must report its expiry within "
-            "%.2f s", ", ".join(self.actuators[i].name for i in self._tested),
+            "drive: watchdog self-test: %s armed at zero torque without feeds, each must report its expiry "
+            "within %.2f s", ", ".join(self.actuators[i].name for i in self._tested),
             self.config.watchdog_timeout_s + self.config.watchdog_test_margin_s,
         )  # fmt: skip
 
     def self_test(self, t: float) -> str | None:
         """None while the self-test runs, "" once every tested axis reported its watchdog's expiry (out of
-        closed loop, in a heartbeat sent after the arm request), else why it failed."""
+        closed loop, in a heartbeat sent after its arm request), else why it failed. An axis not in
+        closed loop arm_retry_s after its request gets it again (a lost frame), and its expiry is then
+        awaited from there, up to arm_confirm_s after the first."""
         c = self.config
+        limit = c.watchdog_timeout_s + c.watchdog_test_margin_s
         pending = []
         for i in self._tested:
             a = self.actuators[i]
             st = a.status()
-            if st is None or st.stamp_s <= self._t_test:  # nothing heard since the arm request
-                pending.append(a)
-            elif st.error and not st.watchdog_only:
-                return f"{a.name}: {st.error_text or hex(st.error)} during the watchdog self-test"
-            elif not (st.watchdog_only and not st.armed):
-                pending.append(a)
+            t_req = self._t_request[i]
+            if st is not None and st.stamp_s > t_req:  # heard since its arm request
+                if st.error and not st.watchdog_only:
+                    return f"{a.name}: {st.error_text or hex(st.error)} during the watchdog self-test; not arming"
+                if st.watchdog_only and not st.armed:
+                    continue  # its watchdog disarmed it: shown
+                if st.armed:
+                    self._seen_armed[i] = True
+            if (
+                not self._seen_armed[i]
+                and t - t_req >= c.arm_retry_s
+                and t - self._t_test + c.arm_retry_s <= c.arm_confirm_s
+            ):
+                self._t_request[i] = t  # not in closed loop yet: the request again
+                self._arm(a, 0.0, kind=ControlKind.TORQUE)
+            pending.append(i)
         if not pending:
             log.info("drive: watchdog self-test passed: every axis disarmed itself without feeds")
             return ""
-        limit = c.watchdog_timeout_s + c.watchdog_test_margin_s
-        if t - self._t_test < limit:
+        late = [i for i in pending if t - self._t_request[i] >= limit]
+        if not late:
             return None
-        running = [a.name for a in pending if (st := a.status()) is not None and st.armed]
+        lost, running, idle = [], [], []
+        for i in late:
+            a = self.actuators[i]
+            st = a.status()
+            age = math.inf if st is None else t - st.stamp_s
+            if not age <= c.heartbeat_timeout_s:
+                lost.append(
+                    f"{a.name}: no heartbeat for {age:.2f} s (axis lost) during the watchdog self-test"
+                )
+            elif st.armed:
+                running.append(a.name)
+            else:
+                idle.append(a.name)
         if running:
             return (
                 f"{', '.join(running)}: still in closed-loop control {limit:.2f} s without a watchdog feed: "
@@ -463,9 +485,11 @@ class _AxisWatch:
                 f"and axis.config.watchdog_timeout = {c.watchdog_timeout_s:g} on the ODrive, or "
                 "watchdog_timeout_s to its value); not arming"
             )
+        if lost:
+            return "; ".join(lost) + "; not arming"
         return (
-            f"{', '.join(a.name for a in pending)}: no closed-loop control and no watchdog expiry within "
-            f"{limit:.2f} s of the self-test's arm request; not arming"
+            f"{', '.join(idle)}: no closed-loop control and no watchdog expiry within {limit:.2f} s of the "
+            "self-test's arm requests; not arming"
         )
 
     def end_self_test(self) -> None:
@@ -473,7 +497,9 @@ class _AxisWatch:
             self.actuators[i].disarm()
 
     # -- arming -------------------------------------------------------------------------------------
-    def _arm(self, a: Actuator, setpoint: float, clear_expiry: bool = False) -> None:
+    def _arm(
+        self, a: Actuator, setpoint: float, clear_expiry: bool = False, kind: ControlKind | None = None
+    ) -> None:
         st = a.status()
         if (
             st is not None
@@ -485,7 +511,7 @@ class _AxisWatch:
         # the axis' own limits with every arm request: an ODrive power-cycled since (its configuration
         # reloaded from flash) gets them again
         a.set_limits(self.config.device_vel_limit(), self.config.device_current_limit_a)
-        a.arm(self.kind, setpoint)
+        a.arm(kind or self.kind, setpoint)
 
     def arm(self, t: float, setpoints: tuple[float, ...], after_self_test: bool = False) -> None:
         """Arm every axis at its setpoint; `after_self_test`: the expiry the self-test left is cleared
