@@ -316,3 +316,21 @@ def test_an_electrode_picking_up_the_mains_alone_reads_flat(fs):
     for i in range(0, len(hum), n):
         state = mon.update(hum[i : i + n, None], (i + n) / fs)
     assert state is EmgHealth.OK
+
+
+def test_a_bit_error_in_a_frames_sample_count_costs_that_frame_only():
+    """One flipped bit turned a frame's sample count 10 into 522: the parser waited for 2 KiB, 0.4 s
+    without data at 1000 Hz, then delivered 40 frames at once (the source read as disconnected). Now a
+    complete valid frame behind the bogus start ends the wait at once."""
+    from hilo.emg.sources import FrameParser, encode_frame
+
+    rng = np.random.default_rng(0)
+    frames = [encode_frame(s, rng.integers(-500, 500, (10, 2)), 1000) for s in range(60)]
+    bad = bytearray(frames[10])
+    bad[7] ^= 0x02  # the high byte of N: 10 -> 522
+    stream = b"".join(frames[:10]) + bytes(bad) + b"".join(frames[11:])
+    p = FrameParser()
+    per_read = [len(p.feed(stream[i : i + 52])) for i in range(0, len(stream), 52)]  # one frame a read
+    assert sum(per_read) == 59 and max(per_read) == 1
+    assert per_read[10:].count(0) <= 1  # the bad frame's read only
+    assert p.stats.bad_headers == 1 and p.stats.lost_frames == 1

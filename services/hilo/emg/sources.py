@@ -234,7 +234,15 @@ class FrameParser:
                 continue
             size = HEADER.size + 2 * n * nch + 2
             if len(buf) < size:
-                break
+                # a bit error in the header's sample count makes it wait for up to 16 KiB (0.4 s of
+                # silence, then a burst): when a whole valid frame already follows, this start is bogus
+                later = self._next_valid_frame(buf)
+                if later is None:
+                    break
+                self.stats.bad_headers += 1
+                self.stats.skipped_bytes += later
+                del buf[:later]
+                continue
             body = bytes(buf[2 : size - 2])
             (crc,) = struct.unpack_from("<H", buf, size - 2)
             if crc != crc16(body):
@@ -250,6 +258,25 @@ class FrameParser:
             self.stats.frames += 1
             out.append(Frame(seq, rate, counts.astype(float) * self.lsb_mv, counts.copy()))
         return out
+
+    @staticmethod
+    def _next_valid_frame(buf: bytearray) -> int | None:
+        """Where the first complete frame with a valid header and CRC starts after position 0, if any."""
+        pos = buf.find(SYNC, 1)
+        while pos >= 0 and len(buf) - pos >= HEADER.size:
+            _, ver, nch, _, n, _ = HEADER.unpack_from(buf, pos)
+            size = HEADER.size + 2 * n * nch + 2
+            if (
+                ver == WIRE_VERSION
+                and 1 <= nch <= MAX_CHANNELS
+                and 1 <= n <= MAX_SAMPLES
+                and len(buf) - pos >= size
+            ):
+                (crc,) = struct.unpack_from("<H", buf, pos + size - 2)
+                if crc == crc16(bytes(buf[pos + 2 : pos + size - 2])):
+                    return pos
+            pos = buf.find(SYNC, pos + 1)
+        return None
 
 
 class SerialAdcSource:
