@@ -146,41 +146,10 @@ def test_stale_ramp_in_a_turn_keeps_every_wheel_within_the_ramp():
     assert sp.holding and sp.left_radps == 0.0 and sp.right_radps == 0.0
 
 
-def test_a_stop_commanded_in_a_turn_slows_no_wheel_faster_than_the_decel_limit():
-    """A fresh (0, 0) mid-turn (0.8 m/s, 1 rad/s): v's decel limit alone let the turn-rate limit slow
-    the outer wheel's rim at 1.25 m/s^2 against max_decel 0.5. Now every wheel brakes within it, and the
-    robot still comes to a stop. Straightening out at speed (w to 0, v kept) is no braking: the turn
-    rate unwinds at its own limit."""
-    r = G.wheel_radius_m
-    for target, braking in (((0.0, 0.0), True), ((0.8, 0.0), False)):
-        f = VelocityCommandFilter(G, L)
-        dt, t = 0.01, 0.0
-        f.update(t)
-        for k in range(1, 301):
-            t = k * dt
-            f.command(0.8, 1.0, t)
-            prev = f.update(t)
-        worst, w_rates = 0.0, []
-        for k in range(301, 700):
-            t = k * dt
-            f.command(*target, t)
-            sp = f.update(t)
-            for a, b in ((prev.left_radps, sp.left_radps), (prev.right_radps, sp.right_radps)):
-                if abs(b) < abs(a):
-                    worst = max(worst, (abs(a) - abs(b)) * r / dt)
-            w_rates.append(abs(sp.w_radps - prev.w_radps) / dt)
-            prev = sp
-        assert sp.v_mps == pytest.approx(target[0], abs=1e-9) and sp.w_radps == pytest.approx(0.0, abs=1e-9)
-        if braking:
-            assert worst <= L.max_decel_mps2 + 1e-9
-        else:
-            assert max(w_rates) == pytest.approx(L.max_yaw_accel_radps2, rel=1e-6)
-
-
 def test_a_turn_in_while_slowing_turns_at_the_turn_rate_limit():
     """Cruising at 1 m/s, then a turn commanded while v falls a little (the planner's commands do): the
-    braking cap is for braking out of a turn, and capping this one (mostly the inner wheel's turn-rate
-    share) took 0.4-0.7 s to reach 0.8 rad/s instead of 0.27."""
+    turn rate rises at its own limit. (A cap on each wheel's braking, tried 2026-12-25, took 0.4-0.7 s
+    here to reach 0.8 rad/s instead of 0.27, and lagged the live chain's turns: see TwistLimiter.)"""
     for v_next in (1.0, 0.9999, 0.8):
         f = VelocityCommandFilter(G, L)
         dt, t = 0.01, 0.0

@@ -113,9 +113,16 @@ class TwistLimiter:
     curvature is kept); slew v and w to it within the accel/decel limits; where that step would take
     a wheel beyond its speed limit, shorten the turn-rate step (else the speed step) just enough;
     mix to wheels; last, cut the whole step from the previous wheel speeds by one factor in [0, 1] so
-    that no wheel exceeds its acceleration limit, nor, while the robot brakes, slows faster than the
-    deceleration limit at its rim (one common factor also scales the v and w steps, so it never makes
-    them exceed theirs).
+    that no wheel exceeds its acceleration limit (one common factor also scales the v and w steps, so
+    it never makes them exceed theirs).
+
+    Braking on fresh commands is limited on v (max_decel, the frame's centre) and per wheel by the
+    wheel acceleration limit: a stop commanded in a turn, (0.8 m/s, 1 rad/s) -> (0, 0), slows the outer
+    wheel's rim at 1.25 m/s^2 (v's 0.5 and the turn rate's share). Capping every wheel's braking at
+    max_decel was tried (2026-12-25) and taken out: the planner's speed changes tick to tick, so the cap
+    held its turn rate back (make demo: the base's fitted response 45-50 ms + 0.10 s, w residual 0.155
+    rad/s, against 35 ms + 0.03 s, 0.039 without). The stale ramp and a fault brake every wheel within
+    the ramp (`brake`).
 
     Why one axis at a time for the speed limit: a common factor is 0 whenever a wheel sits at its
     limit and the step pushes it further out at all, and then nothing moves. A wheel sits there after
@@ -181,17 +188,6 @@ class TwistLimiter:
         step = max(abs(dl), abs(dr))
         if step > lim.max_wheel_accel_radps2 * dt:
             lam = lim.max_wheel_accel_radps2 * dt / step
-        if abs(v1) < abs(v0) and abs(w1) <= abs(w0):
-            # braking out of a turn: no wheel's rim slows faster than the deceleration limit either.
-            # Slewing v and w apart, a stop commanded in a turn, (0.8 m/s, 1 rad/s) -> (0, 0), slowed the
-            # outer wheel at 1.25 m/s^2 against 0.5 (the turn-rate limit's share on top); one common
-            # factor keeps both steps' proportion (as `brake` does for the stale ramp). Not while |w|
-            # grows: a turn-in while slowing a little is mostly the inner wheel's turn-rate share, and
-            # capping it took 0.4-0.7 s to reach 0.8 rad/s instead of 0.27 (the weave of a slow turn rate)
-            budget = decel * dt / self.g.wheel_radius_m
-            for prev, d in ((self.left, dl), (self.right, dr)):
-                if prev * d < 0.0 and abs(d) > budget:  # this wheel slowing by more than the budget
-                    lam = min(lam, budget / abs(d))
         for prev, d in ((self.left, dl), (self.right, dr)):
             new = prev + lam * d
             # neither shortening fitted (the last wheel speeds were outside the limit: a reset): cut
