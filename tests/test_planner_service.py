@@ -50,9 +50,11 @@ def test_planner_service(router, tmp_path):
                 planner.stderr.read()
             )
             fpub = bus.publisher(keys.key(R, keys.FORECAST))
+            opub = bus.publisher(keys.key(R, keys.ODOM))  # drive's odometry: no plan without it
             wpub = bus.publisher(keys.weights(R, "policy"), block=True)  # as the learner: never dropped
             t0 = time.monotonic()
             for i in range(60):
+                opub.put(m.Odometry(v=cmds[-1].v if cmds else 0.0))  # the wheels follow
                 fpub.put(_forecast(i * 0.028), source_stamp_ns=m.now_ns())
                 time.sleep(0.028)
             assert wait_for(lambda: len(cmds) >= 50, 5)
@@ -74,6 +76,7 @@ def test_planner_service(router, tmp_path):
             # The user is lost: commands ramp down smoothly to zero.
             n = len(cmds)
             for i in range(40):
+                opub.put(m.Odometry(v=cmds[-1].v if cmds else 0.0))  # the wheels follow
                 fpub.put(_forecast(2.0 + i * 0.028, lost=True), source_stamp_ns=m.now_ns())
                 time.sleep(0.028)
             stops = [c for c in cmds[n:] if c.mode == "stop"]
@@ -83,6 +86,7 @@ def test_planner_service(router, tmp_path):
             assert all((a - b) / 0.028 < 0.3 * 1.5 for a, b in zip(vs, vs[1:], strict=False))
             # Forecasts resume, then stop coming (intention died): after stale_after_s, the same smooth stop.
             for i in range(40):
+                opub.put(m.Odometry(v=cmds[-1].v if cmds else 0.0))  # the wheels follow
                 fpub.put(_forecast(i * 0.028), source_stamp_ns=m.now_ns())
                 time.sleep(0.028)
             assert wait_for(lambda: cmds[-1].mode == "policy_mpc" and cmds[-1].v > 0.2, 5)
@@ -150,6 +154,7 @@ def test_the_tracked_gait_phase_reaches_the_planner_once_a_stride_is_known(route
         seen = []
         plan = svc.planner.plan
         svc.planner.plan = lambda *a, **kw: (seen.append(kw.get("gait_phase")), plan(*a, **kw))[1]
+        svc.on_odom(m.Odometry(), keys.key(R, keys.ODOM))
         f = _forecast(0.0)
         f.header.source_stamp_ns = m.now_ns()
         svc.on_forecast(f, keys.key(R, keys.FORECAST))
@@ -249,6 +254,7 @@ def test_the_stop_goes_on_from_where_the_wheels_are(router):
     command."""
     with Bus(robot=R, service="planner") as bus:
         svc = _in_process(bus)
+        svc.on_odom(m.Odometry(), keys.key(R, keys.ODOM))
         f = _forecast(0.0)
         f.header.source_stamp_ns = m.now_ns()
         svc.on_forecast(f, keys.key(R, keys.FORECAST))
@@ -258,4 +264,46 @@ def test_the_stop_goes_on_from_where_the_wheels_are(router):
         svc.cmd_pub.put = lambda msg, **kw: sent.append(msg)
         svc.tick(time.monotonic() + 0.2)
         assert sent[0].mode == "stop" and sent[0].v <= 0.77 and sent[0].v == pytest.approx(0.77 - 0.3 * 0.028)
+        svc.stop()
+
+
+def test_no_plan_from_an_old_scan_without_odometry_on_another_grid_or_without_the_user_state(router):
+    """Stale by its source stamp however fresh it arrives (a backlog of forecasts from 3 s ago drove
+    the robot at 0.8 m/s after where the user had been); no odometry yet, or none for 0.2 s (the pose
+    was (0, 0, 0)); a forecast on a 0.1 s grid (its steps read as 28 ms: v 0.99 instead of 0.81 m/s);
+    one without the user's current state (read as not lost). Each gives no command, counted, and health
+    says why; a fresh forecast with fresh odometry plans again."""
+    with Bus(robot=R, service="planner") as bus:
+        svc = _in_process(bus)
+        sent = []
+        svc.cmd_pub.put = lambda msg, **kw: sent.append(msg)
+        fkey, okey = keys.key(R, keys.FORECAST), keys.key(R, keys.ODOM)
+
+        def forecast(age_s=0.0, **kw):
+            f = _forecast(0.0, **kw)
+            f.header.source_stamp_ns = m.now_ns() - int(age_s * 1e9)
+            return f
+
+        svc.on_forecast(forecast(), fkey)  # no odometry heard yet
+        assert sent == [] and svc.counters.dropped.get("no_odometry") == 1
+        assert svc.health_state()[1] == "no plan: no odometry: smooth stop"
+        svc.on_odom(m.Odometry(), okey)
+        svc.on_forecast(forecast(age_s=3.0), fkey)
+        assert sent == [] and svc.counters.dropped.get("forecast_too_old") == 1
+        assert "forecast of a scan 3.0" in svc.health_state()[1]
+        f = forecast()
+        f.dt = 0.1
+        svc.on_forecast(f, fkey)
+        f = forecast()
+        f.ClearField("current")
+        svc.on_forecast(f, fkey)
+        assert sent == [] and svc.counters.dropped.get("forecast_dt") == 1
+        assert svc.counters.dropped.get("forecast_without_current") == 1
+        svc.on_forecast(forecast(), fkey)
+        assert [c.mode for c in sent] == ["policy_mpc"] and svc.health_state()[
+            0
+        ] == m.health_pb2.SERVICE_STATE_OK
+        svc._odom_t -= 0.3  # drive's odometry stopped 0.3 s ago
+        svc.on_forecast(forecast(), fkey)
+        assert len(sent) == 1 and svc.counters.dropped.get("no_odometry") == 2
         svc.stop()

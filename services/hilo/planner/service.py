@@ -5,7 +5,11 @@ swapped in between two ticks; rejected ones leave the current policy in use.
 
 A stale or lost forecast gives a smooth stop: the commanded speed ramps down at `stop_decel_mps2`
 (gentler than drive's limit) and the turn rate to zero, so the user is never left behind by a
-sudden halt, and drive's own stale-command ramp covers the planner dying."""
+sudden halt, and drive's own stale-command ramp covers the planner dying. Stale is judged both ways: a
+forecast that has not arrived for `stale_after_s`, and one whose measurement (its source stamp) is older
+than `max_source_age_s` however fresh it arrives (a stall upstream, a backlog delivered at once). No
+plan either without odometry newer than `odom_stale_s` (the robot's pose), nor from a forecast on
+another time grid than the planner's or without the user's current state."""
 
 from __future__ import annotations
 
@@ -47,6 +51,13 @@ class PlannerServiceConfig(ServiceConfig):
     save_dir: str = ""
     #: Forecasts older than this are stale (the scan period is 28 ms: five missed scans).
     stale_after_s: float = 0.15
+    #: ... and so is one whose scan was taken longer ago than this (its source stamp against the wall
+    #: clock; the chain takes ~15 ms): a backlog of forecasts from 3 s ago drove the robot at 0.8 m/s
+    #: after where the user had been. 0: not judged (a recording replayed with --keep-stamps).
+    max_source_age_s: float = 0.3
+    #: No plan without odometry received within this (drive publishes it at 100 Hz): the rollouts
+    #: start from the robot's pose and speed, and a frozen or never-heard pose (0, 0, 0) is no pose.
+    odom_stale_s: float = 0.2
     #: The planner's own smooth stop, slower than drive's deceleration limit.
     stop_decel_mps2: float = 0.3
     stop_w_decay_per_s: float = 3.0
@@ -73,6 +84,8 @@ class PlannerService(Service):
         self._update_lock = threading.Lock()  # weights from the bus: swap and save, one at a time
         self._pose = np.zeros(3)
         self._vw: np.ndarray | None = None  # measured (v, w) from odometry; None before the first message
+        self._odom_t = -math.inf  # when the last odometry arrived (monotonic)
+        self._blind = ""  # why the last forecast gave no plan, for health ("" when it did)
         self._forecast_t = -math.inf
         self._lost = True
         self.last_cmd = np.zeros(2)
@@ -128,6 +141,7 @@ class PlannerService(Service):
         with self._lock:
             self._pose = np.array([msg.x, msg.y, msg.theta])
             self._vw = np.array([msg.v, msg.w])  # the rollouts' ramps start here (accel limits)
+            self._odom_t = time.monotonic()
 
     def _checked(self, pkg):
         """The policy of a package that verifies and fits this planner: the predicted human states
@@ -182,9 +196,30 @@ class PlannerService(Service):
     def on_forecast(self, msg: m.HumanForecast, key: str) -> None:
         use_torch_threads(self.config.torch_threads)  # this runs on a Zenoh thread
         t0 = time.perf_counter()
+        c: PlannerServiceConfig = self.config
+        if not msg.HasField("current"):  # whether the user is lost is not said: no plan on it
+            self.counters.drop("forecast_without_current", "no current human state", key)
+            return
+        if abs(msg.dt - c.planner.dt_s) > 1e-3:  # its steps would be taken for the planner's own
+            self.counters.drop("forecast_dt", f"dt {msg.dt:g} s, the planner steps {c.planner.dt_s:g} s", key)
+            return
         if msg.current.lost or len(msg.states) == 0:
             self._lost = True
             self._last_source_ns = msg.header.source_stamp_ns
+            return
+        age = (m.now_ns() - msg.header.source_stamp_ns) / 1e9
+        with self._lock:
+            odom_age = time.monotonic() - self._odom_t
+        kind = ""
+        if c.max_source_age_s > 0 and age > c.max_source_age_s:
+            kind, self._blind = "forecast_too_old", f"forecast of a scan {age:.2f} s old"
+        elif odom_age > c.odom_stale_s:
+            kind = "no_odometry"
+            self._blind = "no odometry" if math.isinf(odom_age) else f"odometry {odom_age:.2f} s old"
+        else:
+            self._blind = ""
+        if kind:  # no plan: the tick's smooth stop runs once the last plan is stale
+            self.counters.drop(kind, self._blind, key)
             return
         states = np.array([[s.x, s.y, s.vx, s.vy] for s in msg.states])
         coupling = np.array([[c.separation, c.bearing] for c in msg.coupling])
@@ -252,7 +287,8 @@ class PlannerService(Service):
     def health_state(self) -> tuple[int, str]:
         p99 = float(np.percentile(self.tick_ms, 99)) if self.tick_ms else float("nan")
         if self._lost or time.monotonic() - self._forecast_t > self.config.stale_after_s:
-            return m.health_pb2.SERVICE_STATE_DEGRADED, "no fresh forecast: smooth stop"
+            why = f"no plan: {self._blind}" if self._blind else "no fresh forecast"
+            return m.health_pb2.SERVICE_STATE_DEGRADED, f"{why}: smooth stop"
         return (
             m.health_pb2.SERVICE_STATE_OK,
             f"{self.config.planner.mode}, policy v{self.policy_version}, tick p99 {p99:.2f} ms",
