@@ -55,6 +55,26 @@ def test_typed_pubsub_in_process_drops_bad_samples(router):
         assert d["stamp_backwards"] == 1
 
 
+def test_one_sample_stamped_ahead_does_not_blind_its_key(router):
+    """A stamp within the future tolerance (0.5 s) is accepted; before, it became the key's mark, and
+    every true sample after it was dropped as going backwards until the clock caught up (odometry
+    frozen for 0.45 s). Now the mark is the receiver's clock."""
+    got: list[float] = []
+    k = keys.key("t1", keys.HUMAN)
+    with Bus(robot="t1", service="a") as a, Bus(robot="t1", service="b") as b:
+        b.subscribe(k, lambda msg, key: got.append(msg.com.x))
+        pub = a.publisher(k)
+        assert wait_for(lambda: (pub.put(_human(0.0)), bool(got))[1], timeout=5)
+        time.sleep(0.2)
+        got.clear()
+        pub.put(_human(1.0), source_stamp_ns=m.now_ns() + 450_000_000)
+        for x in (2.0, 3.0, 4.0):
+            time.sleep(0.01)
+            pub.put(_human(x), source_stamp_ns=m.now_ns())
+        assert wait_for(lambda: len(got) >= 4, timeout=5), got
+        assert got == [1.0, 2.0, 3.0, 4.0] and b.counters.dropped.get("stamp_backwards", 0) == 0
+
+
 def test_a_handler_publishing_while_its_bus_closes_is_no_error(router):
     """A handler still running on a Zenoh thread when its service closes the bus publishes into an
     undeclared publisher: that put goes nowhere, quietly, once the bus is closing; before that, a put

@@ -267,11 +267,15 @@ class Bus:
                     msg = parse(expected, payload)
                 else:
                     msg = decode(payload, _encoding_name(encoding), expected)
-                stamp = validate(msg, payload=payload)
+                now = _time_ns()
+                stamp = validate(msg, now=now, payload=payload)
                 if check_backwards:
                     if stamp < last_stamp.get(k, 0):
                         raise Invalid("stamp_backwards", f"{(last_stamp[k] - stamp) / 1e6:.1f} ms back")
-                    last_stamp[k] = stamp
+                    # a stamp ahead of this clock (within the tolerance) sets the mark at now, not at
+                    # itself: one sample stamped 0.45 s ahead had every true one after it dropped as
+                    # going backwards for 0.45 s (the planner's pose frozen)
+                    last_stamp[k] = stamp if stamp <= now else now
             except Invalid as e:
                 counters.drop(e.kind, e.detail, k)
                 return
