@@ -139,6 +139,33 @@ def test_lost_then_reacquired():
     assert est[-1].found and est[-1].reacquisitions_count == 1
 
 
+def test_the_rollator_takes_back_its_user_after_a_loss_but_not_a_passer_by():
+    """The rollator's preset: after the user at 0.6 m is lost, a passer-by walking across 1.6 m from
+    the laser (1.0 m from the user's last position) is not taken for them: with the following robot's
+    reacquisition radius (1.0 m) and start region (2.6 m) it was, and the planner drove after them.
+    The user coming back is taken back."""
+    cfg = TrackerConfig.rollator()
+    n_gone = int(1.5 * cfg.lost_after_s / 0.028)
+    user = np.array([[0.6, 0.1], [0.6, -0.1]])
+
+    def passer_by(k):
+        y = 0.3 + 1.0 * 0.028 * (k - 20 - n_gone)
+        return np.array([[1.6, y + 0.1], [1.6, y - 0.1]])
+
+    tr = PersonTracker(HOKUYO, cfg)
+    est = run_static(
+        tr, lambda k: user if k < 20 else (np.zeros((0, 2)) if k < 20 + n_gone else passer_by(k)), 150
+    )
+    assert est[19].found and est[20 + n_gone - 1].status == "lost"
+    assert not any(e.found for e in est[20 + n_gone :])
+    tr = PersonTracker(HOKUYO, cfg)
+    back = np.array([[0.75, 0.2], [0.75, 0.0]])  # a step closer and to the side
+    est = run_static(
+        tr, lambda k: user if k < 20 else (np.zeros((0, 2)) if k < 20 + n_gone else back), 20 + n_gone + 10
+    )
+    assert est[-1].found and est[-1].reacquisitions_count == 1
+
+
 def test_bad_scans_are_dropped_and_counted_state_intact():
     now = [100.0]
     tr = PersonTracker(HOKUYO, clock=lambda: now[0])

@@ -133,6 +133,14 @@ class TrackerConfig:
         cfg.com_estimator = "step_average"
         cfg.person_accel_psd = 3.0
         cfg.person_meas_std_m = 0.03
+        # Nobody but the user stands within 1.2 m of the laser, and neither the gate while the user is
+        # hidden nor the reacquisition radius after a loss may reach far enough to take a passer-by for
+        # them. With the following robot's 2.6 m, 1.0 m and 1.0 m, a user hidden for 0.1 s was swapped
+        # for a passer-by 0.53 m from their last position, and a user lost for one 1.6 m from the
+        # laser (1.0 m from the user's last position), and the planner drove after them.
+        cfg.init.range_max_m = 1.2
+        cfg.gate_max_m = 0.6
+        cfg.reacquire_radius_m = 0.5
         return cfg
 
 
