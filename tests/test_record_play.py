@@ -309,6 +309,57 @@ def test_player_judges_commands_by_the_key_they_go_out_on(tmp_path):
         assert st.skipped_commands == 30 - 10 * len(played)
 
 
+def test_player_leaves_weights_out_unless_allowed(tmp_path):
+    """A day-old recording's policy weights went out restamped as fresh: a live planner would install
+    the recording's model and restart on it. Withheld like commands, unless --allow-weights."""
+    import threading
+
+    from hilo.tools.play import Player
+
+    path = tmp_path / "weights.mcap"
+    with McapWriter(path) as w:
+        for i in range(3):
+            msg = m.ModelWeights(model="policy", version=7 + i, sha256="0" * 64)
+            w.write_message("hilo/w1/weights/policy", msg, log_time_ns=10**9 + i)
+            w.write_message("hilo/w1/odom", m.Odometry(), log_time_ns=10**9 + i)
+    for allow, played in ((False, {"hilo/w1/odom"}), (True, {"hilo/w1/odom", "hilo/w1/weights/policy"})):
+        bus = _FakeBus()
+        player = Player(bus, path, rate=0.0, allow_weights=allow)
+        assert player.planned_keys() == sorted(played)
+        st = player.run(threading.Event(), show_progress=False)
+        assert {k for _, _, k, _, _ in bus.log} == played
+        assert st.skipped_weights == (0 if allow else 3)
+
+
+@pytest.mark.parametrize(
+    "remap", ["hilo/w1=hilo/w1/**", "hilo=**", "hilo/w1/cmd=hilo/w1/c$*", "hilo/w1=hilo//b"]
+)
+def test_a_remap_onto_no_key_is_refused_before_anything_is_played(tmp_path, remap):
+    """A remap onto a wildcard reached drive's command subscriber past the command check (all 20
+    VelocityCommands received); onto an invalid key it crashed mid-run. Both exit 2 at once."""
+    path = tmp_path / "cmds.mcap"
+    with McapWriter(path) as w:
+        w.write_message("hilo/w1/cmd", m.VelocityCommand(v=0.1), log_time_ns=10**9)
+    proc = spawn(["play", str(path), "--remap", remap, "--wait-subscribers", "0"])
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and "is not a key prefix" in err and "Traceback" not in err
+
+
+def test_a_recording_with_topics_that_are_no_key_says_how_to_remap_them(router, tmp_path):
+    """A ROS-style topic (/robot/odom) crashed play with a Zenoh error at its first put, and with --keys
+    at parsing: now exit 2 saying to remap it, and with the remap it plays."""
+    path = tmp_path / "ros.mcap"
+    with McapWriter(path) as w:
+        for i in range(5):
+            w.write_message("/robot/odom", m.Odometry(), log_time_ns=10**9 + i)
+    for extra in ([], ["--keys", "hilo/**"]):
+        proc = spawn(["play", str(path), "--wait-subscribers", "0", *extra])
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 2 and "--remap /robot=robot" in err and "Traceback" not in err, err
+    out = _play([str(path), "--remap", "/robot=hilo/r1", "--rate", "0"])
+    assert "played 5 messages" in out
+
+
 def test_play_start_keys_remap(router, offline_file):
     path, t0 = offline_file
     with Bus(service="sink") as bus:

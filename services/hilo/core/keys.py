@@ -120,6 +120,15 @@ def type_for_key(k: str) -> type[Message] | None:
     return type_for_topic(topic)
 
 
+def is_weights(k: str) -> bool:
+    """Whether a concrete key carries model weights (`hilo/<robot>/weights/<model>`)."""
+    try:
+        _, topic = split(k)
+    except ValueError:
+        return False
+    return topic.startswith(WEIGHTS + "/")
+
+
 def is_actuator_command(k: str) -> bool:
     """Whether a concrete key is one that `drive` acts on (`hilo/<robot>/cmd`, `hilo/<robot>/torque`)."""
     try:

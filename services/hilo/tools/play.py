@@ -18,7 +18,11 @@ rate 1 without --loop).
 Actuator commands (`hilo/<robot>/cmd`, `hilo/<robot>/torque`, keys.ACTUATOR_COMMANDS: what `drive`
 acts on), judged by the key they would go out on after --remap, are skipped, since restamped as fresh
 they would move a live robot; the count skipped is said once on stderr. `--allow-commands` plays
-them too."""
+them too. So are model weights (`hilo/<robot>/weights/*`): a live planner, intention or assist
+service would install a recording's old policy and restart on it; `--allow-weights` plays them. A
+--remap target must be a key (no wildcards, which would reach commands past that check), and every
+recorded topic must be one after --remap (a ROS-style `/robot/odom` needs `--remap /robot=robot`):
+else exit 2 before anything is published."""
 
 from __future__ import annotations
 
@@ -63,8 +67,23 @@ def parse_remap(items: list[str]) -> list[tuple[str, str]]:
         a, b = a.strip().rstrip("/"), b.strip().rstrip("/")
         if not a or not b:
             raise ValueError(f"--remap {item!r}: empty prefix")
+        if not is_key(b):
+            raise ValueError(
+                f"--remap {item!r}: {b!r} is not a key prefix (no '*', '$', empty chunk or leading '/')"
+            )
         out.append((a, b))
     return out
+
+
+def is_key(k: str) -> bool:
+    """Whether k is one concrete Zenoh key: no wildcard (`*`, `$*`), no empty chunk, no leading '/'."""
+    if not k or "*" in k or "$" in k:
+        return False
+    try:
+        keyexpr_intersects(k, k)
+    except ValueError:
+        return False
+    return True
 
 
 def remap_key(key: str, remaps: list[tuple[str, str]]) -> str:
@@ -104,6 +123,9 @@ class PlayStats:
     #: Actuator commands left out (no --allow-commands), and the keys they would have gone out on.
     skipped_commands: int = 0
     skipped_command_keys: set[str] = field(default_factory=set)
+    #: Model weights left out (no --allow-weights), and their keys.
+    skipped_weights: int = 0
+    skipped_weights_keys: set[str] = field(default_factory=set)
     elapsed_s: float = 0.0
 
 
@@ -121,6 +143,7 @@ class Player:
         loop: bool = False,
         spin_s: float = SPIN_S,
         allow_commands: bool = False,
+        allow_weights: bool = False,
     ):
         if rate < 0:
             raise ValueError("rate must be >= 0")
@@ -134,6 +157,7 @@ class Player:
         self.loop = loop
         self.spin_s = spin_s
         self.allow_commands = allow_commands
+        self.allow_weights = allow_weights
         self.stats = PlayStats()
         self._pubs: dict[str, RawPublisher] = {}
         self._decoders: dict[int, tuple[Callable[[bytes], Message] | None, str]] = {}
@@ -148,11 +172,33 @@ class Player:
 
     # -- what a channel becomes ---------------------------------------------------------------
     def _matches(self, key: str) -> bool:
-        return not self.keys or any(keyexpr_intersects(k, key) for k in self.keys)
+        """Whether a recorded topic is selected by --keys (a topic that is no key, such as a ROS-style
+        `/robot/odom`, matches none)."""
+        if not self.keys:
+            return True
+        try:
+            return any(keyexpr_intersects(k, key) for k in self.keys)
+        except ValueError:
+            return False
 
-    def _withheld(self, out_key: str) -> bool:
-        """An actuator command that this replay leaves out (no allow_commands)."""
-        return not self.allow_commands and keylib.is_actuator_command(out_key)
+    def _withheld(self, out_key: str) -> str:
+        """What this replay leaves out on out_key: "command" (no allow_commands), "weights" (no
+        allow_weights), or ""."""
+        if not self.allow_commands and keylib.is_actuator_command(out_key):
+            return "command"
+        if not self.allow_weights and keylib.is_weights(out_key):
+            return "weights"
+        return ""
+
+    def recorded_topics(self) -> set[str]:
+        s = read_summary(self.path)
+        if s is not None:
+            return {c.topic for c in s.channels.values()}
+        return {e.key for e in iter_entries(self.path)}
+
+    def bad_topics(self) -> list[str]:
+        """Recorded topics that are no key after --remap (played, they would fail on the first put)."""
+        return sorted(t for t in self.recorded_topics() if not is_key(remap_key(t, self.remaps)))
 
     def publisher(self, key: str) -> RawPublisher:
         pub = self._pubs.get(key)
@@ -182,12 +228,8 @@ class Player:
 
     def planned_keys(self) -> list[str]:
         """The output keys this replay will publish on, from the summary (or a read through)."""
-        s = read_summary(self.path)
-        if s is not None:
-            topics = {c.topic for c in s.channels.values()}
-        else:
-            topics = {e.key for e in iter_entries(self.path)}
-        out = {remap_key(t, self.remaps) for t in topics if self._matches(t)}
+        topics = self.recorded_topics()
+        out = {remap_key(t, self.remaps) for t in topics if is_key(t) and self._matches(t)}
         return sorted(k for k in out if not self._withheld(k))
 
     def planned_count(self) -> int | None:
@@ -275,9 +317,14 @@ class Player:
             if not keep:
                 continue
             out_key = self._out_key[cid]
-            if self._skip_command[cid]:
+            withheld = self._skip_command[cid]
+            if withheld == "command":
                 st.skipped_commands += 1
                 st.skipped_command_keys.add(out_key)
+                continue
+            if withheld == "weights":
+                st.skipped_weights += 1
+                st.skipped_weights_keys.add(out_key)
                 continue
             # First-use costs (declaring a publisher, building a decoder) before the clock runs.
             pub = self.publisher(out_key)
@@ -364,6 +411,12 @@ def main(argv: list[str] | None = None) -> int:
         "restamped as fresh, drive would act on them",
     )
     p.add_argument(
+        "--allow-weights",
+        action="store_true",
+        help="also play model weights (hilo/<robot>/weights/*), skipped by default: a live service would "
+        "install the recording's old model",
+    )
+    p.add_argument(
         "--wait-subscribers",
         type=float,
         default=1.0,
@@ -426,7 +479,16 @@ def main(argv: list[str] | None = None) -> int:
             keep_stamps=args.keep_stamps,
             loop=args.loop,
             allow_commands=args.allow_commands,
+            allow_weights=args.allow_weights,
         )
+        bad = player.bad_topics()
+        if bad:
+            print(
+                f"hilo play: recorded topic(s) {', '.join(map(repr, bad[:5]))} are no Zenoh key after --remap "
+                "(a leading '/', an empty chunk or a wildcard): remap them, e.g. --remap /robot=robot",
+                file=sys.stderr,
+            )
+            return 2
         if args.wait_subscribers > 0 and not player.wait_for_subscribers(args.wait_subscribers, stop):
             log.info("no subscriber after %.1f s; playing anyway", args.wait_subscribers)
         print(f"playing {args.file} at rate {args.rate:g}", file=sys.stderr, flush=True)
@@ -436,6 +498,12 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"hilo play: skipped {st.skipped_commands} actuator commands on "
             f"{', '.join(sorted(st.skipped_command_keys))} (--allow-commands plays them)",
+            file=sys.stderr,
+        )
+    if st.skipped_weights:
+        print(
+            f"hilo play: skipped {st.skipped_weights} model weights on "
+            f"{', '.join(sorted(st.skipped_weights_keys))} (--allow-weights plays them)",
             file=sys.stderr,
         )
     print(
