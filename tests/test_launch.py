@@ -6,6 +6,7 @@ import io
 import json
 import os
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -158,6 +159,7 @@ def test_exit_2_is_a_failure_not_restarted_whatever_the_policy(tmp_path):
         sup._on_exit(c, 100.5)
         assert c.state == launch.FAILED and c.restarts == 0
     assert not sup.stop_event.is_set()  # the others go on
+    assert sup.display.flush()
     err = sup.display.err.getvalue()
     assert "on-failure failed with exit status 2" in err and "last, later wait for it" in err
     # exit 1, or any other crash, is still restarted
@@ -539,3 +541,64 @@ def test_a_child_that_cannot_be_started_backs_off_like_a_crash(tmp_path):
         now += 0.05
     assert seen[:4] == pytest.approx([0.1, 0.2, 0.4, 0.8]), seen
     assert c.ran_s == 0.0
+
+
+def _state(pid: int) -> str:
+    """A process' state letter, "" once gone (a zombie, Z, is dead too: not every init reaps)."""
+    try:
+        return Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return ""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_children_stop_when_the_launcher_is_killed(tmp_path):
+    """kill -9 of the launcher left its services (drive among them) running unsupervised, and its router
+    holding the port for the next launch: each child now gets SIGTERM when the launcher dies."""
+    run = Run(_manifest(tmp_path, _service("worker", SLEEPER), router=True))
+    pids: list[int] = []
+    try:
+        pids = [int(run.wait(service=s, state="running", timeout=20)["pid"]) for s in ("router", "worker")]
+        os.kill(run.proc.pid, signal.SIGKILL)
+        run.proc.wait(5)
+        assert wait_for(lambda: all(_state(p) in ("", "Z") for p in pids), timeout=5), [
+            _state(p) for p in pids
+        ]
+    finally:
+        for p in pids:
+            if _state(p) not in ("", "Z"):
+                os.kill(p, signal.SIGKILL)
+        run._t.join(2)
+
+
+def test_a_launch_whose_router_port_is_taken_says_so_and_exits_2(tmp_path):
+    """A router a killed launcher left behind held the port: the new router failed to bind and restarted
+    with backoff while the services attached to the old one."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        man = _manifest(tmp_path, _service("worker", SLEEPER), router=True)
+        text = man.read_text()
+        man.write_text(text.replace(text.split("router = ")[1].split("\n")[0], f'"tcp/127.0.0.1:{port}"'))
+        proc = spawn(["launch", str(man)])
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and "is in use already" in err, err
+
+
+def test_a_launcher_whose_output_nobody_reads_still_stops(tmp_path):
+    """With its stdout a pipe nobody read and a chatty child, the launcher blocked on the write, held
+    its display's lock, and had not stopped 8 s after SIGTERM. Now its output is queued per stream."""
+    chatty = "import sys, time\nwhile True:\n    print('x' * 200, flush=True)\n    time.sleep(0.001)"
+    proc = spawn(["launch", str(_manifest(tmp_path, _service("chatty", chatty)))], stdout=subprocess.PIPE)
+    try:
+        time.sleep(4)  # the stdout pipe (64 KiB) is full long before this
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(10)
+        assert time.monotonic() - t0 < 7
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)

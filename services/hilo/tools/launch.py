@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import queue
 import shutil
 import signal
 import socket
@@ -319,6 +320,28 @@ def _exit_code(returncode: int) -> int:
     return 128 - returncode if returncode < 0 else returncode
 
 
+def _die_with_launcher():
+    """A preexec_fn that has the child get SIGTERM when the launcher dies without stopping it (kill -9:
+    its services, drive among them, ran on unsupervised and its router held the port for the next
+    launch). Linux's PR_SET_PDEATHSIG, through a libc function bound before any fork; None elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        prctl = ctypes.CDLL(None).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+
+    def preexec() -> None:  # in the child, between fork and exec: a C call and a syscall, no lock
+        prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        if os.getppid() != parent:  # the launcher died before that took effect
+            os._exit(1)
+
+    return preexec
+
+
 def _port_open(endpoint: str) -> bool:
     """Whether a tcp/host:port endpoint accepts connections (the router is up)."""
     proto, _, addr = endpoint.partition("/")
@@ -333,20 +356,61 @@ def _port_open(endpoint: str) -> bool:
 # -- display ------------------------------------------------------------------------------------
 class Display:
     """All terminal output of the launcher and its children, serialised: a live table on a TTY,
-    key=value lines otherwise."""
+    key=value lines otherwise. Written by a thread of its own from a bounded queue: a terminal or pipe
+    that does not take the output (a launcher piped into something that stopped reading) must not
+    block the supervision, nor the stop (it did: with a chatty child the launcher had not stopped 8 s
+    after SIGTERM); past `max_queued` lines waiting, lines are dropped and counted (`dropped_lines`)."""
 
     COLUMNS = ("name", "pid", "state", "restarts", "uptime", "alive", "last")
 
-    def __init__(self, tty: bool, out=None, err=None):
+    def __init__(self, tty: bool, out=None, err=None, max_queued: int = 10_000):
         self.tty = tty
         self.out = out or sys.stdout
         self.err = err or sys.stderr
         self.lock = threading.Lock()
         self._drawn_lines = 0
+        self.dropped_lines = 0
+        self._max_queued = max_queued
+        # one queue and writer per stream: a stdout nobody reads holds up neither stderr nor the stop
+        self._queues: dict[int, queue.Queue] = {}
+
+    def _emit(self, stream, text: str) -> None:
+        """Queue text for stream (the caller holds self.lock, so that the order is the calls' order)."""
+        q = self._queues.get(id(stream))
+        if q is None:
+            q = self._queues[id(stream)] = queue.Queue(maxsize=self._max_queued)
+            threading.Thread(
+                target=self._write_loop, args=(stream, q), name="launch-display", daemon=True
+            ).start()
+        try:
+            q.put_nowait(text)
+        except queue.Full:
+            self.dropped_lines += 1
+
+    @staticmethod
+    def _write_loop(stream, q: queue.Queue) -> None:
+        while True:
+            text = q.get()
+            try:
+                stream.write(text)
+                stream.flush()
+            except (ValueError, OSError):  # closed while stopping, or the reader gone
+                pass
+            finally:
+                q.task_done()
+
+    def flush(self, timeout_s: float = 2.0) -> bool:
+        """Wait up to timeout_s for what is queued to be written; False if it was not."""
+        deadline = time.monotonic() + timeout_s
+        while any(q.unfinished_tasks for q in list(self._queues.values())):
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+        return True
 
     def _erase(self) -> None:
         if self._drawn_lines:
-            self.err.write(f"\x1b[{self._drawn_lines}F\x1b[J")
+            self._emit(self.err, f"\x1b[{self._drawn_lines}F\x1b[J")
             self._drawn_lines = 0
 
     def keep(self) -> None:
@@ -357,22 +421,19 @@ class Display:
         with self.lock:
             if self.tty:
                 self._erase()
-            self.out.write(line if line.endswith("\n") else line + "\n")
-            self.out.flush()
+            self._emit(self.out, line if line.endswith("\n") else line + "\n")
 
     def child_stderr(self, child: Child, line: str) -> None:
         child.last_line = line.rstrip()
         if not self.tty:
             with self.lock:
-                self.err.write(f"{child.name} | {line if line.endswith(chr(10)) else line + chr(10)}")
-                self.err.flush()
+                self._emit(self.err, f"{child.name} | {line if line.endswith(chr(10)) else line + chr(10)}")
 
     def event(self, text: str) -> None:
         with self.lock:
             if self.tty:
                 self._erase()
-            self.err.write(f"launch: {text}\n")
-            self.err.flush()
+            self._emit(self.err, f"launch: {text}\n")
 
     def table(self, rows: list[dict[str, str]]) -> None:
         width = shutil.get_terminal_size((100, 20)).columns
@@ -383,8 +444,7 @@ class Display:
         lines = [ln[: width - 1] for ln in lines]
         with self.lock:
             self._erase()
-            self.err.write("\n".join(lines) + "\n")
-            self.err.flush()
+            self._emit(self.err, "\n".join(lines) + "\n")
             self._drawn_lines = len(lines)
 
 
@@ -411,6 +471,7 @@ class Launcher:
         self._alive: dict[str, bool] = {}
         self._alive_lock = threading.Lock()
         self.router_endpoint = manifest.router_endpoint()
+        self._preexec = _die_with_launcher()
         self.children: list[Child] = []
         if self.router_endpoint:
             listen = [a for e in [self.router_endpoint, *self.cfg.router_listen] for a in ("--listen", e)]
@@ -510,6 +571,7 @@ class Launcher:
                 errors="replace",  # a byte that is not UTF-8 (a vendor program's) must not stop the pump
                 bufsize=1,
                 start_new_session=True,  # own process group: signals reach its children too
+                preexec_fn=self._preexec,
             )
         except OSError as e:
             c.proc = None
@@ -783,6 +845,14 @@ class Launcher:
     # -- main loop ----------------------------------------------------------------------------
     def run(self) -> int:
         t0 = time.monotonic()
+        if self.router_endpoint and _port_open(self.router_endpoint):
+            # another router there (one a killed launcher left behind): ours would fail to bind, and the
+            # services would attach to that one
+            self.display.event(
+                f"{self.router_endpoint} is in use already (a router of an earlier launch still running?): "
+                "not starting"
+            )
+            return 2
         for w in self.stop_time_warnings():
             self.display.event("warning: " + w)
         if not self.router_endpoint:
@@ -851,13 +921,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         man = load_manifest(args.manifest, args.sets)
         launcher = Launcher(man, duration_s=args.duration, exit_with=args.exit_with)
-    except configlib.ConfigError as e:
+    except (configlib.ConfigError, ValueError) as e:  # ValueError: a robot or service name no key takes
         print(f"hilo launch: bad manifest: {e}", file=sys.stderr)
         return 2
     log.info("hilo launch %s with:\n%s", args.manifest, configlib.dump(man))
 
     on_stop_signals(launcher.request_stop)
-    return launcher.run()
+    try:
+        return launcher.run()
+    finally:
+        if not launcher.display.flush(2.0):  # the last lines out, unless nothing reads them
+            print(f"hilo launch: {launcher.display.dropped_lines} output lines dropped", file=sys.stderr)
 
 
 if __name__ == "__main__":
