@@ -602,3 +602,13 @@ def test_a_launcher_whose_output_nobody_reads_still_stops(tmp_path):
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize(
+    "backoff", ["initial_s = 0.0", "factor = 0.5", "initial_s = 2.0\nmax_s = 1.0", "reset_after_s = 0.0"]
+)
+def test_a_backoff_that_would_spin_is_refused(tmp_path, backoff):
+    """initial_s 0 with factor 1 restarted a crashing service 55 times in 6 s."""
+    man = _manifest(tmp_path, _service("a", SLEEPER), launch_extra=f"[launch.backoff]\n{backoff}\n")
+    with pytest.raises(configlib.ConfigError, match="launch.backoff"):
+        launch.load_manifest(man)

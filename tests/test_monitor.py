@@ -127,3 +127,34 @@ def test_hz_json_across_processes(router):
     assert row["messages_count"] > row["bad_count"] >= 1
     assert 0.0 <= row["latency_p50_ms"] < 1000.0
     assert res["run"]["config"] == {"keyexpr": "hilo/hz1/**", "window_s": 1.0}
+
+
+def test_echo_into_a_reader_that_goes_away_exits_quietly(router):
+    """`hilo echo KEY | head -n 3`: once head exits, echo kept running with a BrokenPipeError traceback
+    per sample. Now it stops, exit 0."""
+    import select
+    import subprocess
+
+    k = keys.key("mon1", keys.ODOM)
+    proc = spawn(["echo", k], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    done = threading.Event()
+    try:
+        with Bus(robot="mon1", service="pub") as bus:
+            pub = bus.publisher(k)
+
+            def publish():
+                while not done.is_set():
+                    pub.put(m.Odometry(x=1.0))
+                    time.sleep(0.02)
+
+            threading.Thread(target=publish, daemon=True).start()
+            ready, _, _ = select.select([proc.stdout], [], [], 20)
+            assert ready and proc.stdout.readline(), "echo printed nothing"
+            proc.stdout.close()  # the reader goes away; samples keep coming
+            rc = proc.wait(10)
+            done.set()
+        err = proc.stderr.read()
+        assert rc == 0 and "Traceback" not in err and "BrokenPipeError" not in err, err
+    finally:
+        done.set()
+        stop(proc)

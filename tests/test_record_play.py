@@ -667,6 +667,43 @@ def test_recorder_drops_and_counts_what_overflows_its_queue(tmp_path):
     assert [r.payload for r in iter_messages(path)] == [f"sample {i}".encode() for i in range(4)]
 
 
+def test_a_full_disk_is_said_and_counted_and_the_recorder_still_closes(tmp_path):
+    """ENOSPC on a chunk flush killed the writer thread (the recorder went on receiving into a queue
+    nobody emptied) and on close raised a traceback: no summary, no --json. Now the error is kept,
+    what comes after is dropped and counted, and stop() returns its stats."""
+    import time as _time
+
+    from hilo.core.bus import RawSample
+    from hilo.tools.mcap_io import McapWriter as Writer
+    from hilo.tools.record import RecordConfig, Recorder
+
+    class _Sub:
+        def undeclare(self) -> None:
+            pass
+
+    class _Bus:
+        def subscribe_raw(self, _keyexpr, _callback):
+            return _Sub()
+
+    class _FullDisk(Writer):
+        def maybe_flush(self, now):
+            raise OSError(28, "No space left on device")
+
+        def close(self):
+            raise OSError(28, "No space left on device")
+
+    path = tmp_path / "full.mcap"
+    rec = Recorder(_Bus(), path, ["hilo/q/**"], RecordConfig(), writer=_FullDisk(path))
+    rec.start()
+    assert wait_for(lambda: rec._failed, timeout=5)  # the idle loop's flush failed
+    for i in range(5):
+        rec._on_sample(RawSample("hilo/q/note", f"sample {i}".encode(), "text/plain"))
+    _time.sleep(0.05)
+    st = rec.stop()
+    assert rec._thread is not None and not rec._thread.is_alive()
+    assert "No space left on device" in rec.error and st.dropped == 5
+
+
 # -- repair: what it must not destroy ----------------------------------------------------------
 
 

@@ -236,6 +236,12 @@ def _check_runnable(s: ServiceSpec) -> None:
 
 
 def _check_manifest(man: Manifest) -> None:
+    b = man.launch.backoff
+    if not (b.initial_s > 0 and b.factor >= 1 and b.max_s >= b.initial_s and b.reset_after_s > 0):
+        # initial_s 0 with factor 1 restarted a crashing service 55 times in 6 s
+        raise configlib.ConfigError(
+            f"launch.backoff {b}: initial_s must be > 0, factor >= 1, max_s >= initial_s, reset_after_s > 0"
+        )
     names = [s.name for s in man.service]
     for s in man.service:
         if not s.name or not s.name.replace("_", "").replace("-", "").isalnum():

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import threading
@@ -69,13 +70,19 @@ def main_echo(argv: list[str] | None = None) -> int:
         with lock:
             if stop.is_set():
                 return
-            if args.json:
-                body = json_format.MessageToDict(msg, preserving_proto_field_name=True)
-                line = json.dumps({"key": s.key, "type": msg.DESCRIPTOR.full_name, "message": body})
-                print(line, flush=True)
-            else:
-                text = text_format.MessageToString(msg, as_one_line=False)
-                print(f"--- {s.key} ({msg.DESCRIPTOR.full_name})\n{text}", end="", flush=True)
+            try:
+                if args.json:
+                    body = json_format.MessageToDict(msg, preserving_proto_field_name=True)
+                    line = json.dumps({"key": s.key, "type": msg.DESCRIPTOR.full_name, "message": body})
+                    print(line, flush=True)
+                else:
+                    text = text_format.MessageToString(msg, as_one_line=False)
+                    print(f"--- {s.key} ({msg.DESCRIPTOR.full_name})\n{text}", end="", flush=True)
+            except BrokenPipeError:  # `hilo echo ... | head -n 3`: the reader is gone, so is the point
+                # stdout onto /dev/null: the interpreter's own flush at exit must not raise again
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                stop.set()
+                return
             printed += 1
             if args.count and printed >= args.count:
                 stop.set()
@@ -232,9 +239,9 @@ def main_list(argv: list[str] | None = None) -> int:
         if "/health/" in s.key:
             try:
                 h = m.decode(s.payload, s.encoding, m.Health)
-            except m.InvalidMessage:
+                robot, _ = keys.split(s.key)
+            except (m.InvalidMessage, ValueError):  # not a health sample, or a key outside hilo's space
                 return
-            robot, _ = keys.split(s.key)
             with lock:
                 for k in h.rate_out_hz:
                     publishers[k].add(h.service)

@@ -100,12 +100,19 @@ class Recorder:
         self._subs: list = []
         self.stats = RecordStats()
         self.error = ""
+        self._failed = False  # the file cannot be written (a full disk): nothing more is queued
         self._t_start = 0.0
+
+    def _fail(self, what: str, e: Exception) -> None:
+        if not self.error:
+            log.error("%s failed: %s: samples from now on are dropped (counted)", what, e)
+            self.error = f"{what}: {e!r}"
+        self._failed = True
 
     # The hot path: runs on Zenoh's threads for every sample; no decoding, no locks unless dropping.
     def _on_sample(self, sample: RawSample) -> None:
         q = self._queue
-        if len(q) < self.config.max_queue:
+        if len(q) < self.config.max_queue and not self._failed:
             q.append((sample, time.time_ns()))
         else:
             with self._drop_lock:
@@ -138,7 +145,10 @@ class Recorder:
                 if self._closing.is_set():
                     break
                 now = time.monotonic()
-                w.maybe_flush(now)
+                try:
+                    w.maybe_flush(now)
+                except OSError as e:  # ENOSPC: the writer thread must live on to close the file
+                    self._fail("flushing a chunk", e)
                 if now >= next_progress:
                     next_progress = now + self.config.progress_period_s
                     log.info(
@@ -154,7 +164,9 @@ class Recorder:
                 errors += 1
                 if errors == 1:
                     log.exception("writing %s failed", sample.key)
-                    self.error = repr(e)
+                    self.error = self.error or repr(e)
+                if isinstance(e, OSError):
+                    self._fail(f"writing {sample.key}", e)
             if written & 0x3FF == 0:
                 peak = max(peak, len(q))
                 self.stats.written = written
@@ -184,7 +196,10 @@ class Recorder:
                     self.stats.bytes += len(sample.payload)
                 except Exception:
                     self.stats.write_errors += 1
-            self._writer.close()
+            try:
+                self._writer.close()
+            except OSError as e:  # the summary could not be written: the file reads up to its last chunk
+                self._fail("closing the file", e)
         self.stats.duration_s = time.monotonic() - self._t_start
         self.stats.dropped = self._dropped
         self.stats.received = self.stats.written + self.stats.write_errors + self._dropped
@@ -297,8 +312,10 @@ def main(argv: list[str] | None = None) -> int:
                 break
             stop.wait(left)
     finally:
-        st = rec.stop()
-        bus.close()
+        try:
+            st = rec.stop()
+        finally:
+            bus.close()
     line = _summary_line(rec.path, st)
     log.info("%s", line)
     print(line)
