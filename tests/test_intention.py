@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -346,6 +347,35 @@ def test_the_service_starts_a_new_history_after_a_gap_or_a_stamp_from_before():
     svc.on_human(state(0.1), key)  # from before
     assert len(svc.predictor._tracks["user"].states) == 1
     assert svc.bus.sent(keys.FORECAST)[-1].dt == pytest.approx(0.028)
+
+
+def test_the_service_starts_a_new_history_when_the_frame_jumps():
+    """drive restarted mid-walk: odometry back at zero, the user re-anchored 5.7 m away in the new
+    frame, no time gap. A window spanning both frames forecast a steady 1.0 m/s walk at 0.41-1.30 m/s;
+    a position this far from where the last state and its velocity put it starts a new history. A
+    brisk walk that turns hard is no jump."""
+    from support import StandInBus
+
+    from hilo.core import keys
+    from hilo.core import messages as m
+    from hilo.intention.service import Intention, IntentionConfig
+
+    svc = Intention(IntentionConfig(), StandInBus("intention"))
+    svc.start()
+    key = svc.key(keys.HUMAN)
+
+    def state(k: int, x: float, y: float, vx: float, vy: float) -> m.HumanState:
+        h = m.HumanState(confidence=0.9, stride_length=1.2)
+        h.com.x, h.com.y, h.com.vx, h.com.vy = x, y, vx, vy
+        h.header.source_stamp_ns = int(1e9 * (1000.0 + 0.028 * k))
+        return h
+
+    for k in range(40):  # 1.5 m/s, turning at 1.5 rad/s
+        a = 1.5 * 0.028 * k
+        svc.on_human(state(k, math.sin(a), 1.0 - math.cos(a), 1.5 * math.cos(a), 1.5 * math.sin(a)), key)
+    assert len(svc.predictor._tracks["user"].states) == svc.predictor._window
+    svc.on_human(state(40, -0.7, 0.0, 1.0, 0.0), key)  # the frame reset: the user reads at -0.7 m
+    assert len(svc.predictor._tracks["user"].states) == 1
 
 
 def _intention(save_dir, weights_dir=None):

@@ -423,6 +423,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar="S",
         help="wait up to S seconds for a subscriber before starting (0: do not wait)",
     )
+    p.add_argument(
+        "--linger",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="after the last sample, keep the session open S seconds for slow subscribers to take what "
+        "is queued for them (a stop signal ends it)",
+    )
     p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint (default: config)")
     p.add_argument("--zenoh-config", default=BusConfig.zenoh_config, help="Zenoh JSON5 config")
     p.add_argument("--no-progress", action="store_true")
@@ -493,7 +501,10 @@ def main(argv: list[str] | None = None) -> int:
             log.info("no subscriber after %.1f s; playing anyway", args.wait_subscribers)
         print(f"playing {args.file} at rate {args.rate:g}", file=sys.stderr, flush=True)
         st = player.run(stop, show_progress=not args.no_progress)
-        time.sleep(0.1)  # let the last samples leave before the session closes
+        # let the last samples leave before the session closes: what is still queued for a slow
+        # subscriber is lost with it (at --rate 0 behind one taking 0.5 ms a sample, the last 2,908 of
+        # 20,000 with a 0.1 s pause; none with 8 s)
+        stop.wait(args.linger)
     if st.skipped_commands:
         print(
             f"hilo play: skipped {st.skipped_commands} actuator commands on "
