@@ -73,6 +73,15 @@ def test_one_sample_stamped_ahead_does_not_blind_its_key(router):
             pub.put(_human(x), source_stamp_ns=m.now_ns())
         assert wait_for(lambda: len(got) >= 4, timeout=5), got
         assert got == [1.0, 2.0, 3.0, 4.0] and b.counters.dropped.get("stamp_backwards", 0) == 0
+        # a sender whose clock leads by 0.3 s, its stamps going back 72 ms: still seen going back
+        got.clear()
+        t = m.now_ns() + 300_000_000
+        for x, offset_ms in ((5.0, 0), (6.0, 28), (7.0, -72), (8.0, 56)):
+            pub.put(_human(x), source_stamp_ns=t + offset_ms * 1_000_000)
+            time.sleep(0.005)
+        assert wait_for(lambda: len(got) >= 3, timeout=5), got
+        time.sleep(0.1)
+        assert got == [5.0, 6.0, 8.0] and b.counters.dropped.get("stamp_backwards", 0) == 1
 
 
 def test_a_handler_publishing_while_its_bus_closes_is_no_error(router):

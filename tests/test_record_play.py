@@ -358,6 +358,13 @@ def test_a_recording_with_topics_that_are_no_key_says_how_to_remap_them(router, 
         assert proc.returncode == 2 and "--remap /robot=robot" in err and "Traceback" not in err, err
     out = _play([str(path), "--remap", "/robot=hilo/r1", "--rate", "0"])
     assert "played 5 messages" in out
+    # with --keys leaving such a topic out, the rest plays
+    mixed = tmp_path / "mixed.mcap"
+    with McapWriter(mixed) as w:
+        for i in range(5):
+            w.write_message("/tf", m.Odometry(), log_time_ns=10**9 + i)
+            w.write_message("hilo/r1/odom", m.Odometry(), log_time_ns=10**9 + i)
+    assert "played 5 messages" in _play([str(mixed), "--keys", "hilo/r1/odom", "--rate", "0"])
 
 
 def test_play_start_keys_remap(router, offline_file):

@@ -247,7 +247,8 @@ class Bus:
         # Comparing the sample's Encoding with the expected one is a single call into zenoh; looking its
         # name up costs several (hashing in Rust), so that is left to the samples that do not match.
         expected_encoding = zenoh.Encoding(m.encoding_of(expected)) if expected is not None else None
-        last_stamp: dict[str, int] = {}
+        last_stamp: dict[str, int] = {}  # per key: the backwards mark (the last stamp, at most now)
+        last_raw: dict[str, int] = {}  # ... and the last stamp itself
         # An exact key needs neither its name from each sample nor a lock to count it.
         exact = keyexpr if not any(c in keyexpr for c in "*$") else None
         tally = counters.tally_in(exact).bump if exact else None
@@ -270,12 +271,17 @@ class Bus:
                 now = _time_ns()
                 stamp = validate(msg, now=now, payload=payload)
                 if check_backwards:
-                    if stamp < last_stamp.get(k, 0):
-                        raise Invalid("stamp_backwards", f"{(last_stamp[k] - stamp) / 1e6:.1f} ms back")
                     # a stamp ahead of this clock (within the tolerance) sets the mark at now, not at
                     # itself: one sample stamped 0.45 s ahead had every true one after it dropped as
-                    # going backwards for 0.45 s (the planner's pose frozen)
+                    # going backwards for 0.45 s (the planner's pose frozen). A sample ahead of now is
+                    # still judged against the last one's own stamp: a sender whose clock leads must
+                    # not go backwards unseen.
+                    raw = last_raw.get(k, 0)
+                    if stamp < last_stamp.get(k, 0) or (stamp > now and stamp < raw):
+                        back = max(last_stamp.get(k, 0), raw if stamp > now else 0) - stamp
+                        raise Invalid("stamp_backwards", f"{back / 1e6:.1f} ms back")
                     last_stamp[k] = stamp if stamp <= now else now
+                    last_raw[k] = stamp
             except Invalid as e:
                 counters.drop(e.kind, e.detail, k)
                 return

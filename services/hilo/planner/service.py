@@ -57,6 +57,7 @@ class PlannerServiceConfig(ServiceConfig):
     max_source_age_s: float = 0.3
     #: No plan without odometry received within this (drive publishes it at 100 Hz): the rollouts
     #: start from the robot's pose and speed, and a frozen or never-heard pose (0, 0, 0) is no pose.
+    #: 0: not judged (a chain replayed without odometry: `hilo bench chain` plans from the origin).
     odom_stale_s: float = 0.2
     #: The planner's own smooth stop, slower than drive's deceleration limit.
     stop_decel_mps2: float = 0.3
@@ -205,6 +206,7 @@ class PlannerService(Service):
             return
         if msg.current.lost or len(msg.states) == 0:
             self._lost = True
+            self._blind = ""  # health says why from here: the user is lost
             self._last_source_ns = msg.header.source_stamp_ns
             return
         age = (m.now_ns() - msg.header.source_stamp_ns) / 1e9
@@ -213,7 +215,7 @@ class PlannerService(Service):
         kind = ""
         if c.max_source_age_s > 0 and age > c.max_source_age_s:
             kind, self._blind = "forecast_too_old", f"forecast of a scan {age:.2f} s old"
-        elif odom_age > c.odom_stale_s:
+        elif c.odom_stale_s > 0 and odom_age > c.odom_stale_s:
             kind = "no_odometry"
             self._blind = "no odometry" if math.isinf(odom_age) else f"odometry {odom_age:.2f} s old"
         else:

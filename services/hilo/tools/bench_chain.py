@@ -119,7 +119,9 @@ def measure(rates: list[float], recording: Path, settle_s: float = 2.0) -> list[
     try:
         if not wait_port(int(endpoint.rsplit(":", 1)[1]), 15.0, router):
             raise RuntimeError("the router does not listen")
-        procs = [_spawn([s, "--set", f"robot={ROBOT}"], env) for s in SERVICES]
+        # the recording has no odometry: the planner plans from the origin, without waiting for any
+        extra = {"planner": ["--set", "odom_stale_s=0"]}
+        procs = [_spawn([s, "--set", f"robot={ROBOT}", *extra.get(s, [])], env) for s in SERVICES]
         with Bus(BusConfig(connect=[endpoint]), robot=ROBOT, service="bench_chain") as bus:
             probe = _Probe(bus)
             want = sorted(keys.alive(ROBOT, s) for s in SERVICES)

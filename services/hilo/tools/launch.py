@@ -381,22 +381,23 @@ class Display:
         self._queues: dict[int, queue.Queue] = {}
 
     def _emit(self, stream, text: str) -> None:
-        """Queue text for stream (the caller holds self.lock, so that the order is the calls' order)."""
-        q = self._queues.get(id(stream))
+        """Queue text for stream (the caller holds self.lock, so that the order is the calls' order).
+        On a TTY one queue for both streams: the table's erase on stderr must come before a child's
+        stdout line queued after it, or it wipes that line off the terminal."""
+        qid = 0 if self.tty else id(stream)
+        q = self._queues.get(qid)
         if q is None:
-            q = self._queues[id(stream)] = queue.Queue(maxsize=self._max_queued)
-            threading.Thread(
-                target=self._write_loop, args=(stream, q), name="launch-display", daemon=True
-            ).start()
+            q = self._queues[qid] = queue.Queue(maxsize=self._max_queued)
+            threading.Thread(target=self._write_loop, args=(q,), name="launch-display", daemon=True).start()
         try:
-            q.put_nowait(text)
+            q.put_nowait((stream, text))
         except queue.Full:
             self.dropped_lines += 1
 
     @staticmethod
-    def _write_loop(stream, q: queue.Queue) -> None:
+    def _write_loop(q: queue.Queue) -> None:
         while True:
-            text = q.get()
+            stream, text = q.get()
             try:
                 stream.write(text)
                 stream.flush()
@@ -851,7 +852,7 @@ class Launcher:
     # -- main loop ----------------------------------------------------------------------------
     def run(self) -> int:
         t0 = time.monotonic()
-        if self.router_endpoint and _port_open(self.router_endpoint):
+        if self.router_endpoint.startswith("tcp/") and _port_open(self.router_endpoint):
             # another router there (one a killed launcher left behind): ours would fail to bind, and the
             # services would attach to that one
             self.display.event(

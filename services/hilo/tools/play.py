@@ -197,8 +197,11 @@ class Player:
         return {e.key for e in iter_entries(self.path)}
 
     def bad_topics(self) -> list[str]:
-        """Recorded topics that are no key after --remap (played, they would fail on the first put)."""
-        return sorted(t for t in self.recorded_topics() if not is_key(remap_key(t, self.remaps)))
+        """Selected recorded topics that are no key after --remap (played, they would fail on the first
+        put). With --keys, only what it selects: a topic that is no key matches no key expression."""
+        return sorted(
+            t for t in self.recorded_topics() if self._matches(t) and not is_key(remap_key(t, self.remaps))
+        )
 
     def publisher(self, key: str) -> RawPublisher:
         pub = self._pubs.get(key)
@@ -490,6 +493,8 @@ def main(argv: list[str] | None = None) -> int:
             allow_weights=args.allow_weights,
         )
         bad = player.bad_topics()
+        if not bad and args.keys and not player.planned_keys():  # nothing selected: say why if it is this
+            bad = sorted(t for t in player.recorded_topics() if not is_key(remap_key(t, remaps)))
         if bad:
             print(
                 f"hilo play: recorded topic(s) {', '.join(map(repr, bad[:5]))} are no Zenoh key after --remap "
