@@ -650,22 +650,26 @@ def test_player_never_stamps_ahead_of_the_clock_nor_backwards(tmp_path, rate):
     assert [h.seq for h in hs] == list(range(20))
 
 
+class _SubscribeOnlyBus:
+    """What a Recorder takes from a Bus, without Zenoh: subscriptions that deliver nothing (the test
+    calls the recorder's callback itself)."""
+
+    class _Sub:
+        def undeclare(self) -> None:
+            pass
+
+    def subscribe_raw(self, _keyexpr, _callback):
+        return self._Sub()
+
+
 def test_recorder_drops_and_counts_what_overflows_its_queue(tmp_path):
     """Samples arriving while max_queue are already waiting for the writer are dropped and counted;
     the queued ones are all written."""
     from hilo.core.bus import RawSample
     from hilo.tools.record import RecordConfig, Recorder
 
-    class _Sub:
-        def undeclare(self) -> None:
-            pass
-
-    class _Bus:
-        def subscribe_raw(self, _keyexpr, _callback):
-            return _Sub()
-
     path = tmp_path / "overflow.mcap"
-    rec = Recorder(_Bus(), path, ["hilo/q/**"], RecordConfig(max_queue=4))
+    rec = Recorder(_SubscribeOnlyBus(), path, ["hilo/q/**"], RecordConfig(max_queue=4))
     for i in range(10):  # the bus's callback, before the writer runs: the queue fills at 4
         rec._on_sample(RawSample("hilo/q/note", f"sample {i}".encode(), "text/plain"))
     rec.start()
@@ -684,14 +688,6 @@ def test_a_full_disk_is_said_and_counted_and_the_recorder_still_closes(tmp_path)
     from hilo.tools.mcap_io import McapWriter as Writer
     from hilo.tools.record import RecordConfig, Recorder
 
-    class _Sub:
-        def undeclare(self) -> None:
-            pass
-
-    class _Bus:
-        def subscribe_raw(self, _keyexpr, _callback):
-            return _Sub()
-
     class _FullDisk(Writer):
         def maybe_flush(self, now):
             raise OSError(28, "No space left on device")
@@ -700,7 +696,7 @@ def test_a_full_disk_is_said_and_counted_and_the_recorder_still_closes(tmp_path)
             raise OSError(28, "No space left on device")
 
     path = tmp_path / "full.mcap"
-    rec = Recorder(_Bus(), path, ["hilo/q/**"], RecordConfig(), writer=_FullDisk(path))
+    rec = Recorder(_SubscribeOnlyBus(), path, ["hilo/q/**"], RecordConfig(), writer=_FullDisk(path))
     rec.start()
     assert wait_for(lambda: rec._failed, timeout=5)  # the idle loop's flush failed
     for i in range(5):
