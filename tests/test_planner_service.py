@@ -307,3 +307,19 @@ def test_no_plan_from_an_old_scan_without_odometry_on_another_grid_or_without_th
         svc.on_forecast(forecast(), fkey)
         assert len(sent) == 1 and svc.counters.dropped.get("no_odometry") == 2
         svc.stop()
+
+
+def test_weights_older_than_the_policy_in_use_are_not_swapped_in(router):
+    """An older policy (a recording replayed with --allow-weights, a learner started over) replaced the
+    newer one and was saved over it: the robot restarted on it. Now it is counted and left out; the
+    one in use republished is left out quietly."""
+    with Bus(robot=R, service="planner") as bus:
+        svc = _in_process(bus)
+        net = policy_model.FollowPolicy()
+        key = keys.weights(R, "policy")
+        for version in (99, 98, 99):
+            svc.on_weights(
+                to_message(weights.pack("policy", net.architecture(), net.state_dict(), version=version)), key
+            )
+        assert svc.policy_version == "99" and svc.counters.dropped.get("weights_version") == 1
+        svc.stop()

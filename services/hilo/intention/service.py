@@ -132,6 +132,14 @@ class Intention(Service):
             net = weights.verify(
                 pkg, build, expected_model=key.rsplit("/", 1)[-1], trusted_keys=self._trusted()
             )
+            in_use = self.versions.get(pkg.model)
+            if in_use is not None and in_use.isdigit() and pkg.version <= int(in_use):
+                # republished, or older (a replay, a learner started over): never over newer weights
+                if pkg.version < int(in_use):
+                    self.counters.drop(
+                        "weights_version", f"{pkg.model} v{pkg.version}, v{in_use} in use", key
+                    )
+                return
             with self._lock:
                 if pkg.model == "humim":
                     self.predictor.swap(humim=net)

@@ -180,6 +180,13 @@ class PlannerService(Service):
         except Exception as e:  # whatever an architecture of the sender's making raises in the build
             self.counters.drop("weights_format", f"{type(e).__name__}: {e}", key)
             return
+        in_use = int(self.policy_version) if self.policy_version.isdigit() else -1  # "none": no policy
+        if pkg.version <= in_use:
+            # the one in use republished, or an older one (a recording replayed with --allow-weights, a
+            # learner restarted from scratch): it would replace newer weights, and be saved over them
+            if pkg.version < in_use:
+                self.counters.drop("weights_version", f"v{pkg.version}, v{in_use} in use", key)
+            return
         with self._lock:  # between two ticks: plan() runs under the same lock
             self.planner.set_policy(net)
             self.policy_version = str(pkg.version)
