@@ -601,6 +601,57 @@ def test_the_learner_publishes_no_policy_with_a_non_finite_metric(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+def test_the_learner_keeps_out_other_robots_duplicates_non_finite_policies_and_torn_saves(tmp_path):
+    """Transitions labelled for another robot, or the same step twice (equal stamps pass the bus), went
+    into the training buffer; a policy with NaN tensors and finite metrics was published and saved over
+    the last good one; a save torn between its two files was republished at every start."""
+    from types import SimpleNamespace
+
+    from hilo.core import keys
+    from hilo.core import messages as m
+    from hilo.learner.service import Learner, LearnerConfig
+    from hilo.models import weights as wlib
+
+    svc = Learner(LearnerConfig(directory=str(tmp_path)), StandInBus("learner"))
+    svc.start()
+    key = svc.key(keys.TRANSITIONS)
+    for robot, stamp in (("arm2", 10), ("arm1", 11), ("arm1", 11), ("arm1", 12)):
+        t = m.Transition(robot=robot, robot_state=[0.1, 0.0, 1.0, 1.0], action=[1.0])
+        t.next_state.extend([0.12, 0.1, 0.9, 1.0])
+        t.header.source_stamp_ns = stamp
+        svc.on_transition(t, key)
+    assert svc.buffer.total == 2
+    assert svc.counters.dropped["wrong_robot"] == 1 and svc.counters.dropped["duplicate_transition"] == 1
+    tensors = {
+        "kind_linear": torch.ones(1),
+        "weight": torch.full((1, 4), float("nan"), dtype=torch.float64),
+        "bias": torch.zeros(1, dtype=torch.float64),
+        "spec_state_dim": torch.tensor([4]),
+        "spec_angle_idx": torch.tensor([0]),
+        "spec_policy_idx": torch.tensor([0, 1, 2, 3]),
+    }
+    svc.trainer = SimpleNamespace(
+        train=lambda *a: SimpleNamespace(
+            tensors=tensors, metrics={"initial_cost": 2.0}, initial_cost=2.0, predicted_cost=1.0
+        )
+    )
+    svc._iterate((np.zeros((3, 4)), np.zeros((3, 1)), np.zeros((3, 4))))
+    assert (
+        svc.failures == 1 and svc.package is None and "non-finite policy tensors ['weight']" in svc.last_error
+    )
+    assert not list(tmp_path.iterdir())
+    tensors["weight"] = torch.zeros(1, 4, dtype=torch.float64)
+    svc._iterate((np.zeros((3, 4)), np.zeros((3, 1)), np.zeros((3, 4))))
+    assert svc.package is not None and svc.package.version == 1
+    st = tmp_path / "assist_policy.safetensors"
+    st.write_bytes(st.read_bytes()[:-8] + b"\x00" * 8)  # the bytes of another save, the header of this one
+    again = Learner(LearnerConfig(directory=str(tmp_path)), StandInBus("learner"))
+    again.start()
+    assert again.package is None and again.version == 1  # not republished; numbering goes on from it
+    with pytest.raises(wlib.WeightsRejected):
+        wlib.check_sha256(wlib.load(tmp_path, "assist_policy"))
+
+
 def test_a_fresh_learner_numbers_its_policies_above_the_one_acting(tmp_path):
     """A learner started on another machine (or with a new directory) counted from v1 again, and assist,
     running v7 from its own store, refused v1..v7 as not newer: the transitions it learns from say which

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import time
 
+import pytest
 from support import spawn, stop, wait_for
 
 from hilo.core import keys
@@ -77,3 +78,42 @@ def test_service_flags_are_set_overrides():
     assert (c.base, c.trajectory) == ("can", "walking:vicon_zerowire")
     assert load_service_config(SimWalker, ["--base", "can", "--set", 'base="reference"']).base == "reference"
     assert load_service_config(SimWalker, []).base == "reference"
+
+
+@pytest.mark.parametrize(
+    "setting", ["health_period_s=0", "health_period_s=nan", "health_period_s=-1", "log_level='DEBG'"]
+)
+def test_a_health_period_or_log_level_no_service_can_run_with_exits_2(setting):
+    """health_period_s 0 sent 48,000 health messages in 2 s, nan spun a core and sent none; a typo'd
+    log level was ignored silently."""
+    from hilo.core.service import BadConfiguration, load_service_config
+    from hilo.sim.walker import SimWalker
+
+    with pytest.raises(BadConfiguration) as e:
+        load_service_config(SimWalker, ["--set", setting])
+    assert e.value.code == 2 and setting.split("=")[0] in str(e.value)
+
+
+def test_a_failing_handler_logs_its_traceback_once(router, caplog):
+    """A handler that always raises: counted every time, its traceback logged once (it was logged for
+    every sample: 28 in 3 s at 10 Hz)."""
+    import logging
+
+    from support import wait_for
+
+    from hilo.core import keys
+    from hilo.core import messages as m
+    from hilo.core.bus import Bus
+
+    k = keys.key("svc1", keys.ODOM)
+    with Bus(robot="svc1", service="a") as a, Bus(robot="svc1", service="b") as b:
+
+        def boom(msg, key):
+            raise RuntimeError("boom")
+
+        b.subscribe(k, boom)
+        pub = a.publisher(k)
+        with caplog.at_level(logging.ERROR, logger="hilo.core.bus"):
+            assert wait_for(lambda: (pub.put(m.Odometry()), b.counters.dropped["handler_error"] >= 5)[1], 10)
+        tracebacks = [r for r in caplog.records if r.exc_info and "handler for" in r.getMessage()]
+        assert len(tracebacks) == 1

@@ -288,8 +288,8 @@ class Bus:
             try:
                 callback(msg, k)
             except Exception as e:  # a failing handler must not kill Zenoh's thread or the service
-                counters.drop("handler_error", repr(e), k)
-                log.exception("handler for %s failed", k)
+                if counters.drop("handler_error", repr(e), k):  # its traceback once, as for every kind
+                    log.exception("handler for %s failed", k)
 
         sub = self._session.declare_subscriber(keyexpr, on_sample)
         self._declared.append(sub)

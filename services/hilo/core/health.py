@@ -83,7 +83,8 @@ class Counters:
         with self._lock:
             return self._totals()
 
-    def drop(self, kind: str, detail: str = "", key: str = "") -> None:
+    def drop(self, kind: str, detail: str = "", key: str = "") -> bool:
+        """Count a dropped input of this kind; True the first time the kind is seen (logged then)."""
         with self._lock:
             self.dropped[kind] += 1
             first = kind not in self._logged_kinds
@@ -91,6 +92,7 @@ class Counters:
             self.last_error = f"{kind} on {key}: {detail}" if key else f"{kind}: {detail}"
         if first:
             log.warning("dropping bad input (%s) on %s: %s (logged once per kind)", kind, key or "-", detail)
+        return first
 
     def error(self, text: str) -> None:
         with self._lock:

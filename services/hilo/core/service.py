@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
+import os
 import sys
 import threading
 import time
@@ -102,9 +104,17 @@ def load_service_config(cls: type[Service], argv: list[str] | None) -> ServiceCo
         if getattr(args, f"opt_{flag}") is not None
     ]
     try:
-        return configlib.load(cls.config_type, args.config, sets + args.sets)
+        cfg = configlib.load(cls.config_type, args.config, sets + args.sets)
     except configlib.ConfigError as e:
         raise BadConfiguration(cls.name, e) from None
+    if not (math.isfinite(cfg.health_period_s) and cfg.health_period_s > 0):
+        # 0 sent 48,000 health messages in 2 s on a busy core; nan spun a core and sent none
+        raise BadConfiguration(
+            cls.name, f"health_period_s = {cfg.health_period_s!r} must be positive and finite"
+        )
+    if not isinstance(logging.getLevelName(str(cfg.log_level).upper()), int):
+        raise BadConfiguration(cls.name, f"log_level = {cfg.log_level!r}: DEBUG, INFO, WARNING or ERROR")
+    return cfg
 
 
 class BadConfiguration(SystemExit):
@@ -128,7 +138,17 @@ def run(cls: type[Service], argv: list[str] | None = None, config: ServiceConfig
     bus = Bus(cfg.bus, cfg.robot, cls.name)
     svc = cls(cfg, bus)
 
+    first_signal: list[float] = []
+
     def on_signal(name: str) -> None:
+        # A second signal a second or more after the first: that stop is stuck (a tick that blocks), and
+        # the sender asks again: go now. Not one right after it (`pkill -f hilo` and the launcher both
+        # sending SIGTERM), which must not cut drive's ramp to standstill short.
+        if first_signal and time.monotonic() - first_signal[0] >= 1.0:
+            log.error("hilo %s: %s again while stopping: exiting at once", cls.name, name)
+            os._exit(1)
+        if not first_signal:
+            first_signal.append(time.monotonic())
         log.info("hilo %s: %s, stopping", cls.name, name)
         svc.request_stop()
 

@@ -84,6 +84,7 @@ class Learner(Service):
         self.failures = 0
         self.last_error = ""
         self._last_publish = 0.0
+        self._last_transition_stamp = 0
         self._key = (
             bytes.fromhex(Path(config.signing_key_file).read_text().strip())
             if config.signing_key_file
@@ -96,14 +97,26 @@ class Learner(Service):
         d = Path(c.directory)
         if (d / f"{assist_policy.MODEL}.json").exists():
             try:
-                self.package = wlib.load(d, assist_policy.MODEL)
-                self.version = self.package.version
+                pkg = wlib.load(d, assist_policy.MODEL)
+                self.version = pkg.version  # numbering goes on from it, whatever its bytes
+                wlib.check_sha256(pkg)  # a save cut between its two files: not republished
+                self.package = pkg
                 log.info("last policy on disk: v%d", self.version)
+            except wlib.WeightsRejected as e:
+                log.warning("policy on disk torn (%s): not republished; the next iteration replaces it", e)
             except (OSError, ValueError, KeyError) as e:
                 log.warning("policy on disk unreadable (%s): starting from v0", e)
         self.bus.subscribe(self.key(keys.TRANSITIONS), self.on_transition)
 
     def on_transition(self, msg: m.Transition, key: str) -> None:
+        if msg.robot and msg.robot != self.config.robot:  # a mislabelled publisher: another joint's data
+            self.counters.drop("wrong_robot", f"transition of {msg.robot!r}", key)
+            return
+        stamp = msg.header.source_stamp_ns
+        if stamp and stamp == self._last_transition_stamp:  # the same step twice (equal stamps pass the bus)
+            self.counters.drop("duplicate_transition", f"source stamp {stamp}", key)
+            return
+        self._last_transition_stamp = stamp
         acting = policy_version_number(msg.policy_version)
         with self._lock:
             if acting > self.seen_version:
@@ -138,6 +151,11 @@ class Learner(Service):
             bad = sorted(k for k, v in res.metrics.items() if not math.isfinite(float(v)))
             if bad:  # the bus drops a ModelWeights with a non-finite metric at every subscriber
                 raise ValueError(f"non-finite training metrics {bad}: the search did not evaluate")
+            bad = sorted(
+                k for k, t in res.tensors.items() if t.is_floating_point() and not bool(t.isfinite().all())
+            )
+            if bad:  # every receiver rejects it; saved, it replaced the last good policy on disk
+                raise ValueError(f"non-finite policy tensors {bad}")
             pkg = wlib.pack(
                 assist_policy.MODEL,
                 assist_policy.architecture_of(res.tensors),
