@@ -102,3 +102,23 @@ def test_a_missing_or_an_extra_tensor_is_refused(change):
         w.verify(pkg, _build, expected_model="policy")
     assert e.value.reason == "shape"
     assert ('"bias"' if change == "missing" else '"scale"') in str(e.value)  # the message names the key
+
+
+def test_an_architecture_is_sized_on_no_memory_before_its_tensors_are_compared():
+    """A 68 B package whose architecture asked for two LSTMs of 8192 had the receiver allocate 3.3 GB
+    (8.9 s) before the shapes were compared. Now the architecture is built on the meta device first,
+    and for real only when its tensors are the ones shipped."""
+    devices = []
+
+    def build(arch):
+        devices.append(torch.empty(1).device.type)  # where this build puts its tensors
+        return _build(arch)
+
+    small = dict(_build({"n_in": 3, "n_out": 2}).state_dict())
+    huge = w.pack("policy", {"n_in": 300_000, "n_out": 2}, small, 1)
+    with pytest.raises(w.WeightsRejected, match="differ from those shipped"):
+        w.verify(huge, build, expected_model="policy")
+    assert devices == ["meta"]
+    devices.clear()
+    w.verify(w.pack("policy", {"n_in": 3, "n_out": 2}, small, 1), build, expected_model="policy")
+    assert devices == ["meta", "cpu"]

@@ -146,7 +146,25 @@ def verify(
         if t.is_floating_point() and not torch.isfinite(t).all():
             raise WeightsRejected("finite", f"tensor {name} has non-finite values")
     try:
-        module = build(pkg.architecture)
+        # its shapes first, without their memory: a 68 B package whose architecture asked for two
+        # LSTMs of 8192 had the receiver allocate 3.3 GB before the shapes were compared
+        with torch.device("meta"):
+            probe = build(pkg.architecture)
+    except Exception as e:
+        raise WeightsRejected("shape", f"architecture {pkg.architecture} does not build: {e}") from None
+    want = {k: tuple(v.shape) for k, v in probe.state_dict().items()}
+    got = {k: tuple(v.shape) for k, v in tensors.items()}
+    if want != got:
+        missing, unexpected = sorted(set(want) - set(got)), sorted(set(got) - set(want))
+        sizes = sorted(k for k in set(want) & set(got) if want[k] != got[k])
+        names = lambda ks: ", ".join(f'"{k}"' for k in ks[:4]) or "none"  # noqa: E731
+        raise WeightsRejected(
+            "shape",
+            f"the architecture's tensors differ from those shipped: missing {names(missing)}, unexpected "
+            f"{names(unexpected)}, other shapes {names(sizes)}",
+        )
+    try:
+        module = build(pkg.architecture)  # its size now that of the tensors shipped
     except Exception as e:
         raise WeightsRejected("shape", f"architecture {pkg.architecture} does not build: {e}") from None
     try:
