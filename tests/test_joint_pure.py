@@ -601,11 +601,33 @@ def test_the_learner_publishes_no_policy_with_a_non_finite_metric(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+def _linear_policy_tensors(weight: torch.Tensor) -> dict:
+    """The tensors of a linear PILCO policy on the 4-D state, with this weight."""
+    return {
+        "kind_linear": torch.ones(1),
+        "weight": weight,
+        "bias": torch.zeros(1, dtype=torch.float64),
+        "spec_state_dim": torch.tensor([4]),
+        "spec_angle_idx": torch.tensor([0]),
+        "spec_policy_idx": torch.tensor([0, 1, 2, 3]),
+    }
+
+
+def _trainer_returning(tensors: dict):
+    """A stand-in trainer whose every iteration gives these tensors, with finite metrics."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(
+        train=lambda *a: SimpleNamespace(
+            tensors=tensors, metrics={"initial_cost": 2.0}, initial_cost=2.0, predicted_cost=1.0
+        )
+    )
+
+
 def test_the_learner_keeps_out_other_robots_duplicates_non_finite_policies_and_torn_saves(tmp_path):
     """Transitions labelled for another robot, or the same step twice (equal stamps pass the bus), went
     into the training buffer; a policy with NaN tensors and finite metrics was published and saved over
     the last good one; a save torn between its two files was republished at every start."""
-    from types import SimpleNamespace
 
     from hilo.core import keys
     from hilo.core import messages as m
@@ -622,19 +644,8 @@ def test_the_learner_keeps_out_other_robots_duplicates_non_finite_policies_and_t
         svc.on_transition(t, key)
     assert svc.buffer.total == 2
     assert svc.counters.dropped["wrong_robot"] == 1 and svc.counters.dropped["duplicate_transition"] == 1
-    tensors = {
-        "kind_linear": torch.ones(1),
-        "weight": torch.full((1, 4), float("nan"), dtype=torch.float64),
-        "bias": torch.zeros(1, dtype=torch.float64),
-        "spec_state_dim": torch.tensor([4]),
-        "spec_angle_idx": torch.tensor([0]),
-        "spec_policy_idx": torch.tensor([0, 1, 2, 3]),
-    }
-    svc.trainer = SimpleNamespace(
-        train=lambda *a: SimpleNamespace(
-            tensors=tensors, metrics={"initial_cost": 2.0}, initial_cost=2.0, predicted_cost=1.0
-        )
-    )
+    tensors = _linear_policy_tensors(torch.full((1, 4), float("nan"), dtype=torch.float64))
+    svc.trainer = _trainer_returning(tensors)
     svc._iterate((np.zeros((3, 4)), np.zeros((3, 1)), np.zeros((3, 4))))
     assert (
         svc.failures == 1 and svc.package is None and "non-finite policy tensors ['weight']" in svc.last_error
@@ -656,7 +667,6 @@ def test_a_fresh_learner_numbers_its_policies_above_the_one_acting(tmp_path):
     """A learner started on another machine (or with a new directory) counted from v1 again, and assist,
     running v7 from its own store, refused v1..v7 as not newer: the transitions it learns from say which
     policy acted, and its next policy is numbered above that."""
-    from types import SimpleNamespace
 
     from hilo.core import keys
     from hilo.core import messages as m
@@ -671,19 +681,8 @@ def test_a_fresh_learner_numbers_its_policies_above_the_one_acting(tmp_path):
         t.next_state.extend([0.12, 0.1, 0.9, 1.0])
         svc.on_transition(t, svc.key(keys.TRANSITIONS))
     assert svc.seen_version == 7
-    tensors = {
-        "kind_linear": torch.ones(1),
-        "weight": torch.zeros(1, 4, dtype=torch.float64),
-        "bias": torch.zeros(1, dtype=torch.float64),
-        "spec_state_dim": torch.tensor([4]),
-        "spec_angle_idx": torch.tensor([0]),
-        "spec_policy_idx": torch.tensor([0, 1, 2, 3]),
-    }
-    svc.trainer = SimpleNamespace(
-        train=lambda *a: SimpleNamespace(
-            tensors=tensors, metrics={"initial_cost": 2.0}, initial_cost=2.0, predicted_cost=1.0
-        )
-    )
+    tensors = _linear_policy_tensors(torch.zeros(1, 4, dtype=torch.float64))
+    svc.trainer = _trainer_returning(tensors)
     svc._iterate((np.zeros((3, 4)), np.zeros((3, 1)), np.zeros((3, 4))))
     assert svc.failures == 0, svc.last_error
     assert svc.package.version == 8 and svc.version == 8
