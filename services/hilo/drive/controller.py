@@ -186,7 +186,6 @@ class DriveController:
         self._waiting_for = ""
         self._t_hold: float | None = None
         self._estimates: dict[str, tuple[AxisEstimate | None, AxisEstimate]] = {}  # (older, newer) per axis
-        self._self_tested = False
 
     @property
     def actuators(self) -> tuple[Actuator, Actuator]:
@@ -201,7 +200,7 @@ class DriveController:
         self.phase, self.fault, self._t_start = Phase.WAITING, "", t
         self._waiting_for = ""
         self._estimates = {}
-        self._self_tested = False
+        self._watch.self_tested = False
         log.info("drive started at t=%.3f: arming once both axes are heard", t)
 
     def command(self, v_mps: float, w_radps: float, t: float) -> bool:
@@ -213,7 +212,7 @@ class DriveController:
         if self.phase is Phase.WAITING:
             self._try_arm(t)
         elif self.phase is Phase.SELF_TEST:
-            self._run_self_test(t)
+            self.phase, self.fault = self._watch.self_test_phase(t, self.fault)
         elif self.phase is Phase.CONTROL:
             lim = self.filter.limiter
             fault = self._watch.check(t, (lim.left, lim.right))
@@ -270,7 +269,7 @@ class DriveController:
         self._waiting_for = ", ".join(missing)
         if missing:
             return
-        refusal = self._watch.refusal(after_self_test=self._self_tested)
+        refusal = self._watch.refusal()
         if refusal:
             self.phase, self.fault = Phase.REFUSED, refusal
             log.error("drive: %s", refusal)
@@ -282,7 +281,7 @@ class DriveController:
             return
         self.filter.limiter.reset(vl, vr)
         self.filter.t_last = t
-        self._watch.arm(t, (vl, vr), after_self_test=self._self_tested)
+        self._watch.arm(t, (vl, vr))
         self.phase = Phase.CONTROL
         log.info("drive armed (velocity mode) at t=%.3f at the wheels' speeds %.3f, %.3f rad/s", t, vl, vr)
 
@@ -303,19 +302,6 @@ class DriveController:
                     f"{a.name} wheel within max_wheel_speed_radps (turning at {newer.vel_radps:.1f} rad/s)"
                 )
         return out
-
-    def _run_self_test(self, t: float) -> None:
-        result = self._watch.self_test(t)
-        if result is None:
-            return
-        if result:
-            self._watch.end_self_test()
-            self.phase, self.fault = Phase.REFUSED, result
-            log.error("drive: %s", result)
-            return
-        # passed: the axes disarmed themselves; arm for use as after any watchdog expiry
-        self._self_tested = True
-        self.phase = Phase.WAITING
 
     def _status(self, t: float, sp: DriveSetpoint, fresh: bool, held: float) -> DriveStatus:
         c = self.config
@@ -388,17 +374,20 @@ class _AxisWatch:
         self.actuators, self.kind, self.config = actuators, kind, config
         self.confirmed = [False] * len(actuators)
         self._t_first = self._t_last = -math.inf
-        self._after_test = False
+        self.self_tested = False  # the self-test passed: the expiry it left is drive's own to clear
         self._tested: list[int] = []
         self._t_test = -math.inf
         self._t_request: dict[int, float] = {}
         self._seen_armed: dict[int, bool] = {}
 
-    def refusal(self, after_self_test: bool = False) -> str:
-        """Why the axes may not be armed (a latched fault drive may not clear), or "". After the
-        watchdog self-test, the expiry it left is drive's own to clear."""
+    def _clears_expiry(self) -> bool:
+        """Whether a lone watchdog expiry is cleared to arm: configured so, or the self-test's own."""
+        return self.config.clear_watchdog_error_on_start or self.self_tested
+
+    def refusal(self) -> str:
+        """Why the axes may not be armed (a latched fault drive may not clear), or ""."""
         out = []
-        clear_expiry = self.config.clear_watchdog_error_on_start or after_self_test
+        clear_expiry = self._clears_expiry()
         for a in self.actuators:
             st = a.status()
             if st is not None and st.error and not (st.watchdog_only and clear_expiry):
@@ -492,35 +481,37 @@ class _AxisWatch:
             "self-test's arm requests; not arming"
         )
 
-    def end_self_test(self) -> None:
-        for i in self._tested:
-            self.actuators[i].disarm()
+    def self_test_phase(self, t: float, fault: str) -> tuple[Phase, str]:
+        """The self-test's step for a controller: (SELF_TEST, fault) while it runs; (WAITING, fault) once
+        passed, to arm for use as after any watchdog expiry; (REFUSED, why) with the tested axes
+        disarmed when it failed."""
+        result = self.self_test(t)
+        if result is None:
+            return Phase.SELF_TEST, fault
+        if result:
+            for i in self._tested:
+                self.actuators[i].disarm()
+            log.error("drive: %s", result)
+            return Phase.REFUSED, result
+        self.self_tested = True
+        return Phase.WAITING, fault
 
     # -- arming -------------------------------------------------------------------------------------
-    def _arm(
-        self, a: Actuator, setpoint: float, clear_expiry: bool = False, kind: ControlKind | None = None
-    ) -> None:
+    def _arm(self, a: Actuator, setpoint: float, kind: ControlKind | None = None) -> None:
         st = a.status()
-        if (
-            st is not None
-            and st.error
-            and st.watchdog_only
-            and (self.config.clear_watchdog_error_on_start or clear_expiry)
-        ):
+        if st is not None and st.error and st.watchdog_only and self._clears_expiry():
             a.clear_errors()
         # the axis' own limits with every arm request: an ODrive power-cycled since (its configuration
         # reloaded from flash) gets them again
         a.set_limits(self.config.device_vel_limit(), self.config.device_current_limit_a)
         a.arm(kind or self.kind, setpoint)
 
-    def arm(self, t: float, setpoints: tuple[float, ...], after_self_test: bool = False) -> None:
-        """Arm every axis at its setpoint; `after_self_test`: the expiry the self-test left is cleared
-        whatever clear_watchdog_error_on_start says (it is drive's own)."""
+    def arm(self, t: float, setpoints: tuple[float, ...]) -> None:
+        """Arm every axis at its setpoint."""
         self.confirmed = [False] * len(self.actuators)
         self._t_first = self._t_last = t
-        self._after_test = after_self_test
         for a, sp in zip(self.actuators, setpoints, strict=True):
-            self._arm(a, sp, clear_expiry=after_self_test)
+            self._arm(a, sp)
 
     def check(self, t: float, setpoints: tuple[float, ...]) -> str:
         c = self.config
@@ -546,7 +537,7 @@ class _AxisWatch:
             self._t_last = t
             for a, ok, sp in zip(self.actuators, self.confirmed, setpoints, strict=True):
                 if not ok:
-                    self._arm(a, sp, clear_expiry=self._after_test)
+                    self._arm(a, sp)
         return ""
 
 
@@ -599,7 +590,6 @@ class JointDriveController:
         self.tick_count = 0
         self._watch = _AxisWatch((actuator,), ControlKind.TORQUE, self.config)
         self._t_start = 0.0
-        self._self_tested = False
         self._waiting_for = ""
 
     @property
@@ -610,7 +600,7 @@ class JointDriveController:
         """Arm, at zero torque, at the first tick with a fresh heartbeat (its latched errors), after the
         watchdog self-test, and with end stops set only with the joint angle within them."""
         self.phase, self.fault, self._t_start = Phase.WAITING, "", t
-        self._self_tested = False
+        self._watch.self_tested = False
 
     def command(self, torque_nm: float, t: float) -> bool:
         return self.filter.command(torque_nm, t)
@@ -620,7 +610,7 @@ class JointDriveController:
         heard = st is not None and t - st.stamp_s <= self.config.heartbeat_timeout_s
         self._waiting_for = "" if heard else f"{self.actuator.name} heartbeat"
         if self.phase is Phase.WAITING and heard:
-            refusal = self._watch.refusal(after_self_test=self._self_tested)
+            refusal = self._watch.refusal()
             outside = self._outside_range(t)
             if refusal:
                 self.phase, self.fault = Phase.REFUSED, refusal
@@ -631,17 +621,10 @@ class JointDriveController:
                 self._watch.start_self_test(t)
                 self.phase = Phase.SELF_TEST
             else:
-                self._watch.arm(t, (0.0,), after_self_test=self._self_tested)
+                self._watch.arm(t, (0.0,))
                 self.phase = Phase.CONTROL
         elif self.phase is Phase.SELF_TEST:
-            result = self._watch.self_test(t)
-            if result:
-                self._watch.end_self_test()
-                self.phase, self.fault = Phase.REFUSED, result
-                log.error("drive: %s", result)
-            elif result == "":  # passed: arm for use at the next tick, as after any watchdog expiry
-                self._self_tested = True
-                self.phase = Phase.WAITING
+            self.phase, self.fault = self._watch.self_test_phase(t, self.fault)
         elif self.phase is Phase.CONTROL:
             fault = self._watch.check(t, (0.0,))
             if fault:  # zero torque is what a fault leaves: no ramp to run, disarm at once
