@@ -276,10 +276,11 @@ class Bus:
                     # going backwards for 0.45 s (the planner's pose frozen). A sample ahead of now is
                     # still judged against the last one's own stamp: a sender whose clock leads must
                     # not go backwards unseen.
-                    raw = last_raw.get(k, 0)
-                    if stamp < last_stamp.get(k, 0) or (stamp > now and stamp < raw):
-                        back = max(last_stamp.get(k, 0), raw if stamp > now else 0) - stamp
-                        raise Invalid("stamp_backwards", f"{back / 1e6:.1f} ms back")
+                    mark = last_stamp.get(k, 0)
+                    if stamp > now:
+                        mark = max(mark, last_raw.get(k, 0))
+                    if stamp < mark:
+                        raise Invalid("stamp_backwards", f"{(mark - stamp) / 1e6:.1f} ms back")
                     last_stamp[k] = stamp if stamp <= now else now
                     last_raw[k] = stamp
             except Invalid as e:

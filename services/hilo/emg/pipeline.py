@@ -151,7 +151,7 @@ class EmgPipeline:
         if not np.all(np.isfinite(y)):
             self.nan_blocks += 1
             y = np.zeros_like(y)  # keep the windows' timing, never the NaN in the filter state
-        elif np.any(np.abs(y) > self.cfg.health.artefact_mv):
+        elif self.monitor.artefact_in_block:  # an absent channel reads 0: the monitor saw every sample
             self.artefact_blocks += 1
             y = np.zeros_like(y)  # nor an artefact's energy, which the filters would ring with
         out = self.processor.process(y)

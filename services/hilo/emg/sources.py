@@ -413,6 +413,7 @@ class EmgHealthMonitor:
         self._n = 0
         self._last_data: float | None = None
         self._artefact_until = [-math.inf] * self.n_channels
+        self.artefact_in_block = False  # the last block updated held a sample beyond artefact_mv
         self.channel_state: list[EmgHealth] = [EmgHealth.NO_DATA_YET] * self.n_channels
 
     def after_gap(self, now: float) -> bool:
@@ -430,6 +431,7 @@ class EmgHealthMonitor:
                 beyond = np.any(np.abs(x) > self.config.artefact_mv, axis=0)  # NaN compares False
             for ch in np.flatnonzero(beyond):
                 self.flag_artefact(int(ch), now)
+            self.artefact_in_block = bool(beyond.any())
             self._buf.append(x)
             self._n += len(x)
             while self._n - len(self._buf[0]) >= self._win:

@@ -196,11 +196,13 @@ class Player:
             return {c.topic for c in s.channels.values()}
         return {e.key for e in iter_entries(self.path)}
 
-    def bad_topics(self) -> list[str]:
-        """Selected recorded topics that are no key after --remap (played, they would fail on the first
-        put). With --keys, only what it selects: a topic that is no key matches no key expression."""
+    def bad_topics(self, selected_only: bool = True) -> list[str]:
+        """Recorded topics that are no key after --remap (played, they would fail on the first put);
+        `selected_only`: those --keys selects (a topic that is no key matches no key expression)."""
         return sorted(
-            t for t in self.recorded_topics() if self._matches(t) and not is_key(remap_key(t, self.remaps))
+            t
+            for t in self.recorded_topics()
+            if (self._matches(t) or not selected_only) and not is_key(remap_key(t, self.remaps))
         )
 
     def publisher(self, key: str) -> RawPublisher:
@@ -494,7 +496,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         bad = player.bad_topics()
         if not bad and args.keys and not player.planned_keys():  # nothing selected: say why if it is this
-            bad = sorted(t for t in player.recorded_topics() if not is_key(remap_key(t, remaps)))
+            bad = player.bad_topics(selected_only=False)
         if bad:
             print(
                 f"hilo play: recorded topic(s) {', '.join(map(repr, bad[:5]))} are no Zenoh key after --remap "

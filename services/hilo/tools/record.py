@@ -162,11 +162,11 @@ class Recorder:
                 nbytes += len(sample.payload)
             except Exception as e:  # e.g. disk full: count, say so once, keep the process alive to close
                 errors += 1
-                if errors == 1:
+                if isinstance(e, OSError):  # the disk: nothing more will be written
+                    self._fail(f"writing {sample.key}", e)
+                elif errors == 1:
                     log.exception("writing %s failed", sample.key)
                     self.error = self.error or repr(e)
-                if isinstance(e, OSError):
-                    self._fail(f"writing {sample.key}", e)
             if written & 0x3FF == 0:
                 peak = max(peak, len(q))
                 self.stats.written = written
