@@ -116,6 +116,60 @@ def test_timestamps_of_a_burst_read_at_once_keep_their_steps_and_catch_up():
     assert out[-1] == base_ns + 28_000_000 * 11 + 1_000_000
 
 
+class _NoBus:
+    """What LaserService's constructor takes from a bus: no process, no Zenoh (only `_message` runs)."""
+
+    class counters:  # noqa: N801 - a stand-in namespace
+        @staticmethod
+        def drop(*_a):
+            return True
+
+    def publisher(self, *_a, **_k):
+        return None
+
+
+def _service_at_ubg_params():
+    from hilo.laser.service import LaserConfig, LaserService
+
+    svc = LaserService(LaserConfig(), _NoBus())
+    p = emulator.UBG_PARAMS
+    svc.params, svc._first, svc._last = p, p.amin, p.amax
+    step_ns = 1e9 * p.scan_time_s / p.ares
+    svc._sweep_ns, svc._first_ns = int((p.amax + 1) * step_ns), int(p.amin * step_ns)
+    return svc
+
+
+def _meas(k: int) -> scip.Measurement:
+    return scip.Measurement(timestamp_ms=28 * k, values_mm=np.full(682, 1500), scans_left=0)
+
+
+def test_the_service_keeps_the_mappers_steps_for_scans_read_in_one_go():
+    """At start the first scan is read 100 ms late (a busy core), the next three together just after
+    the third is measured: while the window is young the mapper's floor puts their stamps ahead of that
+    read, and capping each stamp at the read's time gave steps of 2.65, 0 and 0 ms (sensing dropped
+    two scans as going backwards). The published stamps keep the mapper's half-scan floor."""
+    svc = _service_at_ubg_params()
+    on_time = [10**12 + svc._sweep_ns + 1_000_000 + 28_000_000 * k for k in range(10)]
+    reads = [on_time[0] + 100_000_000] + [on_time[3]] * 3 + on_time[4:]
+    stamps = [svc._message(_meas(k), r, 0)[1] for k, r in enumerate(reads)]
+    assert (np.diff(stamps) >= 14_000_000).all(), np.diff(stamps) / 1e6
+
+
+def test_a_wall_clock_step_moves_the_laser_stamps_at_once():
+    """The sensor's clock is mapped onto the monotonic clock: NTP stepping the wall clock 60 s forward
+    at boot moves the stamps 60 s with it at the next scan. Mapped onto wall-clock receipts they stayed
+    on the old clock for the mapper's 200-scan window (5.6 s), every forecast judged stale."""
+    svc = _service_at_ubg_params()
+    mono0, wall0 = 10**12, 1_700_000_000 * 10**9
+    ages_s = []
+    for k in range(400):
+        read_mono = mono0 + svc._sweep_ns + 1_000_000 + 28_000_000 * k
+        offset = wall0 - mono0 + (60 * 10**9 if k >= 300 else 0)
+        _, stamp = svc._message(_meas(k), read_mono, offset)
+        ages_s.append((read_mono + offset - stamp) / 1e9)  # the scan's age on the wall clock at its read
+    assert max(ages_s) < 0.05, max(ages_s)  # the sweep (28 ms) less the steps before the first beam, + 1 ms
+
+
 # ---- the driver as a process ----
 
 

@@ -241,7 +241,9 @@ def ranges_m(values_mm: np.ndarray, dmin_mm: int, dmax_mm: int) -> np.ndarray:
 
 
 class TimestampMapper:
-    """Device milliseconds -> host nanoseconds. The 24-bit counter is unwrapped, and the offset is the
+    """Device milliseconds -> host nanoseconds, on the clock the receipts are read from (the laser
+    service reads the monotonic one: a wall-clock step must not sit in the window). The 24-bit counter
+    is unwrapped, and the offset is the
     smallest (receive time - device time) of the last `window` scans: transfer only ever delays a
     scan, so the minimum is the one least delayed, and a sliding window follows the two clocks'
     drift (tens of ppm). While the window is young its minimum can drop by more than a scan period

@@ -157,7 +157,14 @@ class LaserService(Service):
                  first, last, n, 1000 * p.scan_time_s, p.dmin_mm, p.dmax_mm)  # fmt: skip
         self._last_scan = time.monotonic()
 
-    def _message(self, meas: scip.Measurement, received_ns: int) -> tuple[m.LaserScan, int]:
+    def _message(
+        self, meas: scip.Measurement, received_mono_ns: int, wall_offset_ns: int
+    ) -> tuple[m.LaserScan, int]:
+        """The scan and its source stamp (wall clock, ns). The sensor's clock is mapped onto the
+        monotonic clock (`received_mono_ns`: when it was read), then shifted to the wall clock by
+        `wall_offset_ns` (time_ns - monotonic_ns, read now): a wall-clock step (NTP at boot) moves the
+        stamps with it at once, where an offset learnt against wall-clock receipts kept the old clock
+        for the mapper's whole window (5.6 s: every forecast judged stale by the planner)."""
         p = self.params
         scan = m.LaserScan(
             angle_min=p.angle_of(self._first), angle_max=p.angle_of(self._last), angle_increment=p.angle_increment,
@@ -166,15 +173,18 @@ class LaserService(Service):
         )  # fmt: skip
         scan.ranges.extend(scip.ranges_m(meas.values_mm, p.dmin_mm, p.dmax_mm).tolist())
         # the stamp of the first beam (as LaserScan's time_increment counts from it): the host time of
-        # the sensor's step-0 stamp, from arrivals less the sweep, plus the steps before `first`
-        step0 = self._stamps.stamp_ns(meas.timestamp_ms, received_ns - self._sweep_ns)
-        return scan, min(step0 + self._first_ns, received_ns)
+        # the sensor's step-0 stamp, from arrivals less the sweep, plus the steps before `first`. Not
+        # capped at the receipt: the mapper keeps each stamp half a scan after the last, and a cap undid
+        # that for scans read in one go (two scans stamped alike after a 150 ms stall, one dropped).
+        step0 = self._stamps.stamp_ns(meas.timestamp_ms, received_mono_ns - self._sweep_ns)
+        return scan, step0 + self._first_ns + wall_offset_ns
 
     def _stream(self) -> None:
         n_expected = self._last - self._first + 1
         while not self.stop_event.is_set():
             responses = self._read(0.1)
-            received_ns = time.time_ns()
+            received_mono_ns = time.monotonic_ns()
+            wall_offset_ns = time.time_ns() - received_mono_ns
             for resp in responses:
                 if resp[0][:2] != b"MD":
                     continue  # a late reply to a set-up command
@@ -187,7 +197,7 @@ class LaserService(Service):
                     if e.kind == "status":  # 21-49 stopped to check an error, 50-97 hardware trouble
                         self.last_status = e.detail
                     continue
-                scan, stamp = self._message(meas, received_ns)
+                scan, stamp = self._message(meas, received_mono_ns, wall_offset_ns)
                 self.pub.put(scan, source_stamp_ns=stamp)
                 self.scans += 1
                 self._last_scan = time.monotonic()
@@ -243,7 +253,7 @@ class LaserService(Service):
         if self.state == "starting":
             return m.health_pb2.SERVICE_STATE_STARTING, f"opening {self.cfg.port}"
         why = self.last_error or f"no scan for over {self.cfg.timeout_s} s"
-        if self.last_status:
+        if self.last_status and self.last_status not in why:  # a timeout's error names it already
             why += f"; the sensor's last status: {self.last_status}"
         return m.health_pb2.SERVICE_STATE_DEGRADED, f"{detail}; no sensor: {why}"
 
