@@ -150,6 +150,25 @@ def test_the_rollators_system_files_agree_with_its_configuration():
     assert unit["KillMode"] == "mixed" and unit["KillSignal"] == "SIGTERM"  # the launcher stops the rest
     assert float(unit["TimeoutStopSec"]) > man.launch.stop_timeout_s
     assert unit["Restart"] == "no"  # as drive in the manifest: restarting the walker is a person's call
+    # at boot: after the clock is set, and only once can0 is up (a drive that finds it missing or down
+    # exits 2, is not restarted, and the rest waited for it while the unit read active)
+    order = ini(system / "hilo-rollator.service")["Unit"]["After"].split()
+    device = f"sys-subsystem-net-devices-{drive.can.channel}.device"
+    assert "time-sync.target" in order and device in order
+    assert f"--interface={drive.can.channel}:carrier" in unit["ExecStartPre"].split()
+    assert unit["ExecStartPre"].split()[0].endswith("systemd-networkd-wait-online")
+
+
+@pytest.mark.parametrize("radius_m, track_m", [(0.1, 0.5), (0.125, 0.6), (0.2, 0.8)])
+def test_the_rollators_stop_gives_drive_its_ramp_for_any_measured_geometry(radius_m, track_m):
+    """drive.toml ships the wheel geometry at 0, measured on the robot: the manifest's grace must cover
+    the ramp for the geometry entered, up to a 0.8 m track (5.4 s was short for a 0.125 m wheel on a
+    0.6 m track: its shutdown takes 5.25 s, and drive was killed mid-ramp on stop)."""
+    geometry = [f"wheels.geometry.wheel_radius_m={radius_m}", f"wheels.geometry.track_width_m={track_m}"]
+    sets = " ".join(f"'--set', '{g}'," for g in geometry)
+    command = f"service.drive.command=['drive', '--config', 'deploy/rollator/drive.toml', {sets}]"
+    man = launch.load_manifest(DEPLOY / "rollator.toml", [command])
+    assert launch.Launcher(man).stop_time_warnings() == []
 
 
 @pytest.mark.parametrize("manifest", ["sim.toml", "rollator.toml"])
