@@ -112,7 +112,15 @@ def main(argv: list[str] | None = None) -> int:
         entry, *fixed = target.split()  # "module:function [leading args...]"
         module, func = entry.split(":")
         sys.argv[0] = f"hilo {name}"  # the program name argparse shows where a tool sets none
-        return int(getattr(importlib.import_module(module), func)(fixed + argv[len(name.split()) :]) or 0)
+        from hilo.data.paths import DataNotFound
+
+        try:
+            return int(getattr(importlib.import_module(module), func)(fixed + argv[len(name.split()) :]) or 0)
+        except (
+            DataNotFound
+        ) as e:  # the shared data absent or incomplete: the set-up's fault, said in one line
+            print(f"hilo {name}: {e}", file=sys.stderr)
+            return 2
     # a group of two-word commands (`hilo bench`, `hilo eval --help`): its commands
     if any(n.startswith(argv[0] + " ") for n in COMMANDS):
         asked = len(argv) > 1 and argv[1] in ("-h", "--help", "help")

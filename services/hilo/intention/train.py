@@ -41,6 +41,7 @@ import torch
 from tqdm import tqdm
 
 from hilo.algorithms.walker_world.profiles import PROFILES
+from hilo.core.cli_args import positive_int, torch_device, unwritable_dir
 from hilo.core.report import sha256_file
 from hilo.data import ethucy
 from hilo.data.paths import data_path
@@ -419,13 +420,59 @@ def cmd_ethucy(args) -> int:
     return 0
 
 
+#: Options `hilo train coupling` has no use for (its model's sizes are CouplingConfig's), and those one
+#: mode of `hilo train humim` ignores: given anyway, they are refused rather than silently dropped.
+_NOT_FOR_COUPLING = ("history", "hidden", "no_ethucy", "ethucy_loo", "scenes", "finetune_tracked", "init",
+                     "loss", "scale_aug")  # fmt: skip
+_NOT_FOR_FINETUNE = (
+    "history",
+    "hidden",
+    "no_ethucy",
+    "ethucy_loo",
+    "scenes",
+    "loss",
+    "scale_aug",
+    "optimizer",
+)
+_NOT_FOR_ETHUCY_LOO = ("history", "hidden", "no_ethucy", "finetune_tracked", "init")
+
+
+def _refuse_options_that_do_nothing(ap: argparse.ArgumentParser, args) -> None:
+    if args.model == "coupling":
+        mode, unused = "the coupling model (its sizes are CouplingConfig's)", _NOT_FOR_COUPLING
+    elif args.finetune_tracked:
+        mode, unused = "--finetune-tracked (the sizes and corpus are --init's)", _NOT_FOR_FINETUNE
+    elif args.ethucy_loo:
+        mode, unused = "--ethucy-loo (the benchmark's own sizes)", _NOT_FOR_ETHUCY_LOO
+    else:
+        return
+    given = [k for k in unused if getattr(args, k) != ap.get_default(k)]
+    if given:
+        ap.error(f"{mode} does not use " + ", ".join("--" + k.replace("_", "-") for k in given))
+
+
+def _check_init(ap: argparse.ArgumentParser, init: str) -> None:
+    """--finetune-tracked starts from a motion-capture HuMIM: the README's second step, run again on
+    the committed folder (whose humim is fine-tuned already), fine-tuned it twice and saved the
+    fine-tuned model as humim_mocap."""
+    try:
+        pkg = weights.load(init, "humim")
+    except (OSError, ValueError) as e:
+        ap.error(f"--init {init}: no humim weights to fine-tune ({e})")
+    if pkg.meta.get("finetuned_from"):
+        ap.error(
+            f"--init {init}: its humim is fine-tuned already (from {str(pkg.meta['finetuned_from'])[:12]}); "
+            "train the motion-capture model first (hilo train humim --optimizer both --epochs 60)"
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])  # prog: the command as typed
     ap.add_argument("model", choices=["humim", "coupling"])
     ap.add_argument("--optimizer", choices=["adam", "sgd", "both"], default="both")
-    ap.add_argument("--epochs", type=int, default=None)
-    ap.add_argument("--history", type=int, default=hm.HuMIMConfig.history)
-    ap.add_argument("--hidden", type=int, default=hm.HuMIMConfig.hidden)
+    ap.add_argument("--epochs", type=positive_int, default=None)
+    ap.add_argument("--history", type=positive_int, default=hm.HuMIMConfig.history)
+    ap.add_argument("--hidden", type=positive_int, default=hm.HuMIMConfig.hidden)
     ap.add_argument("--out", default=str(WEIGHTS_DIR))
     ap.add_argument("--no-ethucy", action="store_true", help="walking trials only")
     ap.add_argument("--ethucy-loo", action="store_true", help="train the 0.4 s ETH/UCY benchmark variants")
@@ -439,13 +486,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loss", choices=["mse", "ade"], default="mse")
     ap.add_argument("--scale-aug", type=float, default=0.0, help="ETH/UCY: log-uniform speed scaling")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--device", default="auto")
-    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (1: fastest on shared cores)")
+    ap.add_argument("--device", type=torch_device, default="auto")
+    ap.add_argument(
+        "--threads", type=positive_int, default=1, help="torch CPU threads (1: fastest on shared cores)"
+    )
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
+    _refuse_options_that_do_nothing(ap, args)
+    if why := unwritable_dir(args.out):
+        ap.error(f"--out {why}")
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr)
     torch.set_num_threads(args.threads)
-    data_path()  # fail early, with the places looked, when the data is absent
+    data_path()  # fail early, with the places looked, when the data is absent (hilo: exit 2)
+    if args.finetune_tracked:
+        _check_init(ap, args.init)
     if args.model == "coupling":
         from hilo.intention import train_coupling
 

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hilo.core.cli_args import non_negative_int, positive_int, unwritable_dir
 from hilo.models import weights
 from hilo.models.policy import DEFAULT_LAYERS, FollowPolicy
 from hilo.planner import demonstrations as D
@@ -294,11 +295,24 @@ def _markdown(rows: list[dict], note: str) -> str:
     return "# Table I (reproduced): follow-policy architectures\n\n" + note + "\n\n" + head + body
 
 
+def _parse_layers(ap: argparse.ArgumentParser, text: str) -> list[list]:
+    """--layers as a layer stack FollowPolicy builds (checked on the meta device: no memory, no time)."""
+    try:
+        layers = json.loads(text)
+        if not isinstance(layers, list) or not all(isinstance(x, list) and len(x) == 2 for x in layers):
+            raise ValueError('a list of [kind, width] pairs, e.g. [["fc",128],["lstm",64]]')
+        with torch.device("meta"):
+            FollowPolicy(layers)
+    except ValueError as e:  # json's errors are ValueErrors too
+        ap.error(f"--layers {text!r}: {e}")
+    return layers
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo train policy", description=__doc__.split("\n\n")[0])
     ap.add_argument("--table1", action="store_true", help="reproduce Table I and pick the default")
     ap.add_argument("--layers", default=None, help='JSON layer stack, e.g. [["fc",128],["lstm",64]]')
-    ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--epochs", type=positive_int, default=30)
     ap.add_argument("--budget-s", type=float, default=None, help="wall-time budget per architecture")
     ap.add_argument(
         "--tick-budget-ms", type=float, default=8.0, help="p99 tick at N_s=50 (10 ms less headroom)"
@@ -310,8 +324,10 @@ def main(argv: list[str] | None = None) -> int:
         help=f"folder for the policy (default {WEIGHTS_DIR}) or, with --table1, the table (default {RESULTS_DIR})",
     )
     ap.add_argument("--cache", type=Path, default=CACHE_DIR)
-    ap.add_argument("--max-ethucy-train", type=int, default=D.DemoConfig.max_ethucy_train)
-    ap.add_argument("--max-test", type=int, default=30000, help="held-out windows scored (random subset)")
+    ap.add_argument("--max-ethucy-train", type=non_negative_int, default=D.DemoConfig.max_ethucy_train)
+    ap.add_argument(
+        "--max-test", type=positive_int, default=30000, help="held-out windows scored (random subset)"
+    )
     ap.add_argument(
         "--input",
         choices=tuple(D.INPUT_SOURCES),
@@ -321,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument(
         "--corrective-copies",
-        type=int,
+        type=non_negative_int,
         default=D.DemoConfig.corrective_copies,
         help="corrective copies of each training window, seen from a pose off the reference (DemoConfig)",
     )
@@ -349,8 +365,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--corrective-gains must be three positive numbers, got {args.corrective_gains}")
     if args.table1 and args.layers:
         ap.error("--layers trains one policy; --table1 trains the table's own architectures")
+    if args.budget_s is not None and not (args.budget_s > 0 and math.isfinite(args.budget_s)):
+        ap.error(f"--budget-s must be a positive number of seconds, got {args.budget_s}")
+    if args.layers:
+        args.layers = _parse_layers(ap, args.layers)  # before the demonstrations are built, not after
     if args.out is None:
         args.out = RESULTS_DIR if args.table1 else WEIGHTS_DIR
+    for flag, folder, used in (("--out", args.out, not args.no_save), ("--cache", args.cache, True)):
+        if used and (why := unwritable_dir(folder)):
+            ap.error(f"{flag} {why}")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     cfg = D.DemoConfig(
         max_ethucy_train=args.max_ethucy_train,
@@ -380,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
         "lr / 10 at half the epochs, or at half the wall-time budget when that comes first"
     )
     if not args.table1:
-        layers = json.loads(args.layers) if args.layers else [list(x) for x in DEFAULT_LAYERS]
+        layers = args.layers or [list(x) for x in DEFAULT_LAYERS]
         model, info = train(
             layers,
             tr,

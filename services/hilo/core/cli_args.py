@@ -1,0 +1,68 @@
+"""Argument checks shared by the commands that train and write files: bad input is refused when the
+command line is read (argparse: one line, exit 2), not by a traceback after minutes of work, and never
+by saving an untrained model over a good one (`--epochs -1` ran no epoch, exited 0 and replaced the
+committed HuMIM; `--epochs 0` silently meant the default)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {value}")
+    return value
+
+
+def torch_device(text: str) -> str:
+    """argparse type: `auto`, `cpu`, `cuda` or `cuda:N`, a CUDA device only where torch has one."""
+    import torch
+
+    if text == "auto":
+        return text
+    try:
+        dev = torch.device(text)
+    except RuntimeError:
+        raise argparse.ArgumentTypeError(f"{text!r} is no torch device (auto, cpu, cuda, cuda:N)") from None
+    if dev.type not in ("cpu", "cuda"):
+        raise argparse.ArgumentTypeError(f"{text!r}: only auto, cpu, cuda and cuda:N are supported")
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: this torch has no CUDA device (a CPU build, or no GPU); use auto or cpu"
+            )
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise argparse.ArgumentTypeError(f"{text!r}: there are {torch.cuda.device_count()} CUDA devices")
+    return text
+
+
+def unwritable_dir(path: str | Path) -> str | None:
+    """Why files cannot be written into the folder `path` (created if missing), or None."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"{p}: cannot create the folder ({e.strerror or e})"
+    if not p.is_dir():
+        return f"{p} is not a folder"
+    if not os.access(p, os.W_OK | os.X_OK):
+        return f"{p}: no permission to write there"
+    return None
