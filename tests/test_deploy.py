@@ -195,3 +195,13 @@ def test_the_planners_rollouts_assume_the_limits_its_drive_enforces(manifest):
         lim.max_yaw_accel_radps2,
     )
     assert plan.v_max <= lim.max_speed_mps and plan.w_max <= lim.max_yaw_rate_radps
+
+
+def test_liveliness_is_awaited_only_where_the_launcher_meets_its_children():
+    """deploy/offboard.toml starts no router: its learner talks to the robot's router, which the
+    launcher's own bus never reaches, so waiting for the learner's token took 15 s and then showed
+    alive=no for good. Manifests with a router of their own still await their services' tokens."""
+    offboard = launch.Launcher(launch.load_manifest(DEPLOY / "offboard.toml"))
+    assert all(c.token is None for c in offboard.children)
+    sim = launch.Launcher(launch.load_manifest(DEPLOY / "sim.toml"))
+    assert any(c.token for c in sim.children)

@@ -8,9 +8,9 @@
 # out of git (var/ is ignored); copy ca.pem + offboard.* to the offboard machine only, ca.pem +
 # monitor.* to the laptop only. Keys are ECDSA P-256.
 set -eu
+[ $# -ge 2 ] || { echo "usage: $0 DIR ROBOT_NAME_OR_IP..." >&2; exit 2; }
 dir=$1
 shift
-[ $# -ge 1 ] || { echo "usage: $0 DIR ROBOT_NAME_OR_IP..." >&2; exit 2; }
 mkdir -p "$dir"
 san=""
 for h in "$@"; do

@@ -489,7 +489,10 @@ class Launcher:
         for s in manifest.service:
             argv = HILO_ARGV + s.command if s.command else list(s.program)
             token = None
-            if s.declares_alive():
+            # Without a router of its own the launcher has no bus its children meet on (peers on
+            # loopback with scouting off find nobody; the offboard learner talks to the robot's router):
+            # their tokens cannot be seen here, so none is awaited (it waited 15 s, then showed alive=no).
+            if s.declares_alive() and self.router_endpoint:
                 token = keys.alive(s.alive_robot or self.cfg.robot, s.alive_service or s.name)
             self.children.append(Child(s, argv, self._env(s), token))
         if exit_with is not None and exit_with not in {c.name for c in self.children}:
@@ -862,8 +865,6 @@ class Launcher:
             return 2
         for w in self.stop_time_warnings():
             self.display.event("warning: " + w)
-        if not self.router_endpoint:
-            self._open_bus()
         next_status = t0
         try:
             while not self.stop_event.is_set():
