@@ -150,9 +150,34 @@ def test_the_service_keeps_the_mappers_steps_for_scans_read_in_one_go():
     two scans as going backwards). The published stamps keep the mapper's half-scan floor."""
     svc = _service_at_ubg_params()
     on_time = [10**12 + svc._sweep_ns + 1_000_000 + 28_000_000 * k for k in range(10)]
-    reads = [on_time[0] + 100_000_000] + [on_time[3]] * 3 + on_time[4:]
-    stamps = [svc._message(_meas(k), r, 0)[1] for k, r in enumerate(reads)]
+    batches = [([0], on_time[0] + 100_000_000), ([1, 2, 3], on_time[3])] + [
+        ([k], on_time[k]) for k in range(4, 10)
+    ]
+    stamps = [s for ks, read in batches for s in svc._stamps_of([_meas(k) for k in ks], read, 0)]
     assert (np.diff(stamps) >= 14_000_000).all(), np.diff(stamps) / 1e6
+
+
+@pytest.mark.parametrize("stall_s", [0.15, 1.0, 3.0])
+def test_scans_piled_up_by_a_stall_keep_their_spacing_and_do_not_lead_their_read(stall_s):
+    """The driver stalls before its first read (a busy boot), then reads every scan waiting at once.
+    Stamped one by one, they took the first one's offset (its whole wait) and the floor stacked the rest
+    half a scan apart after it: after 1 s they led their read by 0.47 s, after 3 s by 1.5 s (the bus
+    drops stamps 0.5 s ahead: 139 scans lost). Stamped as one batch, they keep the device's spacing."""
+    svc = _service_at_ubg_params()
+    n = int(stall_s / 0.028)
+    on_time = [10**12 + svc._sweep_ns + 1_000_000 + 28_000_000 * k for k in range(n + 20)]
+    batches = [(list(range(n)), on_time[n - 1])] + [([k], on_time[k]) for k in range(n, n + 20)]
+    stamps, leads = [], []
+    for ks, read in batches:
+        for s in svc._stamps_of([_meas(k) for k in ks], read, 0):
+            stamps.append(s)
+            leads.append((s - read) / 1e6)
+    assert (np.diff(stamps) >= 14_000_000).all(), np.diff(stamps) / 1e6
+    assert max(leads) <= 0.0, max(leads)  # the first beam's stamp: before the read, by the sweep at least
+    # and each scan stamped when it was measured, not when it was read: late by the 1 ms transfer of
+    # the least delayed scan, which no receiver can see
+    true_first_beam = [t - svc._sweep_ns - 1_000_000 + svc._first_ns for t in on_time]
+    assert max(abs(s - t - 1_000_000) for s, t in zip(stamps, true_first_beam, strict=False)) < 1_000
 
 
 def test_a_wall_clock_step_moves_the_laser_stamps_at_once():
@@ -165,7 +190,7 @@ def test_a_wall_clock_step_moves_the_laser_stamps_at_once():
     for k in range(400):
         read_mono = mono0 + svc._sweep_ns + 1_000_000 + 28_000_000 * k
         offset = wall0 - mono0 + (60 * 10**9 if k >= 300 else 0)
-        _, stamp = svc._message(_meas(k), read_mono, offset)
+        (stamp,) = svc._stamps_of([_meas(k)], read_mono, offset)
         ages_s.append((read_mono + offset - stamp) / 1e9)  # the scan's age on the wall clock at its read
     assert max(ages_s) < 0.05, max(ages_s)  # the sweep (28 ms) less the steps before the first beam, + 1 ms
 

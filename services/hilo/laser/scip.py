@@ -243,17 +243,17 @@ def ranges_m(values_mm: np.ndarray, dmin_mm: int, dmax_mm: int) -> np.ndarray:
 class TimestampMapper:
     """Device milliseconds -> host nanoseconds, on the clock the receipts are read from (the laser
     service reads the monotonic one: a wall-clock step must not sit in the window). The 24-bit counter
-    is unwrapped, and the offset is the
-    smallest (receive time - device time) of the last `window` scans: transfer only ever delays a
-    scan, so the minimum is the one least delayed, and a sliding window follows the two clocks'
-    drift (tens of ppm). While the window is young its minimum can drop by more than a scan period
-    (the first scan read 40 ms late, the next at once: stamps 40 then 41 ms, or before the first),
-    which sensing reads as a scan too close to (or before) the last: the tracker's velocity jumps, or
-    the scan is dropped. So every stamp is at least half its device interval (and 1 ms) after the
-    last. The price: while the offset settles, a stamp can lead its receipt (scans left in the USB
-    buffer at start and read in one go: 14, 28, 42 ms for the second to fourth), shrinking by half an
-    interval per scan once they come on time; the bus takes stamps up to 0.5 s ahead. Capping the lead
-    instead gave steps of 0.1 ms, the very jump this floor is for.
+    is unwrapped, and the offset is the smallest (receive time - device time) of the last `window`
+    scans: transfer only ever delays a scan, so the minimum is the one least delayed, and a sliding
+    window follows the two clocks' drift (tens of ppm). Scans read together are stamped together
+    (`stamp_batch`), on the offset of the last of them. While the window is young its minimum can still
+    drop by more than a scan period from one read to the next (the first scan read 40 ms late, the next
+    on time: stamps 40 then 41 ms, or before the first), which sensing reads as a scan too close to (or
+    before) the last: the tracker's velocity jumps, or the scan is dropped. So every stamp is at least
+    half its device interval (and 1 ms) after the last. The price: after such a late first read a stamp
+    can lead its receipt, by at most that lateness, shrinking by half an interval per scan; the bus takes
+    stamps up to 0.5 s ahead. Capping the lead instead gave steps of 0.1 ms, the very jump this floor is
+    for.
     """
 
     def __init__(self, window: int = 200):
@@ -268,15 +268,32 @@ class TimestampMapper:
         self.__init__(self.window)
 
     def stamp_ns(self, device_ms: int, received_ns: int) -> int:
-        if self._last_ms is not None and device_ms < self._last_ms - TIMESTAMP_WRAP_MS // 2:
-            self._wraps += 1
-        self._last_ms = device_ms
-        t_ns = (device_ms + self._wraps * TIMESTAMP_WRAP_MS) * 1_000_000
-        self._offsets.append(received_ns - t_ns)
-        if len(self._offsets) > self.window:
-            del self._offsets[0]
-        out = t_ns + min(self._offsets)
-        if self._last_ns is not None and self._last_t_ns is not None:
-            out = max(out, self._last_ns + max(1_000_000, (t_ns - self._last_t_ns) // 2))
-        self._last_ns, self._last_t_ns = out, t_ns
+        return self.stamp_batch([device_ms], received_ns)[0]
+
+    def stamp_batch(self, device_ms: list[int], received_ns: int) -> list[int]:
+        """Stamps of the scans read together at `received_ns`, in the order sent. All their offsets
+        join the window first: the last of them was read the least late, so the earlier ones take its
+        offset and keep their device spacing. Stamped one by one, scans piled up by a stall at start
+        took the first one's offset (its whole wait) and the floor stacked the rest after it: 36 scans
+        read after a 1 s stall led their read by 0.47 s, 3 s of them by 1.5 s (the bus drops a
+        stamp 0.5 s ahead)."""
+        if not device_ms:
+            return []
+        ts = []
+        for ms in device_ms:
+            if self._last_ms is not None and ms < self._last_ms - TIMESTAMP_WRAP_MS // 2:
+                self._wraps += 1
+            self._last_ms = ms
+            t_ns = (ms + self._wraps * TIMESTAMP_WRAP_MS) * 1_000_000
+            ts.append(t_ns)
+            self._offsets.append(received_ns - t_ns)
+        del self._offsets[: max(0, len(self._offsets) - self.window)]
+        offset = min(self._offsets)
+        out = []
+        for t_ns in ts:
+            stamp = t_ns + offset
+            if self._last_ns is not None and self._last_t_ns is not None:
+                stamp = max(stamp, self._last_ns + max(1_000_000, (t_ns - self._last_t_ns) // 2))
+            self._last_ns, self._last_t_ns = stamp, t_ns
+            out.append(stamp)
         return out

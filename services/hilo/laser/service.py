@@ -157,14 +157,7 @@ class LaserService(Service):
                  first, last, n, 1000 * p.scan_time_s, p.dmin_mm, p.dmax_mm)  # fmt: skip
         self._last_scan = time.monotonic()
 
-    def _message(
-        self, meas: scip.Measurement, received_mono_ns: int, wall_offset_ns: int
-    ) -> tuple[m.LaserScan, int]:
-        """The scan and its source stamp (wall clock, ns). The sensor's clock is mapped onto the
-        monotonic clock (`received_mono_ns`: when it was read), then shifted to the wall clock by
-        `wall_offset_ns` (time_ns - monotonic_ns, read now): a wall-clock step (NTP at boot) moves the
-        stamps with it at once, where an offset learnt against wall-clock receipts kept the old clock
-        for the mapper's whole window (5.6 s: every forecast judged stale by the planner)."""
+    def _message(self, meas: scip.Measurement) -> m.LaserScan:
         p = self.params
         scan = m.LaserScan(
             angle_min=p.angle_of(self._first), angle_max=p.angle_of(self._last), angle_increment=p.angle_increment,
@@ -172,12 +165,25 @@ class LaserService(Service):
             range_min=p.dmin_mm / 1000.0, range_max=p.dmax_mm / 1000.0,
         )  # fmt: skip
         scan.ranges.extend(scip.ranges_m(meas.values_mm, p.dmin_mm, p.dmax_mm).tolist())
-        # the stamp of the first beam (as LaserScan's time_increment counts from it): the host time of
-        # the sensor's step-0 stamp, from arrivals less the sweep, plus the steps before `first`. Not
-        # capped at the receipt: the mapper keeps each stamp half a scan after the last, and a cap undid
-        # that for scans read in one go (two scans stamped alike after a 150 ms stall, one dropped).
-        step0 = self._stamps.stamp_ns(meas.timestamp_ms, received_mono_ns - self._sweep_ns)
-        return scan, step0 + self._first_ns + wall_offset_ns
+        return scan
+
+    def _stamps_of(
+        self, batch: list[scip.Measurement], received_mono_ns: int, wall_offset_ns: int
+    ) -> list[int]:
+        """Source stamps (wall clock, ns) of the scans read together: the stamp of each one's first beam
+        (as LaserScan's time_increment counts from it), the host time of the sensor's step-0 stamp from
+        the read less the sweep, plus the steps before `first`.
+
+        The sensor's clock is mapped onto the monotonic clock (`received_mono_ns`: when they were read),
+        then shifted to the wall clock by `wall_offset_ns` (time_ns - monotonic_ns, read then): a
+        wall-clock step (NTP at boot) moves the stamps with it at once, where an offset learnt against
+        wall-clock receipts kept the old clock for the mapper's whole window (5.6 s: every forecast
+        judged stale by the planner). Not capped at the read: the mapper keeps each stamp half a scan
+        after the last, and a cap undid that (after a late first read, three scans read at once came
+        out 2.65, 0 and 0 ms apart, and sensing dropped two)."""
+        device_ms = [meas.timestamp_ms for meas in batch]
+        step0 = self._stamps.stamp_batch(device_ms, received_mono_ns - self._sweep_ns)
+        return [s + self._first_ns + wall_offset_ns for s in step0]
 
     def _stream(self) -> None:
         n_expected = self._last - self._first + 1
@@ -185,6 +191,7 @@ class LaserService(Service):
             responses = self._read(0.1)
             received_mono_ns = time.monotonic_ns()
             wall_offset_ns = time.time_ns() - received_mono_ns
+            batch = []
             for resp in responses:
                 if resp[0][:2] != b"MD":
                     continue  # a late reply to a set-up command
@@ -197,8 +204,11 @@ class LaserService(Service):
                     if e.kind == "status":  # 21-49 stopped to check an error, 50-97 hardware trouble
                         self.last_status = e.detail
                     continue
-                scan, stamp = self._message(meas, received_mono_ns, wall_offset_ns)
-                self.pub.put(scan, source_stamp_ns=stamp)
+                batch.append(meas)
+            for meas, stamp in zip(
+                batch, self._stamps_of(batch, received_mono_ns, wall_offset_ns), strict=True
+            ):
+                self.pub.put(self._message(meas), source_stamp_ns=stamp)
                 self.scans += 1
                 self._last_scan = time.monotonic()
                 if self.state != "ok":
