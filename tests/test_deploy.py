@@ -154,7 +154,8 @@ def test_the_rollators_system_files_agree_with_its_configuration():
     # exits 2, is not restarted, and the rest waited for it while the unit read active)
     order = ini(system / "hilo-rollator.service")["Unit"]["After"].split()
     device = f"sys-subsystem-net-devices-{drive.can.channel}.device"
-    assert "time-sync.target" in order and device in order
+    assert "time-set.target" in order and device in order
+    assert "time-sync.target" not in order  # waits for an NTP server without end: no walker offline
     assert f"--interface={drive.can.channel}:carrier" in unit["ExecStartPre"].split()
     assert unit["ExecStartPre"].split()[0].endswith("systemd-networkd-wait-online")
 
@@ -198,10 +199,13 @@ def test_the_planners_rollouts_assume_the_limits_its_drive_enforces(manifest):
 
 
 def test_liveliness_is_awaited_only_where_the_launcher_meets_its_children():
-    """deploy/offboard.toml starts no router: its learner talks to the robot's router, which the
-    launcher's own bus never reaches, so waiting for the learner's token took 15 s and then showed
-    alive=no for good. Manifests with a router of their own still await their services' tokens."""
+    """deploy/offboard.toml's learner runs on a Zenoh config of its own (the robot's router over TLS),
+    which the launcher's bus never reaches: waiting for its token took 15 s and then showed alive=no
+    for good. Services on the default peer config are still awaited, with a router of the launcher's
+    own or without (a router run apart, or HILO_ZENOH_CONNECT)."""
     offboard = launch.Launcher(launch.load_manifest(DEPLOY / "offboard.toml"))
     assert all(c.token is None for c in offboard.children)
     sim = launch.Launcher(launch.load_manifest(DEPLOY / "sim.toml"))
     assert any(c.token for c in sim.children)
+    no_router = launch.Launcher(launch.load_manifest(DEPLOY / "sim.toml", ['launch.router=""']))
+    assert [c.token for c in no_router.children] == [c.token for c in sim.children if c.name != "router"]

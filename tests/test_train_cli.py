@@ -62,7 +62,8 @@ def test_an_output_folder_that_cannot_be_written_is_refused_first(tmp_path, caps
         (["--max-test", "0"], "--max-test: must be at least 1"),  # saved a NaN test L1 in the metrics
         (["--layers", '[["fc",128]'], "--layers"),  # malformed JSON, found after the demonstrations
         (["--layers", '[["conv",128]]'], "('fc', n) or ('lstm', n)"),
-        (["--budget-s", "-1"], "--budget-s must be a positive"),
+        (["--budget-s", "-1"], "--budget-s must be a number of seconds >= 0"),
+        (["--layers", '[["fc",null]]'], "--layers"),  # a TypeError's traceback
     ],
 )
 def test_train_policy_refuses_bad_options_before_building_demonstrations(argv, says, tmp_path, capsys):
@@ -85,4 +86,4 @@ def test_cli_arg_types():
             cli_args.positive_int(bad)
     assert cli_args.torch_device("cpu") == "cpu" and cli_args.torch_device("auto") == "auto"
     with pytest.raises(argparse.ArgumentTypeError):
-        cli_args.torch_device("mps")
+        cli_args.torch_device("xla")

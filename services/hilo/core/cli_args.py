@@ -33,7 +33,7 @@ def non_negative_int(text: str) -> int:
 
 
 def torch_device(text: str) -> str:
-    """argparse type: `auto`, `cpu`, `cuda` or `cuda:N`, a CUDA device only where torch has one."""
+    """argparse type: `auto`, `cpu`, `cuda`, `cuda:N` or `mps`, a GPU only where torch has one."""
     import torch
 
     if text == "auto":
@@ -42,8 +42,12 @@ def torch_device(text: str) -> str:
         dev = torch.device(text)
     except RuntimeError:
         raise argparse.ArgumentTypeError(f"{text!r} is no torch device (auto, cpu, cuda, cuda:N)") from None
+    if dev.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise argparse.ArgumentTypeError(f"{text!r}: this torch has no MPS device; use auto or cpu")
+        return text
     if dev.type not in ("cpu", "cuda"):
-        raise argparse.ArgumentTypeError(f"{text!r}: only auto, cpu, cuda and cuda:N are supported")
+        raise argparse.ArgumentTypeError(f"{text!r}: only auto, cpu, cuda, cuda:N and mps are supported")
     if dev.type == "cuda":
         if not torch.cuda.is_available():
             raise argparse.ArgumentTypeError(

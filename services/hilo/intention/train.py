@@ -301,7 +301,9 @@ class FinetuneConfig:
     profiles: tuple[str, ...] = PROFILES  # every mobility class
     seeds: tuple[int, ...] = (0, 1, 2)  # draws of profile randomness and laser noise per train trial
     ethucy_tracks: int = 60  # ETH/UCY train tracks scanned too (long, curving paths; normal profile)
-    epochs: int = 20
+    # 80: what every committed humim was fine-tuned with. It read 20 here, but `hilo train humim` filled
+    # in the from-scratch default (80) before fine-tuning saw it; the recipe is kept as measured.
+    epochs: int = 80
     lr: float = 3e-4  # a third of the from-scratch rate: adapt, do not relearn
     clean_ratio: float = 1.0  # mocap windows drawn per tracked window each epoch, so it keeps what it learnt
     seed: int = 0
@@ -507,7 +509,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.ethucy_loo:
         args.epochs = args.epochs or 30
         return cmd_ethucy(args)
-    args.epochs = args.epochs or TrainConfig.epochs
+    if not args.finetune_tracked:  # fine-tuning takes FinetuneConfig.epochs unless --epochs is given
+        args.epochs = args.epochs or TrainConfig.epochs
     return cmd_humim(args)
 
 

@@ -303,7 +303,7 @@ def _parse_layers(ap: argparse.ArgumentParser, text: str) -> list[list]:
             raise ValueError('a list of [kind, width] pairs, e.g. [["fc",128],["lstm",64]]')
         with torch.device("meta"):
             FollowPolicy(layers)
-    except ValueError as e:  # json's errors are ValueErrors too
+    except (ValueError, TypeError) as e:  # json's errors are ValueErrors; a width of null a TypeError
         ap.error(f"--layers {text!r}: {e}")
     return layers
 
@@ -365,8 +365,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--corrective-gains must be three positive numbers, got {args.corrective_gains}")
     if args.table1 and args.layers:
         ap.error("--layers trains one policy; --table1 trains the table's own architectures")
-    if args.budget_s is not None and not (args.budget_s > 0 and math.isfinite(args.budget_s)):
-        ap.error(f"--budget-s must be a positive number of seconds, got {args.budget_s}")
+    if args.budget_s is not None and not (args.budget_s >= 0 and math.isfinite(args.budget_s)):
+        ap.error(f"--budget-s must be a number of seconds >= 0 (0: none), got {args.budget_s}")
     if args.layers:
         args.layers = _parse_layers(ap, args.layers)  # before the demonstrations are built, not after
     if args.out is None:

@@ -48,13 +48,14 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 from hilo.core import config as configlib
 from hilo.core import keys
-from hilo.core.bus import ENV_CONNECT
+from hilo.core.bus import ENV_CONNECT, BusConfig
 from hilo.core.signals import on_stop_signals
 
 log = logging.getLogger(__name__)
@@ -281,6 +282,22 @@ def _check_manifest(man: Manifest) -> None:
             del deps[n]
 
 
+def _own_zenoh_config(command: list[str]) -> bool:
+    """Whether a hilo service command sets a Zenoh config other than the default peer one, by --set or
+    in its --config file's [bus] table: the launcher's bus does not meet it there."""
+    value = None
+    if "--config" in command[:-1]:
+        try:
+            with open(command[command.index("--config") + 1], "rb") as f:
+                value = tomllib.load(f).get("bus", {}).get("zenoh_config")
+        except (OSError, tomllib.TOMLDecodeError):
+            pass  # the service itself reports an unreadable config
+    for k, a in enumerate(command[:-1]):
+        if a == "--set" and command[k + 1].split("=", 1)[0].strip() == "bus.zenoh_config":
+            value = command[k + 1].split("=", 1)[1].strip().strip("'\"")
+    return value is not None and value != BusConfig.zenoh_config
+
+
 # -- children -----------------------------------------------------------------------------------
 STARTING, RUNNING, EXITED, RESTARTING, STOPPED, WAITING, FAILED = (
     "starting", "running", "exited", "restarting", "stopped", "waiting", "failed",
@@ -489,10 +506,10 @@ class Launcher:
         for s in manifest.service:
             argv = HILO_ARGV + s.command if s.command else list(s.program)
             token = None
-            # Without a router of its own the launcher has no bus its children meet on (peers on
-            # loopback with scouting off find nobody; the offboard learner talks to the robot's router):
-            # their tokens cannot be seen here, so none is awaited (it waited 15 s, then showed alive=no).
-            if s.declares_alive() and self.router_endpoint:
+            # A service on a Zenoh config of its own (deploy/offboard.toml's learner talks to the robot's
+            # router over TLS) is not on the launcher's bus: its token cannot be seen here, so none is
+            # awaited (it waited 15 s, then showed alive=no for good).
+            if s.declares_alive() and not _own_zenoh_config(s.command):
                 token = keys.alive(s.alive_robot or self.cfg.robot, s.alive_service or s.name)
             self.children.append(Child(s, argv, self._env(s), token))
         if exit_with is not None and exit_with not in {c.name for c in self.children}:
@@ -865,6 +882,8 @@ class Launcher:
             return 2
         for w in self.stop_time_warnings():
             self.display.event("warning: " + w)
+        if not self.router_endpoint:
+            self._open_bus()
         next_status = t0
         try:
             while not self.stop_event.is_set():
