@@ -4,12 +4,14 @@ short closed loop on a held-out trial."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from hilo.algorithms.walker_world.base import BaseState, integrate
+from hilo.data import splits
 from hilo.planner import demonstrations as D
 from hilo.planner.standins import NoisyTruthTracker, cv_forecast, stride_coupling
 
@@ -22,7 +24,8 @@ def _demo(name_prefix: str, profile: str = "normal", source: str = "standin") ->
 def test_split_is_by_trial_and_track(shared_data):
     train = {s.name for s in D.walking_sources("train")}
     test = {s.name for s in D.walking_sources("test")}
-    assert test == set(D.WALKING_HOLDOUT) and not train & test and len(train) == 15
+    assert test == set(D.WALKING_HOLDOUT) and not train & test and len(train) == 10
+    assert not splits.shared_subjects(train, test)  # by subject: no test walk's subject trains
     from hilo.data import ethucy
 
     cfg = D.DemoConfig()
@@ -331,6 +334,14 @@ def test_eval_following_pools_seeds_and_lists_each(shared_data, json_line):
     pooled = out["metrics"]["kinematic"]["position_rmse_m"]
     s0, s1 = (per_seed[k]["kinematic"]["position_rmse_m"] for k in ("0", "1"))
     assert s0 != s1 and min(s0, s1) <= pooled <= max(s0, s1)
+    # the run names what the numbers turn on besides the walks, with their hashes
+    named = {Path(f).name for f in out["run"]["files"]}
+    assert {
+        "policy.safetensors",
+        "humim.safetensors",
+        "coupling.safetensors",
+        "kinematic_gains.json",
+    } <= named
     assert main([*args, "--json"]) == 0  # one seed: seed 0 alone, as before
     one = json_line()
     assert one["metrics"]["kinematic"]["position_rmse_m"] == pytest.approx(s0)

@@ -24,13 +24,17 @@ def one_thread():
     torch.set_num_threads(n)
 
 
-def test_split_is_by_trial(shared_data):
+def test_split_is_by_subject(shared_data):
     sp = idata.walking_split()
     names = [[t.meta["name"] for t in part] for part in (sp.train, sp.val, sp.test)]
     assert sum(map(len, names)) == 20 and len(set().union(*map(set, names))) == 20
     assert set(names[2]) == set(idata.TEST_TRIALS)
     # the following evaluation's trials are held out of the intention models too (no leak through HuMIM)
-    assert set(splits.FOLLOWING_TEST) <= set(names[2]) and len(names[0]) == 7
+    assert set(splits.FOLLOWING_TEST) <= set(names[2]) and len(names[0]) == 6
+    # no held-out trial's subject trains or picks the epoch (sample_26's five Hybrid walks were split
+    # 2 / 1 / 2 over train, val and test)
+    assert not splits.shared_subjects(names[0] + names[1], names[2])
+    assert not splits.shared_subjects(names[0], names[1])
 
 
 def test_baselines_reproduce_the_readme(shared_data):

@@ -1,9 +1,9 @@
 """Training and evaluation windows for the intention models, from the real data.
 
-Walking trials (`walking/pelvis_csv/`, resampled to the 28 ms laser grid) are split BY TRIAL, never by
-window (`hilo.data.splits`): `TEST_TRIALS` (ten: the intention models' own five and the following
-evaluation's five) are held out of all training and model selection, `VAL_TRIALS` pick the epoch,
-the other seven train.
+Walking trials (`walking/pelvis_csv/`, resampled to the 28 ms laser grid) are split BY SUBJECT, never by
+window (`hilo.data.splits`): `TEST_TRIALS` (twelve: the intention models' own seven and the following
+evaluation's five) are held out of all training and model selection with every trial of their subjects,
+`VAL_TRIALS` (two) pick the epoch, the other six train.
 
 ETH/UCY as an extra corpus at 28 ms: the tracks of `ethucy/raw/train/` smoothed and resampled by
 `hilo.data.ethucy.to_walking`; `ethucy/raw/val/` is held out (the coupling model's evaluation).

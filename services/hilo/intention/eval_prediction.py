@@ -179,7 +179,9 @@ def eval_tracked(directory: Path, wdir: Path, include_training: bool = False) ->
             k: f"{100 * v['ade_m']:.2f}/{100 * v['fde_m']:.2f}" for k, v in tab.items()}})  # fmt: skip
     text = (
         f"HuMIM on the leg tracker's output (simulated scans of {len(trials)} held-out trials) against "
-        f"the mocap truth, ADE/FDE cm over {cfg.horizon} x {1000 * cfg.dt_s:.0f} ms\n" + format_table(rows)
+        f"the mocap truth, ADE/FDE cm over {cfg.horizon} x {1000 * cfg.dt_s:.0f} ms; the tracker's rollator "
+        "preset was tuned on the trials of sample_00, sample_10 and sample_25 (WalkingEvalConfig.tune_groups), "
+        "some of them among these\n" + format_table(rows)
     )
     return res, text
 

@@ -2,8 +2,8 @@
 
 Sources (`walk_sources`), split by trial / track, never by window:
 - the 20 walking mocap trials (`walking/pelvis_csv/`): `WALKING_HOLDOUT` (5 trials, one per lab
-  where a lab has several, the two longest included) are held out for evaluation, the other 15
-  train;
+  where a lab has several, the two longest included) are held out for evaluation, and with them the
+  other 5 walks of their subjects (`hilo.data.splits.POLICY_HELD_OUT`, "held_out"): the other 10 train;
 - ETH/UCY tracks of `raw/all_data` usable as a walk: at least `min_duration_s` (8 s) and
   `min_path_m` (5 m) long, mean speed within `speed_range_mps` (0.5-1.8 m/s, walking, not
   standing or running); `biwi_eth.txt` is left out because its step is really ~0.667 s, not the
@@ -222,7 +222,9 @@ def walking_sources(split: str | None = None, directory: Path | None = None) -> 
     out = []
     for f in files:
         name = walking.trial_name(f)
-        s = "test" if name in WALKING_HOLDOUT else "train"
+        # the test walks' subjects' other walks are neither: a policy that trained on one walk of a
+        # subject is not being tested on a new person's walk (hilo.data.splits)
+        s = "test" if name in WALKING_HOLDOUT else "held_out" if name in splits.POLICY_HELD_OUT else "train"
         if split in (None, s):
             out.append(WalkSource(name, "walking", s, walking.load_pelvis(f, resampled=True), Path(f)))
     return out
@@ -460,6 +462,7 @@ def build_split(split: str, cfg: DemoConfig, progress: bool = True) -> DemoSet:
 def config_dict(cfg: DemoConfig) -> dict:
     d = asdict(cfg)
     d["walking_holdout"] = list(WALKING_HOLDOUT)
+    d["walking_held_out_with_subjects"] = list(splits.POLICY_HELD_OUT)
     d["ethucy_files"] = list(ETHUCY_FILES)
     d["input_source"] = INPUT_SOURCES[cfg.input]
     if cfg.input == "forecast":

@@ -75,8 +75,8 @@ class Run:
 EVAL_V_MAX_MPS = 1.8
 FLAG_REAL = (
     "the leg tracker on the simulated scans (exact odometry) and the HuMIM + coupling forecasts; the "
-    "tracker's rollator preset was tuned on trials of sample_00, sample_10 and sample_25 "
-    "(WalkingEvalConfig.tune_groups), the labs of three of the five held-out walks"
+    "tracker's rollator preset was tuned on the trials of sample_00, sample_10 and sample_25 "
+    "(WalkingEvalConfig.tune_groups), among them three of the five held-out walks themselves"
 )
 
 
@@ -681,6 +681,16 @@ def main(argv: list[str] | None = None) -> int:
         for p in profiles:
             lines += ["", f"profile {p}:", _table(by_profile[p])]
     files = sorted({str(s.file) for s in sources})
+    # ... and what the numbers turn on besides the walks: the weights, the kinematic gains, the planner
+    # and drive settings (two runs with other policies printed the same run block)
+    from hilo.intention.predictor import WEIGHTS_DIR as INTENTION_WEIGHTS
+
+    models = [Path(args.weights) / "policy.safetensors", Path(args.weights) / "policy.json", KINEMATIC_FILE]
+    models += [
+        INTENTION_WEIGHTS / f"{n}.{ext}" for n in ("humim", "coupling") for ext in ("safetensors", "json")
+    ]
+    models += [Path(args.planner_config)] if args.planner_config else []
+    files += [str(f) for f in models + [DEPLOYED_DRIVE] if f.exists()]
     run = run_info(
         config={
             "profiles": profiles,
