@@ -254,6 +254,27 @@ def test_desired_coupling_starts_at_the_rule_and_holds_through_a_non_finite_fore
     assert d.features(1.0, 0.2) == pytest.approx([0.65, 0.0, 1.0, 0.2])
 
 
+@pytest.mark.parametrize("stride_m", [0.4, 2.0])
+def test_the_forecast_separation_stays_in_the_reference_rollators_band(stride_m, shared_data):
+    """The committed coupling model's first step fed back as its next input drifted out of the band
+    the reference rollator keeps (0.45-0.90 m): to 0.40 m for a user of 0.4 m strides, 1.2 m for a
+    stride misread as 2 m; the planner's goal moved with it."""
+    from hilo.algorithms.walker_world.reference import ReferenceConfig
+
+    p, d = IntentionPredictor.from_dir(), DesiredCoupling()
+    seps = []
+    for k in range(300):
+        fc = p.update("u", [0.028 * k, 0.0, 1.0, 0.0], d.features(stride_m, 0.0))
+        d.advance(fc.coupling)
+        seps.append(fc.coupling[:, 0])
+    seps = np.array(seps)
+    cfg = ReferenceConfig()
+    assert cfg.min_sep_m - 1e-6 <= seps.min() and seps.max() <= cfg.max_sep_m + 1e-6, (
+        seps.min(),
+        seps.max(),
+    )  # float32
+
+
 def test_desired_coupling_unwraps_the_heading():
     d = DesiredCoupling()
     # walking in circles: the heading given wraps at +-pi, the one fed to the forecaster does not
@@ -480,3 +501,35 @@ def test_weights_saved_over_older_committed_ones_give_way_to_an_update(tmp_path)
     assert after.versions["humim"] == "1"
     plain = _intention(tmp_path / "nothing_saved", weights_dir=update)
     assert np.allclose(_steady_forecast(after), _steady_forecast(plain))
+
+
+def test_the_service_health_says_when_its_forecasts_rest_on_nothing():
+    """It read OK whatever came in: with every human state saying the user is lost, and with none
+    arriving at all."""
+    import time
+
+    from support import StandInBus
+
+    from hilo.core import keys
+    from hilo.core import messages as m
+    from hilo.intention.service import Intention, IntentionConfig
+
+    svc = Intention(IntentionConfig(history_gap_s=0.2), StandInBus("intention"))
+    svc.start()
+    key = svc.key(keys.HUMAN)
+    assert svc.health_state()[0] == m.health_pb2.SERVICE_STATE_STARTING
+
+    def state(t_s: float, lost: bool = False) -> m.HumanState:
+        h = m.HumanState(confidence=0.9, stride_length=1.2, lost=lost)
+        h.com.x, h.com.vx = t_s, 1.0
+        h.header.source_stamp_ns = m.now_ns()
+        return h
+
+    svc.on_human(state(0.0), key)
+    assert svc.health_state()[0] == m.health_pb2.SERVICE_STATE_OK
+    svc.on_human(state(0.028, lost=True), key)
+    state_, detail = svc.health_state()
+    assert state_ == m.health_pb2.SERVICE_STATE_DEGRADED and "lost" in detail
+    time.sleep(0.3)
+    state_, detail = svc.health_state()
+    assert state_ == m.health_pb2.SERVICE_STATE_DEGRADED and "no human state" in detail

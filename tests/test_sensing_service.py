@@ -53,3 +53,32 @@ def test_fresh_odometry_carries_the_tracker_and_stale_odometry_does_not():
     assert not stale.lost and math.hypot(stale.com.vx, stale.com.vy) < 0.1
     # the position is the same either way: the last odometry pose places the laser
     assert math.hypot(stale.com.x - fresh.com.x, stale.com.y - fresh.com.y) < 0.05
+
+
+def test_health_reads_degraded_once_no_scan_is_tracked():
+    """After 20 good scans the laser is reconfigured (its scans' angles no longer the configured ones):
+    every scan is dropped, then none arrives. Health read OK, "tracking", for good; it says no scan has
+    been tracked, and what was dropped."""
+    svc = Sensing(SensingConfig(scan_stale_s=0.2), StandInBus("sensing"))
+    svc.start()
+    g = svc.geometry
+    rng = np.random.default_rng(0)
+    t0 = m.now_ns() - 5_000_000_000
+
+    def scan(k: int, angle_min: float) -> m.LaserScan:
+        s = m.LaserScan(angle_min=angle_min, angle_increment=g.angle_increment, range_min=0.02, range_max=4.0)
+        s.ranges.extend(raycast_circles(g, np.array([[0.6, 0.1], [0.6, -0.1]]), 0.06, 0.005, rng).tolist())
+        s.header.source_stamp_ns = t0 + round(k * 0.028e9)
+        return s
+
+    for k in range(20):
+        svc.on_odom(m.Odometry(), "odom")
+        svc.on_scan(scan(k, g.angle_min), "scan")
+    assert svc.health_state()[0] == m.health_pb2.SERVICE_STATE_OK
+    for k in range(20, 40):
+        svc.on_odom(m.Odometry(), "odom")
+        svc.on_scan(scan(k, g.angle_min + 0.05), "scan")
+    time.sleep(0.3)
+    state, detail = svc.health_state()
+    assert state == m.health_pb2.SERVICE_STATE_DEGRADED and "no scan tracked" in detail, detail
+    assert "bad_scan_geometry" in detail

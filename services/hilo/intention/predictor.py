@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from hilo.algorithms.walker_world.reference import ideal_separation
+from hilo.algorithms.walker_world.reference import ReferenceConfig, ideal_separation
 from hilo.models import coupling as cm
 from hilo.models import humim as hm
 from hilo.models import weights
@@ -31,6 +31,9 @@ from hilo.models import weights
 log = logging.getLogger(__name__)
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+
+_SEPARATION_BAND = (ReferenceConfig.min_sep_m, ReferenceConfig.max_sep_m)  # where a pushed rollator stays
 
 
 class Forecast(NamedTuple):
@@ -199,7 +202,11 @@ class IntentionPredictor:
         with torch.inference_mode():
             r = m.head(torch.from_numpy(f[None].astype(np.float32)))[0].numpy().astype(np.float64)
         r = r * m.out_scale.numpy()
-        return r + w[-1, 0:2] if m.cfg.residual == "hold" else r
+        r = r + w[-1, 0:2] if m.cfg.residual == "hold" else r
+        # within the reference rollator's band (its one config): fed back step by step, the model
+        # drifted out of it, to 0.40 m for a short-stride user and 1.2 m for a stride misread as 2 m
+        r[:, 0] = np.clip(r[:, 0], _SEPARATION_BAND[0], _SEPARATION_BAND[1])
+        return r
 
     # -- per track -----------------------------------------------------------------------------
     def update(

@@ -67,6 +67,7 @@ class Intention(Service):
         self.tick_ms: list[float] = []
         self._last_stamp_ns = 0
         self._last_com: tuple[float, float, float, float] | None = None  # x, y, vx, vy of the last state
+        self._input_lost, self._last_input = False, None  # the last human state's lost, and when it came
 
     def _trusted(self):
         return weights.trusted_keys_from_hex(self.config.trusted_keys)
@@ -170,6 +171,7 @@ class Intention(Service):
                 coupling_version=self.versions["coupling"],
             )
         out.current.CopyFrom(msg)
+        self._input_lost, self._last_input = msg.lost, time.monotonic()
         stamp = msg.header.source_stamp_ns
         last, self._last_stamp_ns = self._last_stamp_ns, stamp
         com, prev = msg.com, self._last_com
@@ -210,6 +212,14 @@ class Intention(Service):
 
     def health_state(self) -> tuple[int, str]:
         p99 = float(np.percentile(self.tick_ms, 99)) if self.tick_ms else float("nan")
+        # what the forecasts rest on: it read OK while every state in said the user was lost
+        if self._last_input is None:
+            return m.health_pb2.SERVICE_STATE_STARTING, "no human state yet"
+        since = time.monotonic() - self._last_input
+        if since > self.config.history_gap_s:
+            return m.health_pb2.SERVICE_STATE_DEGRADED, f"no human state for {since:.1f} s"
+        if self._input_lost:
+            return m.health_pb2.SERVICE_STATE_DEGRADED, "the user is lost: forecasts say so, none predicted"
         return (
             m.health_pb2.SERVICE_STATE_OK,
             f"humim v{self.versions['humim']}, coupling v{self.versions['coupling']}, p99 {p99:.2f} ms",

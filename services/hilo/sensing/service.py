@@ -68,6 +68,9 @@ class SensingConfig(ServiceConfig):
     tracker: TrackerConfig = field(default_factory=TrackerConfig.rollator)  # tuned for this geometry
     #: Odometry older than this at a scan is not used to carry the tracker (the tracker coasts).
     odom_timeout_s: float = 0.2
+    #: Health reads DEGRADED when no scan has been tracked for this long (18 scan periods): every
+    #: scan dropped, or none arriving, read OK with the last state published ("tracking") for good.
+    scan_stale_s: float = 0.5
 
 
 class Sensing(Service):
@@ -85,6 +88,7 @@ class Sensing(Service):
         self._odom_t = -math.inf
         self.lost = True
         self.tick_ms: list[float] = []
+        self._last_tracked = time.monotonic()
 
     def start(self) -> None:
         c: SensingConfig = self.config
@@ -144,6 +148,7 @@ class Sensing(Service):
             log.info("user %s (%s)", "lost" if self.lost else "tracked", est.status)
         self.tick_ms.append((time.perf_counter() - t0) * 1e3)
         del self.tick_ms[:-1000]
+        self._last_tracked = time.monotonic()
 
     @staticmethod
     def _to_message(est, odom: OdomEstimate | None) -> m.HumanState:
@@ -178,6 +183,11 @@ class Sensing(Service):
                 )
             return m.health_pb2.SERVICE_STATE_STARTING, "no scan yet"
         p99 = float(np.percentile(self.tick_ms, 99)) if self.tick_ms else float("nan")
+        since = time.monotonic() - self._last_tracked
+        if since > self.config.scan_stale_s:
+            dropped = {k: v for k, v in self.counters.dropped.items() if k.startswith("bad_scan")}
+            why = f" (dropped so far: {dropped})" if dropped else ""
+            return m.health_pb2.SERVICE_STATE_DEGRADED, f"no scan tracked for {since:.1f} s{why}"
         detail = f"{'lost' if self.lost else 'tracking'}; per scan p99 {p99:.2f} ms"
         state = m.health_pb2.SERVICE_STATE_DEGRADED if self.lost else m.health_pb2.SERVICE_STATE_OK
         return state, detail
