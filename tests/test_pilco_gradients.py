@@ -248,3 +248,22 @@ def test_posterior_is_plain_data():
     assert isinstance(dyn, GPPosterior) and dyn.iK.shape == (2, 15, 15)
     w1 = dyn.weights
     assert dyn.weights is w1  # cached once
+
+
+def test_a_float32_start_rolls_out_as_float64():
+    """A start state in float32 failed deep inside the prediction ("expected m1 and m2 to have the
+    same dtype"): the rollout works in float64 whatever it is given."""
+    spec, dyn, cost, m0, s0 = _small_task()
+    pol = RBFPolicy.random(5, np.zeros(3), np.eye(3), [2.0], torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        j64 = rollout(spec, m0, s0, 6, dyn, pol, cost)[0]
+        j32 = rollout(spec, m0.float(), s0.float(), 6, dyn, pol, cost)[0]
+    assert j32.dtype == torch.float64 and float(j32) == pytest.approx(float(j64), rel=1e-6)
+
+
+def test_random_rbf_centres_from_a_singular_input_covariance():
+    """A duplicated EMG channel at large units: the input covariance is singular far beyond the fixed
+    1e-9 jitter, and a raw torch LinAlgError left the policy search."""
+    c = 1e8 * np.array([[1.0, 1.0], [1.0, 1.0]])
+    pol = RBFPolicy.random(5, np.zeros(2), c, [2.0], torch.Generator().manual_seed(1))
+    assert torch.isfinite(pol.centres).all()

@@ -139,6 +139,29 @@ def test_sine_squash_and_linear_policy_vs_monte_carlo():
         _check(m3, s3, mean.detach(), cov.detach(), c.detach(), x3, pol(x3))
 
 
+@pytest.mark.parametrize("reference_path", [False, True])
+def test_sine_squash_of_a_very_wide_input_stays_finite(reference_path):
+    """A saturating policy's pre-squash variance past ~709 (or a long horizon's angle variance):
+    expm1 overflowed, and the covariance came out inf, then NaN (a wall to the optimiser, and a warm
+    start there raised). The squashed output of a wide input is amp^2 / 2 in variance, zero in mean."""
+    from hilo.models.pilco.implementation import reference_implementation
+
+    amp = torch.tensor([10.0, 3.0], dtype=D64)
+    a, ph = torch.tensor([[1.0, 0.0], [0.6, 0.8]], dtype=D64), torch.tensor([0.3, -0.2], dtype=D64)
+    for var in (720.0, 2000.0):
+        m = torch.tensor([1.0, -2.0], dtype=D64, requires_grad=True)
+        s = (var * torch.tensor([[1.0, 0.3], [0.3, 1.0]], dtype=D64)).requires_grad_(True)
+        if reference_path:
+            with reference_implementation():
+                mean, cov, c = trig_moments(m, s, a, ph, amp)
+        else:
+            mean, cov, c = trig_moments(m, s, a, ph, amp)
+        assert torch.isfinite(cov).all() and torch.isfinite(mean).all() and torch.isfinite(c).all()
+        assert torch.allclose(torch.diagonal(cov), amp**2 / 2, rtol=1e-6)
+        (cov.sum() + mean.sum() + c.sum()).backward()
+        assert torch.isfinite(m.grad).all() and torch.isfinite(s.grad).all()
+
+
 def test_angle_augmentation_vs_monte_carlo():
     m, s = _gauss(2, 13, spread=1.2)
     a, ph, amp = angle_augmentation(2)

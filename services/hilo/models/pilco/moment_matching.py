@@ -227,6 +227,30 @@ def trig_moments(
     return _trig_moments(m, s, a, phase, amp)
 
 
+def _scaled_expm1(xp, lq, c):
+    """exp(lq) * expm1(c) for lq + |c| <= 0 (as in the trig blocks: |c_kl| <= (v_k + v_l) / 2 = -lq), without
+    overflow: expm1(c) alone overflows past c ~ 709 (an input variance a saturating policy or a long
+    horizon's angle reaches) and, times an exp(lq) that underflowed, gave inf, then NaN. PILCO's gSin
+    works in this log space too. c >= 0 takes exp(lq + c) (1 - e^-c), c < 0 exp(lq) expm1(c): both
+    exact, neither cancels, and the clamps keep autograd off the branch not taken."""
+    cp = xp.clip(c, 0.0, None) if xp is np else torch.clamp(c, min=0.0)
+    cn = xp.clip(c, None, 0.0) if xp is np else torch.clamp(c, max=0.0)
+    return xp.exp(lq + cp) * -xp.expm1(-cp) + xp.exp(lq) * xp.expm1(cn)
+
+
+def _trig_terms(xp, mu, cc, amp):
+    """The pieces of the sine block's covariance: cov = P cos(mu_k - mu_l) - Q cos(mu_k + mu_l) with
+    P, Q = amp_k amp_l e^lq (e^{+-c} - 1) / 2 and lq = -(v_k + v_l) / 2, and the factors of the derivative
+    in c, amp_k amp_l e^{lq +- c} / 2, all bounded by amp_k amp_l."""
+    v = xp.diagonal(cc)
+    lq = -0.5 * (v[:, None] + v[None, :])
+    half = 0.5 * amp[:, None] * amp[None, :]
+    p_, q_ = half * _scaled_expm1(xp, lq, cc), half * _scaled_expm1(xp, lq, -cc)
+    ep, em = half * xp.exp(lq + cc), half * xp.exp(lq - cc)
+    dm, dp = mu[:, None] - mu[None, :], mu[:, None] + mu[None, :]
+    return p_, q_, ep, em, dm, dp
+
+
 class _TrigMoments(torch.autograd.Function):
     """`_trig_moments` with its gradient with respect to (m, s) written out: one autograd node instead of
     about thirty, for a block called twice per prediction step (angle augmentation and squashing).
@@ -242,13 +266,11 @@ class _TrigMoments(torch.autograd.Function):
         cc = a @ s @ a.T
         big_a = amp * xp.exp(-0.5 * xp.diagonal(cc))
         sin_mu, cos_mu = xp.sin(mu), xp.cos(mu)
-        dm, dp = mu[:, None] - mu[None, :], mu[:, None] + mu[None, :]
-        e1, e2 = xp.expm1(cc), xp.expm1(-cc)
-        f = 0.5 * (e1 * xp.cos(dm) - e2 * xp.cos(dp))
-        cov = big_a[:, None] * big_a[None, :] * f
+        p_, q_, ep, em, dm, dp = _trig_terms(xp, mu, cc, amp)
+        cov = p_ * xp.cos(dm) - q_ * xp.cos(dp)
         cov = 0.5 * (cov + cov.T)
         ctx.use_np = use_np
-        ctx.saved = (a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f)
+        ctx.saved = (a, cc, big_a, sin_mu, cos_mu, dm, dp, p_, q_, ep, em, cov)
         return from_backend((big_a * sin_mu, cov, a.T * (big_a * cos_mu)[None, :]), use_np)
 
     @staticmethod
@@ -256,25 +278,22 @@ class _TrigMoments(torch.autograd.Function):
     def backward(ctx, g_mean, g_cov, g_cio):
         use_np = ctx.use_np
         xp = np if use_np else torch
-        a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f = ctx.saved
+        a, cc, big_a, sin_mu, cos_mu, dm, dp, p_, q_, ep, em, cov = ctx.saved
         # zeros_like: on the array's own device when xp is torch (CUDA)
         g_mean = xp.zeros_like(big_a) if g_mean is None else to_backend((g_mean,), use_np)[0]
         g_cov = xp.zeros_like(cc) if g_cov is None else to_backend((g_cov,), use_np)[0]
         g_cio = xp.zeros_like(a.T) if g_cio is None else to_backend((g_cio,), use_np)[0]
         h = (g_cio * a.T).sum(0)  # (K,): sum_d gI_dk a_kd
-        g_a = g_mean * sin_mu + h * cos_mu
         g_mu = g_mean * big_a * cos_mu - h * big_a * sin_mu
         gs = 0.5 * (g_cov + g_cov.T)
-        aa = big_a[:, None] * big_a[None, :]
-        g_a = g_a + 2.0 * (gs * f * big_a[None, :]).sum(1)
-        g_f = gs * aa
         s_dm, s_dp = xp.sin(dm), xp.sin(dp)
-        g_cc = g_f * 0.5 * ((e1 + 1.0) * xp.cos(dm) + (e2 + 1.0) * xp.cos(dp))
-        # dF/dmu_k (row) and dF/dmu_l (column)
-        d_row = 0.5 * (-e1 * s_dm + e2 * s_dp)
-        d_col = 0.5 * (e1 * s_dm + e2 * s_dp)
-        g_mu = g_mu + (g_f * d_row).sum(1) + (g_f * d_col).sum(0)
-        g_cc = g_cc + xp.diag(-0.5 * g_a * big_a)
+        # the covariance in c_kl itself, and in mu_k (row) and mu_l (column)
+        g_cc = gs * (ep * xp.cos(dm) + em * xp.cos(dp))
+        g_mu = g_mu + (gs * (-p_ * s_dm + q_ * s_dp)).sum(1) + (gs * (p_ * s_dm + q_ * s_dp)).sum(0)
+        # ... and in v_k = c_kk through the factor e^{-v_k / 2} that the mean, the input-output
+        # covariance and every covariance of row or column k carry: d/dv_k = -1/2 of what carries it
+        carried = (g_mean * sin_mu + h * cos_mu) * big_a + 2.0 * (gs * cov).sum(1)
+        g_cc = g_cc + xp.diag(-0.5 * carried)
         return *from_backend((a.T @ g_mu, a.T @ g_cc @ a), use_np), None, None, None
 
 
@@ -288,10 +307,8 @@ def _trig_moments(
     ex = torch.exp(-0.5 * v)
     mean = amp * ex * torch.sin(mu)
     # E[sin p sin q] - E sin p E sin q = 0.5 e_p e_q [(e^c - 1) cos(p - q) - (e^-c - 1) cos(p + q)]
-    cov = (0.5 * (amp * ex)[:, None] * (amp * ex)[None, :]) * (
-        torch.expm1(cc) * torch.cos(mu[:, None] - mu[None, :])
-        - torch.expm1(-cc) * torch.cos(mu[:, None] + mu[None, :])
-    )
+    p_, q_, _, _, dm, dp = _trig_terms(torch, mu, cc, amp)
+    cov = p_ * torch.cos(dm) - q_ * torch.cos(dp)
     cov = 0.5 * (cov + cov.T)
     cio = a.T * (amp * ex * torch.cos(mu))[None, :]  # Stein: cov[x, y] = S E[dy/dx]
     return mean, cov, cio

@@ -41,7 +41,9 @@ class RBFPolicy(torch.nn.Module):
         in_cov = torch.as_tensor(in_cov, dtype=DTYPE)
         u_max = torch.as_tensor(u_max, dtype=DTYPE).reshape(-1)
         p, f = in_mean.shape[0], u_max.shape[0]
-        lc = torch.linalg.cholesky(in_cov + 1e-9 * torch.eye(p, dtype=DTYPE))
+        # jitter relative to the data on failure (a duplicated EMG channel at large units raised a raw
+        # torch LinAlgError out of the policy search)
+        lc = safe_cholesky(in_cov + 1e-9 * torch.eye(p, dtype=DTYPE))
         centres = in_mean + torch.randn(n_basis, p, generator=gen, dtype=DTYPE) @ lc.T
         targets = 0.1 * torch.randn(n_basis, f, generator=gen, dtype=DTYPE)
         log_ls = torch.zeros(f, p, dtype=DTYPE)

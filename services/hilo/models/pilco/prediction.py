@@ -116,7 +116,8 @@ def rollout(
     b > 0 is cautious; 0: the expected cost alone). The policy's alpha is solved once here; the dynamics
     posterior was factorised by the caller."""
     pol_post = policy.posterior()
-    m, s = m0, s0
+    # float64 throughout (a float32 start failed deep inside with "expected m1 and m2 to have the same dtype")
+    m, s = torch.as_tensor(m0, dtype=DTYPE), torch.as_tensor(s0, dtype=DTYPE)
     mz, sz = augment(spec, m, s)
     ms, ss, cs, sds = [m], [s], [], []
     for t in range(1, horizon + 1):
