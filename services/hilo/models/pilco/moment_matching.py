@@ -251,6 +251,12 @@ def _trig_terms(xp, mu, cc, amp):
     return p_, q_, ep, em, dm, dp
 
 
+#: Below this largest argument covariance the direct form, expm1(c) times e^lq, is finite (expm1
+#: overflows past ~709.78) and is used as it always was, so that results stay the same to the bit
+#: (policy searches land in other basins on rounding alone); above it the log-space form.
+_EXPM1_SAFE = 700.0
+
+
 class _TrigMoments(torch.autograd.Function):
     """`_trig_moments` with its gradient with respect to (m, s) written out: one autograd node instead of
     about thirty, for a block called twice per prediction step (angle augmentation and squashing).
@@ -266,11 +272,19 @@ class _TrigMoments(torch.autograd.Function):
         cc = a @ s @ a.T
         big_a = amp * xp.exp(-0.5 * xp.diagonal(cc))
         sin_mu, cos_mu = xp.sin(mu), xp.cos(mu)
-        p_, q_, ep, em, dm, dp = _trig_terms(xp, mu, cc, amp)
-        cov = p_ * xp.cos(dm) - q_ * xp.cos(dp)
-        cov = 0.5 * (cov + cov.T)
-        ctx.use_np = use_np
-        ctx.saved = (a, cc, big_a, sin_mu, cos_mu, dm, dp, p_, q_, ep, em, cov)
+        ctx.use_np, ctx.wide = use_np, bool(cc.max() > _EXPM1_SAFE)
+        if ctx.wide:
+            p_, q_, ep, em, dm, dp = _trig_terms(xp, mu, cc, amp)
+            cov = p_ * xp.cos(dm) - q_ * xp.cos(dp)
+            cov = 0.5 * (cov + cov.T)
+            ctx.saved = (a, cc, big_a, sin_mu, cos_mu, dm, dp, p_, q_, ep, em, cov)
+        else:
+            dm, dp = mu[:, None] - mu[None, :], mu[:, None] + mu[None, :]
+            e1, e2 = xp.expm1(cc), xp.expm1(-cc)
+            f = 0.5 * (e1 * xp.cos(dm) - e2 * xp.cos(dp))
+            cov = big_a[:, None] * big_a[None, :] * f
+            cov = 0.5 * (cov + cov.T)
+            ctx.saved = (a, cc, big_a, sin_mu, cos_mu, dm, dp, e1, e2, f)
         return from_backend((big_a * sin_mu, cov, a.T * (big_a * cos_mu)[None, :]), use_np)
 
     @staticmethod
@@ -278,7 +292,7 @@ class _TrigMoments(torch.autograd.Function):
     def backward(ctx, g_mean, g_cov, g_cio):
         use_np = ctx.use_np
         xp = np if use_np else torch
-        a, cc, big_a, sin_mu, cos_mu, dm, dp, p_, q_, ep, em, cov = ctx.saved
+        a, cc, big_a, sin_mu, cos_mu, dm, dp = ctx.saved[:7]
         # zeros_like: on the array's own device when xp is torch (CUDA)
         g_mean = xp.zeros_like(big_a) if g_mean is None else to_backend((g_mean,), use_np)[0]
         g_cov = xp.zeros_like(cc) if g_cov is None else to_backend((g_cov,), use_np)[0]
@@ -287,13 +301,27 @@ class _TrigMoments(torch.autograd.Function):
         g_mu = g_mean * big_a * cos_mu - h * big_a * sin_mu
         gs = 0.5 * (g_cov + g_cov.T)
         s_dm, s_dp = xp.sin(dm), xp.sin(dp)
-        # the covariance in c_kl itself, and in mu_k (row) and mu_l (column)
-        g_cc = gs * (ep * xp.cos(dm) + em * xp.cos(dp))
-        g_mu = g_mu + (gs * (-p_ * s_dm + q_ * s_dp)).sum(1) + (gs * (p_ * s_dm + q_ * s_dp)).sum(0)
-        # ... and in v_k = c_kk through the factor e^{-v_k / 2} that the mean, the input-output
-        # covariance and every covariance of row or column k carry: d/dv_k = -1/2 of what carries it
-        carried = (g_mean * sin_mu + h * cos_mu) * big_a + 2.0 * (gs * cov).sum(1)
-        g_cc = g_cc + xp.diag(-0.5 * carried)
+        if ctx.wide:
+            p_, q_, ep, em, cov = ctx.saved[7:]
+            # the covariance in c_kl itself, and in mu_k (row) and mu_l (column)
+            g_cc = gs * (ep * xp.cos(dm) + em * xp.cos(dp))
+            g_mu = g_mu + (gs * (-p_ * s_dm + q_ * s_dp)).sum(1) + (gs * (p_ * s_dm + q_ * s_dp)).sum(0)
+            # ... and in v_k = c_kk through the factor e^{-v_k / 2} that the mean, the input-output
+            # covariance and every covariance of row or column k carry: d/dv_k = -1/2 of what carries it
+            carried = (g_mean * sin_mu + h * cos_mu) * big_a + 2.0 * (gs * cov).sum(1)
+            g_cc = g_cc + xp.diag(-0.5 * carried)
+        else:
+            e1, e2, f = ctx.saved[7:]
+            g_a = g_mean * sin_mu + h * cos_mu
+            aa = big_a[:, None] * big_a[None, :]
+            g_a = g_a + 2.0 * (gs * f * big_a[None, :]).sum(1)
+            g_f = gs * aa
+            g_cc = g_f * 0.5 * ((e1 + 1.0) * xp.cos(dm) + (e2 + 1.0) * xp.cos(dp))
+            # dF/dmu_k (row) and dF/dmu_l (column)
+            d_row = 0.5 * (-e1 * s_dm + e2 * s_dp)
+            d_col = 0.5 * (e1 * s_dm + e2 * s_dp)
+            g_mu = g_mu + (g_f * d_row).sum(1) + (g_f * d_col).sum(0)
+            g_cc = g_cc + xp.diag(-0.5 * g_a * big_a)
         return *from_backend((a.T @ g_mu, a.T @ g_cc @ a), use_np), None, None, None
 
 
@@ -307,8 +335,14 @@ def _trig_moments(
     ex = torch.exp(-0.5 * v)
     mean = amp * ex * torch.sin(mu)
     # E[sin p sin q] - E sin p E sin q = 0.5 e_p e_q [(e^c - 1) cos(p - q) - (e^-c - 1) cos(p + q)]
-    p_, q_, _, _, dm, dp = _trig_terms(torch, mu, cc, amp)
-    cov = p_ * torch.cos(dm) - q_ * torch.cos(dp)
+    if bool(cc.detach().max() > _EXPM1_SAFE):
+        p_, q_, _, _, dm, dp = _trig_terms(torch, mu, cc, amp)
+        cov = p_ * torch.cos(dm) - q_ * torch.cos(dp)
+    else:
+        cov = (0.5 * (amp * ex)[:, None] * (amp * ex)[None, :]) * (
+            torch.expm1(cc) * torch.cos(mu[:, None] - mu[None, :])
+            - torch.expm1(-cc) * torch.cos(mu[:, None] + mu[None, :])
+        )
     cov = 0.5 * (cov + cov.T)
     cio = a.T * (amp * ex * torch.cos(mu))[None, :]  # Stein: cov[x, y] = S E[dy/dx]
     return mean, cov, cio
