@@ -116,9 +116,8 @@ def main(argv: list[str] | None = None) -> int:
 
         try:
             return int(getattr(importlib.import_module(module), func)(fixed + argv[len(name.split()) :]) or 0)
-        except (
-            DataNotFound
-        ) as e:  # the shared data absent or incomplete: the set-up's fault, said in one line
+        except DataNotFound as e:
+            # the shared data absent or incomplete: the set-up's fault, said in one line
             print(f"hilo {name}: {e}", file=sys.stderr)
             return 2
     # a group of two-word commands (`hilo bench`, `hilo eval --help`): its commands
