@@ -165,17 +165,25 @@ def test_sine_squash_of_a_very_wide_input_stays_finite(reference_path):
 @pytest.mark.parametrize("reference_path", [False, True])
 def test_the_log_space_sine_block_agrees_with_the_direct_form(reference_path, monkeypatch):
     """Below the overflow the direct form runs (results the same to the bit as before it); the
-    log-space form it hands over to past it agrees with it, values and gradients, where both hold."""
+    log-space form it hands over to past it agrees with it, values and gradients, where both hold:
+    for correlated arguments and for independent ones (exact zeros in their covariance, as the
+    policy's squashing of a diagonal input has: two clamps at c == 0 doubled the autograd path's
+    gradient there)."""
     from hilo.models.pilco import moment_matching as mm
     from hilo.models.pilco.implementation import reference_implementation
 
-    amp = torch.tensor([10.0, 3.0, 1.0], dtype=D64)
-    a = torch.tensor([[1.0, 0.0], [0.6, 0.8], [-0.3, 1.1]], dtype=D64)
-    ph = torch.tensor([0.3, -0.2, 1.0], dtype=D64)
+    mixed = torch.tensor([[1.0, 0.0], [0.6, 0.8], [-0.3, 1.1]], dtype=D64)
+    cases = [
+        (mixed, torch.tensor([[0.8, 0.2], [0.2, 0.5]], dtype=D64)),
+        (mixed, torch.diag(torch.tensor([0.8, 0.5], dtype=D64))),
+        (torch.eye(2, dtype=D64), torch.diag(torch.tensor([0.8, 0.5], dtype=D64))),
+    ]
 
-    def run():
+    def run(a, s0):
+        k = a.shape[0]
+        amp, ph = torch.linspace(10.0, 1.0, k, dtype=D64), torch.linspace(0.3, 1.0, k, dtype=D64)
         m = torch.tensor([0.4, -0.7], dtype=D64, requires_grad=True)
-        s = torch.tensor([[0.8, 0.2], [0.2, 0.5]], dtype=D64, requires_grad=True)
+        s = s0.clone().requires_grad_(True)
         if reference_path:
             with reference_implementation():
                 out = trig_moments(m, s, a, ph, amp)
@@ -185,11 +193,12 @@ def test_the_log_space_sine_block_agrees_with_the_direct_form(reference_path, mo
         (out[0].sum() + (w * out[1]).sum() + out[2].sum() ** 2).backward()
         return [o.detach() for o in out] + [m.grad, s.grad]
 
-    direct = run()
+    direct = [run(a, c) for a, c in cases]
     monkeypatch.setattr(mm, "_EXPM1_SAFE", -1.0)  # the log-space form throughout
-    wide = run()
-    for x, y in zip(direct, wide, strict=True):
-        assert torch.allclose(x, y, rtol=1e-10, atol=1e-12), (x, y)
+    wide = [run(a, c) for a, c in cases]
+    for d, w in zip(direct, wide, strict=True):
+        for x, y in zip(d, w, strict=True):
+            assert torch.allclose(x, y, rtol=1e-10, atol=1e-12), (x, y)
 
 
 def test_angle_augmentation_vs_monte_carlo():

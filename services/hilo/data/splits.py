@@ -17,7 +17,7 @@ runs a model on a subject it (or a model feeding it) trained on:
   several, the two longest included). The policy never trains on them or their subjects, and neither
   do the intention models, whose forecasts the planner uses on them.
 - `INTENTION_TEST`: further trials held out of the intention models, for their open-loop forecast
-  errors: the other walks of the following trials' subjects, and trials of three more labs.
+  errors: the other walks of the following trials' subjects, and trials of two more labs.
 
 The intention models report on both sets; `INTENTION_VAL` picks their epoch (subjects of neither).
 """

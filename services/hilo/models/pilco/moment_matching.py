@@ -232,9 +232,9 @@ def _scaled_expm1(xp, lq, c):
     overflow: expm1(c) alone overflows past c ~ 709 (an input variance a saturating policy or a long
     horizon's angle reaches) and, times an exp(lq) that underflowed, gave inf, then NaN. PILCO's gSin
     works in this log space too. c >= 0 takes exp(lq + c) (1 - e^-c), c < 0 exp(lq) expm1(c): both
-    exact, neither cancels, and the clamps keep autograd off the branch not taken."""
+    exact, neither cancels, and the clamp keeps autograd off the branch not taken."""
     cp = xp.clip(c, 0.0, None) if xp is np else torch.clamp(c, min=0.0)
-    cn = xp.clip(c, None, 0.0) if xp is np else torch.clamp(c, max=0.0)
+    cn = c - cp  # not a second clamp: at c == 0 both would pass the gradient, doubling it
     return xp.exp(lq + cp) * -xp.expm1(-cp) + xp.exp(lq) * xp.expm1(cn)
 
 
