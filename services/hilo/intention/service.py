@@ -211,7 +211,6 @@ class Intention(Service):
         del self.tick_ms[:-2000]
 
     def health_state(self) -> tuple[int, str]:
-        p99 = float(np.percentile(self.tick_ms, 99)) if self.tick_ms else float("nan")
         # what the forecasts rest on: it read OK while every state in said the user was lost
         if self._last_input is None:
             return m.health_pb2.SERVICE_STATE_STARTING, "no human state yet"
@@ -220,6 +219,7 @@ class Intention(Service):
             return m.health_pb2.SERVICE_STATE_DEGRADED, f"no human state for {since:.1f} s"
         if self._input_lost:
             return m.health_pb2.SERVICE_STATE_DEGRADED, "the user is lost: forecasts say so, none predicted"
+        p99 = float(np.percentile(self.tick_ms, 99)) if self.tick_ms else float("nan")
         return (
             m.health_pb2.SERVICE_STATE_OK,
             f"humim v{self.versions['humim']}, coupling v{self.versions['coupling']}, p99 {p99:.2f} ms",

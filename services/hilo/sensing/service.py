@@ -174,20 +174,19 @@ class Sensing(Service):
         return msg
 
     def health_state(self) -> tuple[int, str]:
+        dropped = {k: v for k, v in self.counters.dropped.items() if k.startswith("bad_scan")}
         if not self.tick_ms:  # no scan tracked yet: none arrived, or every one was dropped
-            dropped = sum(v for k, v in self.counters.dropped.items() if k.startswith("bad_scan"))
             if dropped:
                 return (
                     m.health_pb2.SERVICE_STATE_DEGRADED,
-                    f"every scan dropped so far ({dropped}): see dropped",
+                    f"every scan dropped so far ({sum(dropped.values())}): see dropped",
                 )
             return m.health_pb2.SERVICE_STATE_STARTING, "no scan yet"
-        p99 = float(np.percentile(self.tick_ms, 99)) if self.tick_ms else float("nan")
         since = time.monotonic() - self._last_tracked
         if since > self.config.scan_stale_s:
-            dropped = {k: v for k, v in self.counters.dropped.items() if k.startswith("bad_scan")}
             why = f" (dropped so far: {dropped})" if dropped else ""
             return m.health_pb2.SERVICE_STATE_DEGRADED, f"no scan tracked for {since:.1f} s{why}"
+        p99 = float(np.percentile(self.tick_ms, 99))
         detail = f"{'lost' if self.lost else 'tracking'}; per scan p99 {p99:.2f} ms"
         state = m.health_pb2.SERVICE_STATE_DEGRADED if self.lost else m.health_pb2.SERVICE_STATE_OK
         return state, detail

@@ -48,7 +48,6 @@ import subprocess
 import sys
 import threading
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -282,19 +281,21 @@ def _check_manifest(man: Manifest) -> None:
             del deps[n]
 
 
+def _config_args(command: list[str]) -> tuple[str | None, list[str]]:
+    """A hilo service command's --config file and --set overrides, as the service reads them."""
+    path = command[command.index("--config") + 1] if "--config" in command[:-1] else None
+    return path, [command[k + 1] for k, a in enumerate(command[:-1]) if a == "--set"]
+
+
 def _own_zenoh_config(command: list[str]) -> bool:
     """Whether a hilo service command sets a Zenoh config other than the default peer one, by --set or
     in its --config file's [bus] table: the launcher's bus does not meet it there."""
-    value = None
-    if "--config" in command[:-1]:
-        try:
-            with open(command[command.index("--config") + 1], "rb") as f:
-                value = tomllib.load(f).get("bus", {}).get("zenoh_config")
-        except (OSError, tomllib.TOMLDecodeError):
-            pass  # the service itself reports an unreadable config
-    for k, a in enumerate(command[:-1]):
-        if a == "--set" and command[k + 1].split("=", 1)[0].strip() == "bus.zenoh_config":
-            value = command[k + 1].split("=", 1)[1].strip().strip("'\"")
+    path, sets = _config_args(command)
+    try:
+        data = configlib.apply_overrides(configlib.read_toml(path) if path else {}, sets)
+    except configlib.ConfigError:
+        return False  # the service itself reports an unreadable config
+    value = data.get("bus", {}).get("zenoh_config")
     return value is not None and value != BusConfig.zenoh_config
 
 
@@ -536,9 +537,7 @@ class Launcher:
                     continue
                 from hilo.drive.service import DriveServiceConfig  # only for manifests with a drive
 
-                args = c.spec.command[1:]
-                path = args[args.index("--config") + 1] if "--config" in args[:-1] else None
-                sets = [args[k + 1] for k, a in enumerate(args[:-1]) if a == "--set"]
+                path, sets = _config_args(c.spec.command[1:])
                 try:
                     cfg = configlib.load(DriveServiceConfig, path, sets)
                 except configlib.ConfigError as e:
