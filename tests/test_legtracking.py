@@ -23,6 +23,7 @@ from hilo.algorithms.legtracking.synth import (
     to_sensor,
     walking_legs,
 )
+from hilo.algorithms.legtracking.tracker import pair_cost, pair_legs
 
 REAL = ScanGeometry(angle_min=-0.6013, angle_increment=0.0061359, n_beams=245, range_min=0.02, range_max=5.6)
 HOKUYO = ScanGeometry.hokuyo_ubg04lx()
@@ -68,6 +69,20 @@ def test_nan_beams_are_no_returns_not_splits():
     seg = segments(HOKUYO, r)
     assert len(seg) == 2
     assert (LegClassifier()(seg) > 0.5).all()
+
+
+def test_legs_with_a_run_of_empty_beams_between_them_are_two_segments():
+    """Two people's legs side by side at 1.3 m, 0.12 m of free space between their surfaces: the
+    jump between their edge returns (0.12 m) is under the threshold grown for dropouts inside one
+    leg, but the 14 beams that went through between them say it is not one leg (they were one
+    segment, which the leg tracker took for the user's leg and drifted after)."""
+    centres = np.array([[1.3, 0.1], [1.3, 0.35]])
+    r = legs_at(HOKUYO, centres)
+    gap = np.diff(np.flatnonzero(np.isfinite(r))).max() - 1
+    assert gap > SegmentationConfig().max_skipped_beams
+    seg = segments(HOKUYO, r)
+    assert len(seg) == 2
+    assert np.allclose(np.sort(seg.centroid[:, 1]), centres[:, 1], atol=0.02)
 
 
 def test_a_wall_is_not_a_leg():
@@ -164,6 +179,74 @@ def test_the_rollator_takes_back_its_user_after_a_loss_but_not_a_passer_by():
         tr, lambda k: user if k < 20 else (np.zeros((0, 2)) if k < 20 + n_gone else back), 20 + n_gone + 10
     )
     assert est[-1].found and est[-1].reacquisitions_count == 1
+
+
+def _walking_pair(t, user_y, beside_m, phase, dist=0.7):
+    """Laser-frame leg centres of a user walking toward the laser (which moves with them) and, beside
+    them by beside_m, a companion walking at the same pace, `phase` of a stride out of step."""
+    p = WalkParams(stride_m=1.0, cadence_hz=0.9, step_width_m=0.2)
+    speed = p.stride_m * p.cadence_hz
+
+    def sensor(leg, y):
+        return np.stack([dist - (leg[:, 0] - speed * t), y - leg[:, 1]], axis=1)
+
+    a, b = walking_legs(p, t)
+    a2, b2 = walking_legs(p, t + phase / p.cadence_hz)
+    ahead = 0.5 * ((a2[:, 0] + b2[:, 0]) - (a[:, 0] + b[:, 0]))[:, None] * np.array([1.0, 0.0])
+    legs = [sensor(a, user_y), sensor(b, user_y), sensor(a2, user_y + beside_m) + ahead]
+    legs.append(sensor(b2, user_y + beside_m) + ahead)
+    com = np.stack([dist - (0.5 * (a[:, 0] + b[:, 0]) - speed * t), np.full(t.size, user_y)], axis=1)
+    return np.stack(legs, axis=1), com
+
+
+@pytest.mark.parametrize(
+    "user_y,beside_m,phase",
+    [
+        (0.0, 0.5, 0.0),
+        (0.1, 0.5, 0.0),
+        (0.0, -0.55, 0.0),
+        (-0.1, 0.45, 0.0),
+        (0.0, 0.45, 0.5),
+        (0.1, 0.6, 0.0),
+    ],
+)
+def test_a_companion_walking_beside_the_user_is_not_taken_for_one_of_their_legs(user_y, beside_m, phase):
+    """The rollator's user and someone walking with them 0.45-0.6 m beside, in step (or half a stride
+    out of it): tracking starts on the user's two legs and stays on them. It had paired the user's
+    nearer leg with the companion's nearest the front (in step their legs stand 0.5 m apart across,
+    the user's own 0.54 m apart along the walk), or taken the companion whole when one of their legs was
+    half hidden, and put the CoM 0.2-0.5 m off, between the two people."""
+    dt = 0.028
+    t = np.arange(0.0, 5.0, dt)
+    legs, com = _walking_pair(t, user_y, beside_m, phase)
+    tr = PersonTracker(HOKUYO, TrackerConfig.rollator())
+    rng = np.random.default_rng(0)
+    err = []
+    for k in range(t.size):
+        e = tr.update(raycast_circles(HOKUYO, legs[k], R_LEG, 0.005, rng), k * dt)
+        if k >= 10:
+            assert e.found, k
+            err.append(math.hypot(e.x - com[k, 0], e.y - com[k, 1]))
+    assert np.median(err) < 0.07 and max(err) < 0.15, (np.median(err), max(err))
+
+
+def test_pairing_legs_into_people():
+    """pair_legs: two people standing side by side, their inner legs 0.25 m apart, are two pairs;
+    one walking in step beside the other, each pair staggered 0.5 m along the line of sight, too; a
+    leg with no partner in reach stays alone; and a group too large for the exact search is paired
+    greedily, cheapest first."""
+    side_by_side = np.array([[0.8, -0.1], [0.8, 0.1], [0.8, 0.35], [0.8, 0.55]])
+    assert pair_legs(side_by_side, 0.6, 0.5, 0.3) == [(0, 1), (2, 3)]
+    in_step = np.array([[0.7, -0.1], [1.2, 0.1], [0.7, 0.4], [1.2, 0.6]])
+    assert pair_legs(in_step, 0.6, 0.5, 0.3) == [(0, 1), (2, 3)]
+    assert pair_legs(np.array([[0.8, 0.0], [0.8, 0.2], [2.0, 1.0]]), 0.6, 0.5, 0.3) == [(0, 1)]
+    assert pair_legs(np.array([[0.8, 0.0]]), 0.6, 0.5, 0.3) == []
+    # across the line of sight a pair costs its distance; along it, half of it
+    assert pair_cost(np.array([1.0, 0.0]), np.array([1.0, 0.3]), 0.5) == pytest.approx(0.3, abs=0.01)
+    assert pair_cost(np.array([1.0, 0.0]), np.array([1.4, 0.0]), 0.5) == pytest.approx(0.2)
+    row = np.stack([np.full(10, 0.8), 0.15 * np.arange(10)], axis=1)  # 10 legs in one group
+    pairs = pair_legs(row, 0.6, 0.5, 0.3)
+    assert len(pairs) == 5 and sorted(i for p in pairs for i in p) == list(range(10))
 
 
 def test_bad_scans_are_dropped_and_counted_state_intact():

@@ -84,7 +84,9 @@ def segment_scan(
     thr = cfg.jump_min_m + cfg.jump_beam_factor * rmin * angle_increment * np.minimum(
         skipped - 1, cfg.max_skipped_beams
     )
-    brk = np.flatnonzero(jump > thr) + 1
+    # More beams without return between two returns than one leg's dropouts: free space lies between
+    # them, however close their ends (two people's legs 0.12 m apart across 14 empty beams were one).
+    brk = np.flatnonzero((jump > thr) | (skipped - 1 > cfg.max_skipped_beams)) + 1
     start = np.concatenate(([0], brk))
     stop = np.concatenate((brk, [n_pts]))
     n = stop - start

@@ -3,9 +3,9 @@
 Pipeline per scan: validate -> project to points -> jump-distance segments -> leg probability per
 segment -> (tracking) gate around the predicted person, assign segments to the two leg tracks
 (two legs / both legs in one merged segment / one leg, the other occluded), measure the person from
-the legs' points, Kalman-update the CoM [x, y, vx, vy] and each leg; (searching or lost) find the
-person-like leg pair nearest the front inside the init region (or near where the user was lost),
-confirm it over a few scans, then track. Gait analysis runs on the tracked legs.
+the legs' points, Kalman-update the CoM [x, y, vx, vy] and each leg; (searching or lost) pair the
+leg segments into people, find the pair nearest the front inside the init region (or near where the
+user was lost), confirm it over a few scans, then track. Gait analysis runs on the tracked legs.
 
 Frame: the laser frame (x ahead, y left). With odometry deltas the filters are carried into each new
 sensor frame and the velocities are world velocities expressed in the laser frame; without, they are
@@ -62,6 +62,14 @@ class TrackerConfig:
     leg_prob_track: float = 0.1
     # Two leg segments further apart than this are not one person (a long stride at knee height ~0.6 m).
     max_leg_separation_m: float = 0.6
+    # Which legs go together when a track starts (`pair_legs`): a person's two legs lie apart mostly
+    # along the line of sight (the user walks toward or away from the laser, and a stride staggers the
+    # legs by up to ~0.5 m) and little across it (a step width of 0.1-0.3 m), so the along part of a
+    # pair's distance counts pair_along_weight of it, and each leg-like segment left without a partner
+    # costs unpaired_leg_cost_m. Taking every pair within max_leg_separation_m, a companion walking in
+    # step 0.45-0.6 m beside the user had the user's nearer leg and theirs taken for one person.
+    pair_along_weight: float = 0.5
+    unpaired_leg_cost_m: float = 0.3
     # A single segment at least this wide is both legs merged (one leg is 0.08-0.16 m wide at the laser).
     merged_min_width_m: float = 0.2
     # Scans a new candidate must persist before it becomes the user (rejects one-scan clutter).
@@ -519,12 +527,14 @@ class PersonTracker:
             return out
         c = seg.centroid[legs]
         n = seg.n[legs].astype(np.float64)
-        if legs.size >= 2:
-            dd = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
-            ii, jj = np.nonzero(np.triu(dd <= cfg.max_leg_separation_m, 1))
-            for i, j in zip(ii.tolist(), jj.tolist(), strict=True):
+        for i, j in pair_legs(c, cfg.max_leg_separation_m, cfg.pair_along_weight, cfg.unpaired_leg_cost_m):
+            # where the track will measure the person: weighted by the legs' returns, a partly hidden
+            # companion's pair sat nearer the front than the user's whole one
+            if cfg.position_estimator == "points":
                 p = (c[i] * n[i] + c[j] * n[j]) / (n[i] + n[j])
-                out.append((p, 0.0, [int(legs[i]), int(legs[j])], False))
+            else:
+                p = 0.5 * (c[i] + c[j])
+            out.append((p, 0.0, [int(legs[i]), int(legs[j])], False))
         wide = seg.width[legs] >= cfg.merged_min_width_m
         for i in np.flatnonzero(wide).tolist():
             out.append((c[i].copy(), 0.05, [int(legs[i])], False))
@@ -637,6 +647,94 @@ class PersonTracker:
             dropped_count=self.validator.stats.dropped_count,
             reacquisitions_count=self.reacquisitions,
         )
+
+
+def pair_cost(a: np.ndarray, b: np.ndarray, along_weight: float) -> float:
+    """How unlike one person's two legs a pair of leg points is (m): their distance with its part along
+    the line of sight from the laser to their midpoint weighted by along_weight."""
+    mid = 0.5 * (a + b)
+    r = float(np.hypot(*mid))
+    u = mid / r if r > 1e-9 else np.array([1.0, 0.0])
+    d = b - a
+    along = float(d @ u)
+    across = float(d[0] * -u[1] + d[1] * u[0])
+    return math.hypot(along_weight * along, across)
+
+
+#: Above this many legs in one group of mutually reachable legs the pairing is greedy, not exhaustive.
+_EXACT_PAIRING_MAX = 8
+
+
+def pair_legs(
+    centres: np.ndarray, max_separation_m: float, along_weight: float, unpaired_cost_m: float
+) -> list[tuple[int, int]]:
+    """The leg points as people: the pairing of legs (each in at most one pair, partners within
+    max_separation_m) of least total `pair_cost`, each leg left alone costing unpaired_cost_m. Exact
+    within each group of legs linked by possible pairs (a scan's groups hold a few legs each), greedy
+    cheapest-first in a group larger than _EXACT_PAIRING_MAX."""
+    n = len(centres)
+    if n < 2:
+        return []
+    c = np.asarray(centres, dtype=np.float64)
+    dd = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
+    cost: dict[tuple[int, int], float] = {}
+    for i, j in zip(*np.nonzero(np.triu(dd <= max_separation_m, 1)), strict=True):
+        k = pair_cost(c[i], c[j], along_weight)
+        if k < 2 * unpaired_cost_m:  # otherwise leaving both alone is cheaper
+            cost[(int(i), int(j))] = k
+    partners: dict[int, list[int]] = {}
+    for i, j in cost:
+        partners.setdefault(i, []).append(j)
+        partners.setdefault(j, []).append(i)
+    out: list[tuple[int, int]] = []
+    seen: set[int] = set()
+    for start in sorted(partners):
+        if start in seen:
+            continue
+        group, todo = [], [start]  # the legs linked to `start` through possible pairs
+        seen.add(start)
+        while todo:
+            i = todo.pop()
+            group.append(i)
+            for j in partners[i]:
+                if j not in seen:
+                    seen.add(j)
+                    todo.append(j)
+        edges = sorted((k, p) for p, k in cost.items() if p[0] in group)
+        if len(group) > _EXACT_PAIRING_MAX:
+            used: set[int] = set()
+            for _, (i, j) in edges:
+                if i not in used and j not in used:
+                    used |= {i, j}
+                    out.append((i, j))
+            continue
+        out.extend(_best_pairing(sorted(group), cost, unpaired_cost_m)[1])
+    return sorted(out)
+
+
+def _best_pairing(legs: list[int], cost: dict[tuple[int, int], float], unpaired: float):
+    """(total cost, pairs) of the cheapest pairing of `legs` (sorted): the first leg alone or with each
+    partner it may have, the rest the same way, each remainder solved once (2^n remainders at most)."""
+    memo: dict[tuple[int, ...], tuple[float, list[tuple[int, int]]]] = {}
+
+    def best(rest: tuple[int, ...]) -> tuple[float, list[tuple[int, int]]]:
+        if not rest:
+            return 0.0, []
+        if rest in memo:
+            return memo[rest]
+        first, others = rest[0], rest[1:]
+        total, pairs = best(others)
+        out = (total + unpaired, pairs)  # `first` alone
+        for j in others:
+            k = cost.get((first, j))
+            if k is not None:
+                total, pairs = best(tuple(x for x in others if x != j))
+                if total + k < out[0]:
+                    out = (total + k, [(first, j), *pairs])
+        memo[rest] = out
+        return out
+
+    return best(tuple(legs))
 
 
 def _wrap(a):
