@@ -347,6 +347,28 @@ def test_eval_following_pools_seeds_and_lists_each(shared_data, json_line):
     assert one["metrics"]["kinematic"]["position_rmse_m"] == pytest.approx(s0)
 
 
+def test_eval_following_states_each_verdict_with_its_interval(shared_data, json_line, capsys):
+    """policy_mpc against each baseline run, per profile and column: the ratio of the table's own
+    RMSEs, its bootstrap interval over the walks, and the verdict, in the text and the run record."""
+    from hilo.data.paths import data_path
+    from hilo.planner.eval_following import main
+
+    walking = data_path("walking", "pelvis_csv")
+    args = ["--walking", str(walking), "--modes", "policy_mpc", "kinematic", "--max-seconds", "2"]
+    assert main([*args, "--json"]) == 0
+    out = json_line()
+    cells = out["run"]["comparison"]["normal"]["kinematic"]
+    for metric, mine in out["metrics"]["policy_mpc"].items():
+        assert cells[metric]["ratio"] == pytest.approx(mine / out["metrics"]["kinematic"][metric])
+        lo, hi = cells[metric]["ci95"]
+        assert lo <= cells[metric]["ratio"] <= hi
+        assert cells[metric]["verdict"] in ("win", "clear win", "loss", "clear loss", "tie")
+    assert "imitation" not in out["run"]["comparison"]["normal"]  # not run
+    assert main(args) == 0
+    won = sum(c["ratio"] < 1.0 for c in cells.values())
+    assert f"policy_mpc beats kinematic in {won} of 4 cells" in capsys.readouterr().out
+
+
 def test_eval_following_scores_against_the_swaying_reference_when_asked(shared_data, json_line):
     """`--swaying-reference`: the same closed loops scored against the reference rollator that turns
     with the pelvis's sway (the walking direction its instantaneous velocity), not the sway-free

@@ -41,6 +41,7 @@ from hilo.algorithms.walker_world.profiles import PROFILES, ProfileConfig
 from hilo.algorithms.walker_world.reference import ReferenceConfig
 from hilo.algorithms.walker_world.user import user_from_trajectory
 from hilo.algorithms.walker_world.world import WalkerWorld, WorldConfig
+from hilo.planner import comparison as C
 from hilo.planner import demonstrations as D
 from hilo.planner.gains import KINEMATIC_FILE, load_kinematic_gains
 from hilo.planner.standins import FLAG_FORECAST, FLAG_TRACKER, NoisyTruthTracker, cv_forecast, stride_coupling
@@ -489,6 +490,27 @@ def _table(metrics: dict) -> str:
     return format_table(rows, ["method", *METRICS])
 
 
+def _comparison_text(comparison: dict, n_walks: int, n_seeds: int) -> list[str]:
+    from hilo.core.report import format_table
+
+    rows = C.table_rows(comparison)
+    both = [
+        all(cells[metric]["ratio"] < 1.0 for cells in by_baseline.values())
+        for by_baseline in comparison.values()
+        for metric in METRICS
+    ]
+    counts = C.tally(comparison)
+    against = " and ".join(next(iter(comparison.values())))
+    return [
+        f"policy_mpc's RMSE over each baseline's, per profile: ratio [95 % interval, paired bootstrap over "
+        f"the {n_walks} walks with their {n_seeds} seed(s)] verdict (clear: the interval on that side of 1):",
+        format_table(rows, ["profile", "against", *METRICS]),
+        f"policy_mpc beats {against} in {sum(both)} of {len(both)} cells (profile x column); against "
+        f"each apart: {counts.get('clear win', 0)} clear wins, {counts.get('win', 0)} wins, "
+        f"{counts.get('loss', 0)} losses, {counts.get('clear loss', 0)} clear losses",
+    ]
+
+
 def main(argv: list[str] | None = None) -> int:
     from hilo.core.report import emit, run_info
 
@@ -680,6 +702,11 @@ def main(argv: list[str] | None = None) -> int:
     if len(profiles) > 1:
         for p in profiles:
             lines += ["", f"profile {p}:", _table(by_profile[p])]
+    # the target's verdicts with their uncertainty: which lost cells are more than the walks' spread
+    walk_of = [i for _ in seeds for i in range(len(sources))]
+    comparison = C.compare(res, walk_of)
+    if comparison:
+        lines += ["", *_comparison_text(comparison, len(sources), len(seeds))]
     files = sorted({str(s.file) for s in sources})
     # ... and what the numbers turn on besides the walks: the weights, the kinematic gains, the planner
     # and drive settings (two runs with other policies printed the same run block)
@@ -709,6 +736,7 @@ def main(argv: list[str] | None = None) -> int:
         walks=[s.name for s in sources],
         per_seed={str(k): v for k, v in per_seed.items()},
         by_profile=by_profile,
+        comparison=comparison,
         planner_tick=tick,
         wall_s=wall,
     )
