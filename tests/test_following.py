@@ -430,6 +430,33 @@ def test_tune_mpc_weighs_walking_and_ethucy_alike(shared_data, monkeypatch):
         ef.tune_mpc(policy, base, objective="mean", **kw)
 
 
+def test_tune_kinematic_runs_training_tracks_under_every_profile_at_full_length(shared_data, monkeypatch):
+    """--tune-kinematic scores each gain setting on walking and ETH/UCY training walks alike, each
+    under every profile and as long as Table II runs them (30 s): on one straight 12 s track under
+    one profile it chose gains that lost held-out ETH/UCY users. It keeps the setting of least
+    objective. The closed loop is replaced by a stand-in whose errors fall with k_bearing."""
+    import numpy as np
+
+    from hilo.algorithms.walker_world.profiles import PROFILES
+    from hilo.planner import eval_following as ef
+
+    calls = []
+
+    def fake_loop(traj, profile, planner, seed, max_s):
+        g = planner.config.kinematic
+        calls.append((profile, max_s, g))
+        e = np.full(10, 1.0 / (1.0 + g.k_bearing) + 0.01 * g.k_heading)
+        return ef.Run(e, e, e, e, np.zeros(10))
+
+    monkeypatch.setattr(ef, "closed_loop", fake_loop)
+    res = ef.tune_kinematic(progress=False)
+    tracks = [w for w in res["training_walks"] if ":" in w]  # ETH/UCY names: scene:ped:frame
+    assert len(tracks) == 3 * len(PROFILES) and {w.rsplit("@", 1)[1] for w in tracks} == set(PROFILES)
+    assert {m for _, m, _ in calls} == {30.0} and res["max_s_per_walk"] == 30.0
+    assert res["gains"]["k_bearing"] == max(res["grid"]["k_bearing"])
+    assert res["gains"]["k_heading"] == min(res["grid"]["k_heading"])
+
+
 def test_training_subset_can_run_every_track_under_every_profile(shared_data):
     from hilo.planner.eval_following import PROFILES, training_subset
 

@@ -23,7 +23,7 @@ from hilo.algorithms.legtracking.synth import (
     to_sensor,
     walking_legs,
 )
-from hilo.algorithms.legtracking.tracker import pair_cost, pair_legs
+from hilo.algorithms.legtracking.tracker import pair_cost, pair_penalties
 
 REAL = ScanGeometry(angle_min=-0.6013, angle_increment=0.0061359, n_beams=245, range_min=0.02, range_max=5.6)
 HOKUYO = ScanGeometry.hokuyo_ubg04lx()
@@ -230,23 +230,68 @@ def test_a_companion_walking_beside_the_user_is_not_taken_for_one_of_their_legs(
     assert np.median(err) < 0.07 and max(err) < 0.15, (np.median(err), max(err))
 
 
-def test_pairing_legs_into_people():
-    """pair_legs: two people standing side by side, their inner legs 0.25 m apart, are two pairs;
-    one walking in step beside the other, each pair staggered 0.5 m along the line of sight, too; a
-    leg with no partner in reach stays alone; and a group too large for the exact search is paired
-    greedily, cheapest first."""
+def test_pair_penalties_prefer_the_pairing_that_explains_every_leg():
+    """Two people standing side by side, their inner legs 0.25 m apart: their own pairs cost nothing,
+    the inner legs taken for one person cost what leaving the outer two alone adds. The same walking in
+    step, each pair staggered 0.5 m along the line of sight. A leg out of reach pairs with none, and a
+    group too large for the exact search penalises no pair."""
     side_by_side = np.array([[0.8, -0.1], [0.8, 0.1], [0.8, 0.35], [0.8, 0.55]])
-    assert pair_legs(side_by_side, 0.6, 0.5, 0.3) == [(0, 1), (2, 3)]
+    pen = pair_penalties(side_by_side, 0.6, 0.5, 0.3)
+    assert pen[(0, 1)] == pytest.approx(0.0) and pen[(2, 3)] == pytest.approx(0.0)
+    assert pen[(1, 2)] > 0.2
     in_step = np.array([[0.7, -0.1], [1.2, 0.1], [0.7, 0.4], [1.2, 0.6]])
-    assert pair_legs(in_step, 0.6, 0.5, 0.3) == [(0, 1), (2, 3)]
-    assert pair_legs(np.array([[0.8, 0.0], [0.8, 0.2], [2.0, 1.0]]), 0.6, 0.5, 0.3) == [(0, 1)]
-    assert pair_legs(np.array([[0.8, 0.0]]), 0.6, 0.5, 0.3) == []
+    pen = pair_penalties(in_step, 0.6, 0.5, 0.3)
+    assert pen[(0, 1)] == pytest.approx(0.0) and pen[(2, 3)] == pytest.approx(0.0)
+    assert pen[(0, 2)] > 0.2 and pen[(1, 3)] > 0.2
+    assert set(pair_penalties(np.array([[0.8, 0.0], [0.8, 0.2], [2.0, 1.0]]), 0.6, 0.5, 0.3)) == {(0, 1)}
+    assert pair_penalties(np.array([[0.8, 0.0]]), 0.6, 0.5, 0.3) == {}
     # across the line of sight a pair costs its distance; along it, half of it
     assert pair_cost(np.array([1.0, 0.0]), np.array([1.0, 0.3]), 0.5) == pytest.approx(0.3, abs=0.01)
     assert pair_cost(np.array([1.0, 0.0]), np.array([1.4, 0.0]), 0.5) == pytest.approx(0.2)
     row = np.stack([np.full(10, 0.8), 0.15 * np.arange(10)], axis=1)  # 10 legs in one group
-    pairs = pair_legs(row, 0.6, 0.5, 0.3)
-    assert len(pairs) == 5 and sorted(i for p in pairs for i in p) == list(range(10))
+    assert set(pair_penalties(row, 0.6, 0.5, 0.3).values()) == {0.0}
+
+
+def test_a_leg_like_post_behind_the_user_gives_the_leg_back_once_left_behind():
+    """A user standing 0.7 m from the rollator's laser, a leg-like post 0.2 m behind and 0.17 m beside
+    their left leg (a chair they rose from, say): in one still scan the post and that leg look as much
+    like one person's legs as the user's own do (0.3 m apart across the line of sight), and are taken. Once the rollator and its user leave the post behind, the track is on the user's own
+    legs again: within 3 s. (A companion walking beside the user, whom that choice protects against,
+    stays beside them.)"""
+    user = np.array([[0.7, -0.15], [0.7, 0.15]])
+    tr = PersonTracker(HOKUYO, TrackerConfig.rollator())
+    rng = np.random.default_rng(0)
+    for k in range(110):
+        t = k * 0.028
+        post = np.array([[0.9 + 0.6 * max(t - 0.3, 0.0), 0.32]])
+        e = tr.update(raycast_circles(HOKUYO, np.vstack([user, post]), R_LEG, 0.005, rng), t)
+    assert e.found and math.hypot(e.x - 0.7, e.y) < 0.05
+    assert e.left_leg is not None and e.right_leg is not None
+    assert np.allclose(sorted([e.left_leg.y, e.right_leg.y]), [-0.15, 0.15], atol=0.05)
+
+
+def test_dropouts_inside_a_near_leg_do_not_split_it():
+    """Five beams without return in the middle of a leg 0.6 m from the laser (2 cm of it): one leg,
+    not two (counted in beams, the gap had split it, and the tracker took the halves for the user)."""
+    centres = np.array([[0.6, -0.11], [0.6, 0.11]])
+    r = legs_at(HOKUYO, centres)
+    hit = np.flatnonzero(np.isfinite(r))
+    first = hit[hit < np.flatnonzero(np.isfinite(r))[len(hit) // 2]]
+    mid = first[len(first) // 2]
+    r[mid - 2 : mid + 3] = np.nan
+    seg = segments(HOKUYO, r)
+    assert len(seg) == 2
+    found = []
+    for gap in (False, True):  # the same scans with and without the dropouts
+        tr = PersonTracker(HOKUYO, TrackerConfig.rollator())
+        rng = np.random.default_rng(0)
+        for k in range(8):
+            r = raycast_circles(HOKUYO, centres, R_LEG, 0.005, rng)
+            if gap:
+                r[mid - 2 : mid + 3] = np.nan
+            e = tr.update(r, k * 0.028)
+        found.append((e.found, e.x, e.y))
+    assert found[1][0] and math.hypot(found[1][1] - found[0][1], found[1][2] - found[0][2]) < 0.01
 
 
 def test_bad_scans_are_dropped_and_counted_state_intact():

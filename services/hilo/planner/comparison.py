@@ -7,7 +7,7 @@ held-out table, whether policy_mpc would still win on other walks like these, is
 walks. The modes are paired: a resample takes the same walks for both, and each side is pooled over
 every tick of its runs, as the table is. A cell is a `win` or a `loss` by its ratio, and `clear` when
 its whole interval lies on that side of 1; with 5 walks an interval is wide, so a cell lost by 0.1 %
-reads as what it is. Pure numpy, no bus."""
+reads as what it is, and with fewer than MIN_WALKS walks there is none. Pure numpy, no bus."""
 
 from __future__ import annotations
 
@@ -24,13 +24,18 @@ FIELDS = {
 }
 
 
+#: Fewer walks than this give no interval (with one, every draw is that walk: a zero-width interval
+#: that would call a 0.1 % loss clear). With 3, the interval is little more than the range of the
+#: walks' own ratios.
+MIN_WALKS = 3
+
+
 def _sums(runs: Sequence, walk_of: Sequence[int], n_walks: int, field: str) -> tuple[np.ndarray, np.ndarray]:
     """Per walk: the sum of squared errors and the tick count over its runs."""
     sq = np.zeros(n_walks)
     n = np.zeros(n_walks)
     for r, w in zip(runs, walk_of, strict=True):
-        e = np.asarray(getattr(r, field), dtype=np.float64)
-        e = e[np.isfinite(e)]
+        e = np.asarray(getattr(r, field), dtype=np.float64)  # as the table pools it: a NaN stays NaN
         sq[w] += float(e @ e)
         n[w] += e.size
     return sq, n
@@ -54,9 +59,11 @@ def rmse_ratio(
     wk = [index[w] for w in walk_of]
     a_sq, a_n = _sums(runs, wk, len(walks), field)
     b_sq, b_n = _sums(baseline_runs, wk, len(walks), field)
-    if a_n.sum() == 0 or b_n.sum() == 0 or b_sq.sum() == 0:
+    if a_n.sum() == 0 or b_n.sum() == 0 or not b_sq.sum() > 0 or not np.isfinite(a_sq.sum()):
         return {"ratio": float("nan"), "ci95": [float("nan"), float("nan")]}
     ratio = float(np.sqrt(a_sq.sum() / a_n.sum()) / np.sqrt(b_sq.sum() / b_n.sum()))
+    if len(walks) < MIN_WALKS:  # every draw would be the same walk(s): no interval to speak of
+        return {"ratio": ratio, "ci95": [float("nan"), float("nan")]}
     rng = np.random.default_rng(seed)
     draw = rng.integers(0, len(walks), size=(n_boot, len(walks)))
     num = np.sqrt(a_sq[draw].sum(1) / np.maximum(a_n[draw].sum(1), 1))
@@ -74,7 +81,7 @@ def verdict(cell: Mapping) -> str:
     if not np.isfinite(r):
         return "n/a"
     if r < 1.0:
-        return "clear win" if hi < 1.0 else "win"
+        return "clear win" if hi < 1.0 else "win"  # a NaN interval (too few walks) is never clear
     if r > 1.0:
         return "clear loss" if lo > 1.0 else "loss"
     return "tie"
@@ -95,11 +102,10 @@ def compare(
     out: dict = {}
     if mode not in res:
         return out
-    for profile, runs in res[mode].items():
+    present = [b for b in baselines if b in res and b != mode]
+    for profile, runs in res[mode].items() if present else ():
         out[profile] = {}
-        for b in baselines:
-            if b not in res or b == mode:
-                continue
+        for b in present:
             cells = {}
             for metric, field in FIELDS.items():
                 c = rmse_ratio(runs, res[b][profile], walk_of, field, n_boot=n_boot, seed=seed)

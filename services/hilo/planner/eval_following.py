@@ -324,13 +324,15 @@ def training_subset(
     return walking + [(s, PROFILES[i % len(PROFILES)]) for i, s in enumerate(tracks)]
 
 
-def tune_kinematic(n_walking: int = 4, n_ethucy: int = 1, max_s: float = 12.0, progress: bool = True) -> dict:
+def tune_kinematic(n_walking: int = 4, n_ethucy: int = 3, max_s: float = 30.0, progress: bool = True) -> dict:
     """Grid search of the kinematic gains on training walks only (a seeded subset, to fit this
-    shared machine: `n_walking` walking training trials under every profile, `n_ethucy` ETH/UCY
-    training tracks cut to `max_s`)."""
+    shared machine: `n_walking` walking training trials and `n_ethucy` ETH/UCY training tracks, each
+    under every profile, cut to `max_s` as Table II cuts its walks). One ETH/UCY track of 12 s under
+    one profile (the subset before 2026-12-25) held no turn to lose a user in: the gains it chose
+    (k_separation 3.0) lost held-out ETH/UCY users (position RMSE 3.38 m)."""
     from tqdm import tqdm
 
-    jobs = training_subset(n_walking, n_ethucy)
+    jobs = training_subset(n_walking, n_ethucy, ethucy_every_profile=True)
     grid = {
         "k_separation": (0.75, 1.5, 3.0),
         "k_heading": (1.0, 2.0, 4.0),
@@ -503,7 +505,15 @@ def _comparison_text(comparison: dict, n_walks: int, n_seeds: int) -> list[str]:
     against = " and ".join(next(iter(comparison.values())))
     return [
         f"policy_mpc's RMSE over each baseline's, per profile: ratio [95 % interval, paired bootstrap over "
-        f"the {n_walks} walks with their {n_seeds} seed(s)] verdict (clear: the interval on that side of 1):",
+        f"the {n_walks} walks with their {n_seeds} seed(s)] verdict (clear: the interval on that side of 1"
+        + (
+            f"; no interval from fewer than {C.MIN_WALKS} walks"
+            if n_walks < C.MIN_WALKS
+            else "; from so few walks, little more than the range of their own ratios"
+            if n_walks < 5
+            else ""
+        )
+        + "):",
         format_table(rows, ["profile", "against", *METRICS]),
         f"policy_mpc beats {against} in {sum(both)} of {len(both)} cells (profile x column); against "
         f"each apart: {counts.get('clear win', 0)} clear wins, {counts.get('win', 0)} wins, "

@@ -23,6 +23,9 @@ class SegmentationConfig:
     # without return is what separates two legs.
     jump_beam_factor: float = 1.5
     max_skipped_beams: int = 3
+    # Beams without return across more than this (m, at the nearer return's range) split a segment
+    # whatever the jump: light passed between (two legs of different people 0.1 m apart, not one leg).
+    empty_gap_split_m: float = 0.05
     # Segments with fewer returns carry no shape: a leg at 5.6 m still gives ~3 returns at 0.35 deg.
     min_points: int = 3
     # Segments wider than this are walls, cars, bushes: a person's two legs side by side are < 0.6 m.
@@ -84,9 +87,11 @@ def segment_scan(
     thr = cfg.jump_min_m + cfg.jump_beam_factor * rmin * angle_increment * np.minimum(
         skipped - 1, cfg.max_skipped_beams
     )
-    # More beams without return between two returns than one leg's dropouts: free space lies between
-    # them, however close their ends (two people's legs 0.12 m apart across 14 empty beams were one).
-    brk = np.flatnonzero((jump > thr) | (skipped - 1 > cfg.max_skipped_beams)) + 1
+    # Beams without return spanning more than a leg's dropouts: free space lies between the two returns,
+    # however close their ends (two people's legs 0.12 m apart across 14 empty beams at 1.3 m were one;
+    # counted in beams, 5 dropouts inside one leg at 0.6 m, 2 cm of it, cut the leg in two).
+    empty = (skipped - 1) * rmin * angle_increment
+    brk = np.flatnonzero((jump > thr) | (empty > cfg.empty_gap_split_m)) + 1
     start = np.concatenate(([0], brk))
     stop = np.concatenate((brk, [n_pts]))
     n = stop - start

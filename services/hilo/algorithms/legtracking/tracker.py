@@ -62,12 +62,16 @@ class TrackerConfig:
     leg_prob_track: float = 0.1
     # Two leg segments further apart than this are not one person (a long stride at knee height ~0.6 m).
     max_leg_separation_m: float = 0.6
-    # Which legs go together when a track starts (`pair_legs`): a person's two legs lie apart mostly
-    # along the line of sight (the user walks toward or away from the laser, and a stride staggers the
-    # legs by up to ~0.5 m) and little across it (a step width of 0.1-0.3 m), so the along part of a
-    # pair's distance counts pair_along_weight of it, and each leg-like segment left without a partner
-    # costs unpaired_leg_cost_m. Taking every pair within max_leg_separation_m, a companion walking in
-    # step 0.45-0.6 m beside the user had the user's nearer leg and theirs taken for one person.
+    # Which legs go together when a track starts (`pair_penalties`): a person's two legs lie apart
+    # mostly along the line of sight (the user walks toward or away from the laser, and a stride
+    # staggers the legs by up to ~0.5 m) and little across it (a step width of 0.1-0.3 m), so the along
+    # part of a pair's distance counts pair_along_weight of it, and each leg-like segment left without a
+    # partner costs unpaired_leg_cost_m. A candidate pair pays what taking it costs the scan's best
+    # pairing of legs into people, beside the range of its nearer leg: with every pair within
+    # max_leg_separation_m alike and ranked by its midpoint, a companion walking in step 0.45-0.6 m
+    # beside the user had the user's nearer leg and theirs taken for one person. The price: a leg-like
+    # post where the user's other leg could be (0.2 m behind and 0.17 m beside one leg of a user
+    # standing with the legs 0.3 m apart) takes that leg until the two part.
     pair_along_weight: float = 0.5
     unpaired_leg_cost_m: float = 0.3
     # A single segment at least this wide is both legs merged (one leg is 0.08-0.16 m wide at the laser).
@@ -469,19 +473,22 @@ class PersonTracker:
         )
         penalty = np.array([c[1] for c in cands])
         single = np.array([c[3] for c in cands])
+        # a pair ranks by its nearer leg: by its midpoint, a companion's near leg and the user's, side by
+        # side, sat nearer the front than the user's own pair staggered by a stride
+        rank = np.array([c[4] for c in cands])
         if near_last:
             dl = np.hypot(*(pos - self.last_pos).T)
             ok = (dl <= cfg.reacquire_radius_m) | (in_region & ~single)
-            cost = np.where(dl <= cfg.reacquire_radius_m, dl, rng + cfg.reacquire_radius_m) + penalty
+            cost = np.where(dl <= cfg.reacquire_radius_m, dl, rank + cfg.reacquire_radius_m) + penalty
         else:
             ok = in_region & ~single
-            cost = rng + penalty
+            cost = rank + penalty
         cost = np.where(ok, cost, math.inf)
         k = int(np.argmin(cost))
         if not math.isfinite(cost[k]):
             self.tentative = None
             return None, [False, False]
-        p, _, segs, _ = cands[k]
+        p, _, segs, _, _ = cands[k]
         if self.tentative is not None and np.hypot(*(p - self.tentative[0])) <= cfg.confirm_dist_m:
             self.tentative = (p, self.tentative[1] + 1)
         else:
@@ -519,7 +526,8 @@ class PersonTracker:
         return (float(z[0]), float(z[1])), [legs[0] is not None, legs[1] is not None]
 
     def _candidates(self, seg: Segments, prob: np.ndarray, allow_single: bool):
-        """Person-like candidates: (position, cost penalty, segment indices, is_single)."""
+        """Person-like candidates: (position, cost penalty, segment indices, is_single, the range it
+        ranks by)."""
         cfg = self.cfg
         legs = np.flatnonzero(prob >= cfg.leg_prob_detect)
         out = []
@@ -527,20 +535,22 @@ class PersonTracker:
             return out
         c = seg.centroid[legs]
         n = seg.n[legs].astype(np.float64)
-        for i, j in pair_legs(c, cfg.max_leg_separation_m, cfg.pair_along_weight, cfg.unpaired_leg_cost_m):
+        pen = pair_penalties(c, cfg.max_leg_separation_m, cfg.pair_along_weight, cfg.unpaired_leg_cost_m)
+        for (i, j), penalty in sorted(pen.items()):
             # where the track will measure the person: weighted by the legs' returns, a partly hidden
             # companion's pair sat nearer the front than the user's whole one
             if cfg.position_estimator == "points":
                 p = (c[i] * n[i] + c[j] * n[j]) / (n[i] + n[j])
             else:
                 p = 0.5 * (c[i] + c[j])
-            out.append((p, 0.0, [int(legs[i]), int(legs[j])], False))
+            near = min(float(np.hypot(*c[i])), float(np.hypot(*c[j])))
+            out.append((p, penalty, [int(legs[i]), int(legs[j])], False, near))
         wide = seg.width[legs] >= cfg.merged_min_width_m
         for i in np.flatnonzero(wide).tolist():
-            out.append((c[i].copy(), 0.05, [int(legs[i])], False))
+            out.append((c[i].copy(), 0.05, [int(legs[i])], False, float(np.hypot(*c[i]))))
         if allow_single:
             for i in np.flatnonzero(~wide).tolist():
-                out.append((c[i].copy(), 0.2, [int(legs[i])], True))
+                out.append((c[i].copy(), 0.2, [int(legs[i])], True, float(np.hypot(*c[i]))))
         return out
 
     # -- bookkeeping -----------------------------------------------------------------------------
@@ -661,32 +671,32 @@ def pair_cost(a: np.ndarray, b: np.ndarray, along_weight: float) -> float:
     return math.hypot(along_weight * along, across)
 
 
-#: Above this many legs in one group of mutually reachable legs the pairing is greedy, not exhaustive.
-_EXACT_PAIRING_MAX = 8
+#: Above this many legs in one group of mutually reachable legs no pair is penalised (as if alone).
+_EXACT_PAIRING_MAX = 6
 
 
-def pair_legs(
+def pair_penalties(
     centres: np.ndarray, max_separation_m: float, along_weight: float, unpaired_cost_m: float
-) -> list[tuple[int, int]]:
-    """The leg points as people: the pairing of legs (each in at most one pair, partners within
-    max_separation_m) of least total `pair_cost`, each leg left alone costing unpaired_cost_m. Exact
-    within each group of legs linked by possible pairs (a scan's groups hold a few legs each), greedy
-    cheapest-first in a group larger than _EXACT_PAIRING_MAX."""
-    n = len(centres)
-    if n < 2:
-        return []
+) -> dict[tuple[int, int], float]:
+    """Every pair of leg points within max_separation_m, with what taking it for one person costs the
+    scan's best explanation (m): the least total `pair_cost` of a pairing of the legs (each in at most
+    one pair, each leg left alone costing unpaired_cost_m) with that pair forced, less the least total
+    without. 0 for the pairs of a best pairing; a pair that leaves two other legs without partners, or
+    splits two people, pays for it. Exact within each group of legs linked by possible pairs (a scan's
+    groups hold a few legs each); 0 for every pair of a group larger than _EXACT_PAIRING_MAX."""
     c = np.asarray(centres, dtype=np.float64)
+    if len(c) < 2:
+        return {}
     dd = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
-    cost: dict[tuple[int, int], float] = {}
-    for i, j in zip(*np.nonzero(np.triu(dd <= max_separation_m, 1)), strict=True):
-        k = pair_cost(c[i], c[j], along_weight)
-        if k < 2 * unpaired_cost_m:  # otherwise leaving both alone is cheaper
-            cost[(int(i), int(j))] = k
+    cost = {
+        (int(i), int(j)): pair_cost(c[i], c[j], along_weight)
+        for i, j in zip(*np.nonzero(np.triu(dd <= max_separation_m, 1)), strict=True)
+    }
     partners: dict[int, list[int]] = {}
     for i, j in cost:
         partners.setdefault(i, []).append(j)
         partners.setdefault(j, []).append(i)
-    out: list[tuple[int, int]] = []
+    out: dict[tuple[int, int], float] = {}
     seen: set[int] = set()
     for start in sorted(partners):
         if start in seen:
@@ -700,41 +710,40 @@ def pair_legs(
                 if j not in seen:
                     seen.add(j)
                     todo.append(j)
-        edges = sorted((k, p) for p, k in cost.items() if p[0] in group)
+        members = set(group)
+        pairs = [p for p in cost if p[0] in members]
         if len(group) > _EXACT_PAIRING_MAX:
-            used: set[int] = set()
-            for _, (i, j) in edges:
-                if i not in used and j not in used:
-                    used |= {i, j}
-                    out.append((i, j))
+            out.update({p: 0.0 for p in pairs})
             continue
-        out.extend(_best_pairing(sorted(group), cost, unpaired_cost_m)[1])
-    return sorted(out)
+        best = _least_pairing_cost(cost, unpaired_cost_m)
+        legs = tuple(sorted(group))
+        least = best(legs)
+        for i, j in pairs:
+            forced = cost[(i, j)] + best(tuple(x for x in legs if x not in (i, j)))
+            out[(i, j)] = max(forced - least, 0.0)
+    return out
 
 
-def _best_pairing(legs: list[int], cost: dict[tuple[int, int], float], unpaired: float):
-    """(total cost, pairs) of the cheapest pairing of `legs` (sorted): the first leg alone or with each
-    partner it may have, the rest the same way, each remainder solved once (2^n remainders at most)."""
-    memo: dict[tuple[int, ...], tuple[float, list[tuple[int, int]]]] = {}
+def _least_pairing_cost(cost: dict[tuple[int, int], float], unpaired: float):
+    """best(legs): the least total cost of a pairing of `legs` (a sorted tuple): its first leg alone or
+    with each partner it may have, the rest the same way, each remainder solved once (2^n at most)."""
+    memo: dict[tuple[int, ...], float] = {}
 
-    def best(rest: tuple[int, ...]) -> tuple[float, list[tuple[int, int]]]:
-        if not rest:
-            return 0.0, []
-        if rest in memo:
-            return memo[rest]
-        first, others = rest[0], rest[1:]
-        total, pairs = best(others)
-        out = (total + unpaired, pairs)  # `first` alone
+    def best(legs: tuple[int, ...]) -> float:
+        if not legs:
+            return 0.0
+        if legs in memo:
+            return memo[legs]
+        first, others = legs[0], legs[1:]
+        least = best(others) + unpaired  # `first` alone
         for j in others:
             k = cost.get((first, j))
             if k is not None:
-                total, pairs = best(tuple(x for x in others if x != j))
-                if total + k < out[0]:
-                    out = (total + k, [(first, j), *pairs])
-        memo[rest] = out
-        return out
+                least = min(least, k + best(tuple(x for x in others if x != j)))
+        memo[legs] = least
+        return least
 
-    return best(tuple(legs))
+    return best
 
 
 def _wrap(a):
