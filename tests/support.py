@@ -73,6 +73,8 @@ class StandInPublisher:
         self.sent: list = []
 
     def put(self, msg, source_stamp_ns: int | None = None) -> None:
+        if source_stamp_ns is not None:  # as Publisher.put: the receiver sees the stamp in the header
+            msg.header.source_stamp_ns = source_stamp_ns
         self.sent.append(msg)
 
 

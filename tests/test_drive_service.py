@@ -221,6 +221,43 @@ def test_no_joint_state_from_a_stale_encoder_estimate_and_health_says_why():
             emu_bus.shutdown()
 
 
+def test_the_joint_reads_unarmed_until_drive_is_in_control():
+    """The joint's drive starts with its watchdog self-test (~0.6 s): the axis is in closed loop, at zero
+    torque, and drive sends it nothing. Every JointState of that time says armed=False and torque 0, so
+    that `hilo assist` neither explores nor records transitions of a torque that never acted (it read
+    armed=True from the heartbeat, with the commanded 0.2 N m); once drive is in control, armed=True."""
+    ch = f"t_drive_svc_{next(_chan)}"
+    emu = ODriveEmulator([ODriveAxisConfig(node_id=2)])
+    emu_bus = can.Bus(interface="virtual", channel=ch)
+    runner = EmulatorRunner(emu, emu_bus).start()
+    bus = StandInBus("drive")
+    svc = Drive(DriveServiceConfig(kind="joint", can=CanConfig(interface="virtual", channel=ch)), bus)
+    svc.start()
+    key = next(iter(bus.subs))
+    seen = []  # (drive in control, the axis armed by its heartbeat, the JointState's armed and torque)
+    try:
+        t_end = next_t = time.monotonic()
+        t_end += 1.5
+        while time.monotonic() < t_end:
+            bus.subs[key](m.TorqueCommand(torque=0.2), key)
+            n = len(bus.sent(keys.JOINT))
+            svc.tick(time.monotonic())
+            for js in bus.sent(keys.JOINT)[n:]:
+                seen.append((svc.status.in_control, svc.status.armed, js.armed, js.torque))
+            next_t += 0.01
+            time.sleep(max(0.0, next_t - time.monotonic()))
+        self_test = [s for s in seen if not s[0] and s[1]]
+        assert len(self_test) >= 10, "no JointState while the axis was armed for the self-test"
+        assert all(not armed and torque == 0.0 for _, _, armed, torque in self_test)
+        assert seen[-1][0] and seen[-1][2] and seen[-1][3] == pytest.approx(0.2)
+    finally:
+        try:
+            svc.stop()
+        finally:
+            runner.stop()
+            emu_bus.shutdown()
+
+
 def test_odometry_goes_on_while_drive_ramps_down_on_stop():
     """SIGTERM: drive ramps the wheels to standstill, and publishes its odometry all the way, so that a
     recording shows the ramp (it used to fall silent at the stop, the wheels still at speed)."""

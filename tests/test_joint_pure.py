@@ -142,7 +142,7 @@ def test_pipeline_calibrates_on_healthy_windows_only():
     k = next(i for i, (tt, _) in enumerate(envs) if tt - envs[0][0] >= 1.6)  # the E that ends it
     during = [e for _, e in envs[: k + 1]]
     sat = [e.e[0] for e in during if e.health is EmgHealth.SATURATED]
-    ok = [e.e[0] for e in during if e.health is EmgHealth.OK]
+    ok = [e.e[0] for e in during if e.health is EmgHealth.CALIBRATING]  # healthy, in the trial
     assert len(sat) >= 5 and len(ok) >= 3
     e_max = p.calibration.e_max
     assert e_max[0] == pytest.approx(max(ok)) and e_max[0] < 0.5 * max(sat)
@@ -362,6 +362,54 @@ def _sent(a, topic):
     from hilo.core import keys
 
     return a.bus.pubs[a.key(getattr(keys, topic))].sent
+
+
+def test_nothing_assists_during_the_mvc_trial(assist, monkeypatch):
+    """hilo emg with calibration_s > 0: the first 3 s are the MVC trial, the subject contracting as
+    hard as they can. Its envelopes say EMG_HEALTH_CALIBRATING (and the service's health is degraded),
+    so hilo assist commands no torque and explores none of its random torques on top of the effort,
+    and no transition reaches the learner; once E_max is measured the envelopes are OK and assist
+    starts. (They were OK throughout: assist explored at N(5, 3^2) N m during the trial.)"""
+    from types import SimpleNamespace
+
+    from hilo.core import keys
+    from hilo.core import messages as m
+    from hilo.emg import service as esvc
+    from hilo.emg.pipeline import MvcConfig, PipelineConfig
+
+    a, clock = assist()
+    monkeypatch.setattr(esvc, "time", SimpleNamespace(monotonic=lambda: clock["t"]))
+    emg = esvc.EmgService(
+        esvc.EmgServiceConfig(pipeline=PipelineConfig(mvc=MvcConfig(calibration_s=3.0))), StandInBus("emg")
+    )
+    emg.start()
+    rng = np.random.default_rng(0)
+    seen, states = [], []
+    for k in range(250):  # 5 s of 20 ms blocks at 1000 Hz, the first 3 s a maximal contraction
+        t = 0.02 * (k + 1)
+        clock["t"] = 100.0 + t
+        blk = m.EmgRawBlock(sample_rate_hz=1000.0, channels=["0", "1"])
+        blk.samples.extend(((0.2 if t < 3.0 else 0.03) * rng.standard_normal(40)).tolist())
+        blk.header.source_stamp_ns = int(1e9 * (1000.0 + t))
+        n = len(emg.bus.sent(keys.EMG_ENVELOPE))
+        emg.on_raw_block(blk, keys.EMG_RAW)
+        a.on_joint(m.JointState(theta=0.1, theta_dot=0.0, armed=True), a.key(keys.JOINT))
+        for env in emg.bus.sent(keys.EMG_ENVELOPE)[n:]:
+            a.on_envelope(env, a.key(keys.EMG_ENVELOPE))
+            seen.append((t, env.health, _sent(a, "TORQUE")[-1].torque, len(_sent(a, "TRANSITIONS"))))
+        states.append((t, emg.health_state()[0]))
+    trial = [x for x in seen if x[0] < 2.9]
+    after = [x for x in seen if x[0] > 3.2]
+    assert len(trial) >= 20 and {h for _, h, _, _ in trial} <= {
+        m.joint_pb2.EMG_HEALTH_CALIBRATING,
+        m.joint_pb2.EMG_HEALTH_UNKNOWN,  # the monitor's first window
+    }
+    assert m.joint_pb2.EMG_HEALTH_CALIBRATING in {h for _, h, _, _ in trial}
+    assert all(u == 0.0 for _, _, u, _ in trial) and trial[-1][3] == 0
+    assert {st for t, st in states if 0.6 < t < 2.9} == {m.health_pb2.SERVICE_STATE_DEGRADED}
+    assert emg.pipeline.calibrated and not emg.pipeline.calibrating
+    assert {h for _, h, _, _ in after} == {m.joint_pb2.EMG_HEALTH_OK}
+    assert after[-1][2] == 5.0 and after[-1][3] > 0  # exploring now, and learning from it
 
 
 def test_assist_zeroes_the_torque_on_a_stale_joint_state(assist):

@@ -17,6 +17,7 @@ class EmgHealth(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     EMG_HEALTH_NAN: _ClassVar[EmgHealth]
     EMG_HEALTH_DISCONNECTED: _ClassVar[EmgHealth]
     EMG_HEALTH_ARTEFACT: _ClassVar[EmgHealth]
+    EMG_HEALTH_CALIBRATING: _ClassVar[EmgHealth]
 EMG_HEALTH_UNKNOWN: EmgHealth
 EMG_HEALTH_OK: EmgHealth
 EMG_HEALTH_FLAT: EmgHealth
@@ -24,6 +25,7 @@ EMG_HEALTH_SATURATED: EmgHealth
 EMG_HEALTH_NAN: EmgHealth
 EMG_HEALTH_DISCONNECTED: EmgHealth
 EMG_HEALTH_ARTEFACT: EmgHealth
+EMG_HEALTH_CALIBRATING: EmgHealth
 
 class EmgRawBlock(_message.Message):
     __slots__ = ("header", "sample_rate_hz", "channels", "samples")

@@ -166,8 +166,15 @@ class Drive(Service):
             # frozen angle
             if st.pos_rad is None or not math.isfinite(st.pos_rad) or not st.estimate_fresh:
                 return
+            # armed: drive applies its torque. The axis is in closed loop during drive's watchdog
+            # self-test too (and until the heartbeat after a fault), while drive sends it nothing:
+            # assist took that for armed, explored and told the learner of torques that never acted
+            acting = st.armed and st.in_control
             msg = m.JointState(
-                theta=st.pos_rad, theta_dot=st.vel_radps or 0.0, torque=st.setpoint.torque_nm, armed=st.armed
+                theta=st.pos_rad,
+                theta_dot=st.vel_radps or 0.0,
+                torque=st.setpoint.torque_nm if acting else 0.0,
+                armed=acting,
             )
         self.out.put(msg)
 

@@ -168,13 +168,21 @@ class EmgPipeline:
                 self.monitor.flag_artefact(i, now)
             if beyond:
                 self.health = self.monitor.check(now)
+            # an envelope of the MVC trial says so where the source is healthy: the subject contracts
+            # maximally, and assistance (or exploration) on top of it would skew E_max and push them
+            health = (
+                EmgHealth.CALIBRATING if self.calibrating and self.health is EmgHealth.OK else self.health
+            )
             self._calibrate(e, now)
             pct = self.calibration.percent(e)
             stamp = stamp_ns - int((total - int(end)) / fs_out * 1e9)
-            res.append(
-                Envelope((float(e[0]), float(e[1])), (float(pct[0]), float(pct[1])), self.health, stamp)
-            )
+            res.append(Envelope((float(e[0]), float(e[1])), (float(pct[0]), float(pct[1])), health, stamp))
         return res
+
+    @property
+    def calibrating(self) -> bool:
+        """Whether the MVC trial (`calibration_s` > 0) is still to finish."""
+        return not self._calib_done
 
     def check(self, now: float) -> EmgHealth:
         """Health without new data: a source silent for the disconnect timeout, or one that has given

@@ -43,6 +43,7 @@ HEALTH_TO_PROTO = {
     EmgHealth.NAN: m.joint_pb2.EMG_HEALTH_NAN,
     EmgHealth.DISCONNECTED: m.joint_pb2.EMG_HEALTH_DISCONNECTED,
     EmgHealth.ARTEFACT: m.joint_pb2.EMG_HEALTH_ARTEFACT,
+    EmgHealth.CALIBRATING: m.joint_pb2.EMG_HEALTH_CALIBRATING,
 }
 
 
@@ -219,6 +220,8 @@ class EmgService(Service):
 
     def health_state(self) -> tuple[int, str]:
         h = self.pipeline.health
+        if h is EmgHealth.OK and self.pipeline.calibrating:
+            h = EmgHealth.CALIBRATING  # an MVC trial runs: the envelopes say so, and nothing assists
         state = m.health_pb2.SERVICE_STATE_OK if h is EmgHealth.OK else m.health_pb2.SERVICE_STATE_DEGRADED
         return state, f"emg {h.value}, {self.envelopes} envelopes, {self.pipeline.nan_blocks} NaN blocks"
 

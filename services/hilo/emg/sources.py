@@ -347,6 +347,7 @@ class EmgHealth(enum.Enum):
     SATURATED = "saturated"  # samples at the rail
     FLAT = "flat"  # no signal variation, or mains pickup alone: electrode off or shorted, amplifier stuck
     ARTEFACT = "artefact"  # a sample beyond any muscle's amplitude: an electrode pop, a knocked cable
+    CALIBRATING = "calibrating"  # a healthy source during the MVC trial: maximal effort, no assistance
 
     @property
     def assist_allowed(self) -> bool:
