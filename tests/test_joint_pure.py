@@ -672,6 +672,103 @@ def _trainer_returning(tensors: dict):
     )
 
 
+def test_the_next_iteration_waits_for_an_episode_of_the_policy_just_out(tmp_path):
+    """An iteration takes ~20 s while the joint goes on at 10 Hz. The next one waits for
+    transitions_per_iteration transitions after the policy is out, so that it learns from that policy
+    acting; counted from when training started, the ~200 transitions of the previous policy that came
+    in meanwhile made it due at once (its data held none of the new policy's)."""
+    import threading
+
+    from hilo.core import keys
+    from hilo.core import messages as m
+    from hilo.learner.service import Learner, LearnerConfig
+
+    cfg = LearnerConfig(directory=str(tmp_path), initial_transitions=20, transitions_per_iteration=10)
+    svc = Learner(cfg, StandInBus("learner"))
+    svc.start()
+    release, sizes = threading.Event(), []
+    tensors = _linear_policy_tensors(torch.zeros((1, 4), dtype=torch.float64))
+
+    def train(*data):
+        sizes.append(svc.buffer.total)
+        assert release.wait(5.0)
+        return _trainer_returning(tensors).train(*data)
+
+    svc.trainer = type("T", (), {"train": staticmethod(train)})()
+    key, stamp = svc.key(keys.TRANSITIONS), [0]
+
+    def feed(n):
+        for _ in range(n):
+            stamp[0] += 1
+            t = m.Transition(robot="arm1", robot_state=[0.1, 0.0, 1.0, 1.0], action=[1.0])
+            t.next_state.extend([0.1, 0.0, 1.0, 1.0])
+            t.header.source_stamp_ns = stamp[0]
+            svc.on_transition(t, key)
+            svc.tick(0.0)
+
+    feed(20)  # the initial transitions: the first iteration starts
+    feed(50)  # while it trains
+    release.set()
+    svc._worker.join(5.0)
+    assert svc.iterations == 1 and sizes == [20]
+    release.clear()
+    feed(9)
+    assert not svc._worker.is_alive() and len(sizes) == 1  # not due: 9 of the new policy's 10
+    feed(1)
+    assert len(sizes) == 2 and sizes[1] == 80  # due after 10 more, not at once
+    release.set()
+    svc._worker.join(5.0)
+
+
+def test_a_failed_policy_save_leaves_the_last_pair_whole(tmp_path, monkeypatch):
+    """A full disk while the header is written: the saved pair is the old one, loadable (the bytes were
+    replaced first and the old header then named another sha256: a pair every loader refused)."""
+    from pathlib import Path
+
+    from hilo.models import weights as wlib
+
+    old = wlib.pack("assist_policy", {"a": 1}, {"w": torch.zeros(2)}, version=1)
+    wlib.save(old, tmp_path, "assist_policy")
+    new = wlib.pack("assist_policy", {"a": 1}, {"w": torch.ones(2)}, version=2)
+    real = Path.write_text
+
+    def full(self, *a, **kw):
+        if self.name.endswith(".json.tmp"):
+            raise OSError(28, "No space left on device")
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(Path, "write_text", full)
+    with pytest.raises(OSError):
+        wlib.save(new, tmp_path, "assist_policy")
+    monkeypatch.undo()
+    back = wlib.load(tmp_path, "assist_policy")
+    wlib.check_sha256(back)
+    assert back.version == 1 and not list(tmp_path.glob("*.tmp"))
+
+
+def test_assist_does_not_explore_when_its_saved_policy_is_unusable(assist, tmp_path):
+    """A policy was learned for this joint, and its saved copy is torn: assist starts at zero torque,
+    waiting for the learner, not with the first session's random torques (up to 10 N m), and takes the
+    learner's next policy when it comes."""
+    from hilo.assist.policy_store import PolicyStoreConfig
+    from hilo.models import assist_policy
+    from hilo.models import weights as wlib
+
+    wlib.save(_linear_pkg(3, 1.0), tmp_path, assist_policy.MODEL)
+    (tmp_path / "assist_policy.safetensors").write_bytes(b"torn")
+    a, clock = assist()
+    a.store = a.store.__class__(PolicyStoreConfig(directory=str(tmp_path)))
+    a.start()
+    _at(a, clock, 0.0, joint=(0.3, 0.1))
+    _at(a, clock, 0.1, joint=(0.3, 0.1))
+    assert a.mode == "wait_saved_unusable" and [x.torque for x in _sent(a, "TORQUE")] == [0.0, 0.0]
+    assert a.explore_steps == 0 and "saved policy unusable" in a.health_state()[1]
+    ok, why = a.store.offer(_linear_pkg(4, 1.0))
+    assert ok, why
+    _at(a, clock, 0.2, joint=(0.3, 0.1))
+    assert a.mode == "policy" and _sent(a, "TORQUE")[-1].torque == pytest.approx(1.0)
+
+
 def test_the_learner_keeps_out_other_robots_duplicates_non_finite_policies_and_torn_saves(tmp_path):
     """Transitions labelled for another robot, or the same step twice (equal stamps pass the bus), went
     into the training buffer; a policy with NaN tensors and finite metrics was published and saved over

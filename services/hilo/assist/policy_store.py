@@ -41,6 +41,9 @@ class PolicyStore:
         self.accepted = 0
         self.rejected = 0
         self.last_rejection = ""
+        #: Why the policy saved in the directory could not be used at start ("" when there was none, or
+        #: it was): a policy once learned for this joint that is gone, not a first session.
+        self.saved_unusable = ""
         self._trusted = wlib.trusted_keys_from_hex(self.cfg.trusted_keys)
         self._seen_bad: set[tuple[int, str]] = set()  # rejected once: a republished copy is ignored quietly
 
@@ -120,15 +123,22 @@ class PolicyStore:
         return True, ""
 
     def load_last_good(self) -> bool:
+        """Install the policy saved in the directory. False when there is none, and when there is one
+        that cannot be used (unreadable, torn, rejected): then `saved_unusable` is set."""
         d = self.cfg.directory
-        if not d or not (Path(d) / f"{assist_policy.MODEL}.json").exists():
+        self.saved_unusable = ""
+        files = [Path(d) / f"{assist_policy.MODEL}.{ext}" for ext in ("json", "safetensors")] if d else []
+        if not any(f.exists() for f in files):
             return False
         try:
             pkg = wlib.load(d, assist_policy.MODEL)
         except (OSError, ValueError, KeyError) as e:
             log.warning("last good policy in %s unreadable: %s", d, e)
+            self.saved_unusable = str(e)
             return False
         ok, why = self.offer(pkg, save=False)
         if ok:
             log.info("loaded the last good policy %s from %s", self.version_label, d)
+        else:
+            self.saved_unusable = why
         return ok

@@ -6,6 +6,8 @@ transition (x_prev, u_prev, x) on `transitions` for the learner.
 
 - No policy yet: random exploration u ~ N(5, 3^2), for the paper's 15 s of initial interaction
   (`explore_max_steps`); then zero torque (health DEGRADED) until the learner's first policy comes.
+  A saved policy that cannot be used at start (torn, refused) is no first session: zero torque, no
+  exploration, until the learner publishes again.
 - EMG health not OK, an envelope outside [0, max_e], or the joint state or envelope stale: u = 0
   (zero assistance) and no transition (the state is not trustworthy).
 - New weights on `weights/assist_policy` are checked (hilo.assist.policy_store: model, sha256,
@@ -142,6 +144,11 @@ class Assist(Service):
             x = np.array([j[0], j[1], env.e_r, env.e_l])
             if self.store.controller is not None:
                 mode = "policy"
+            elif self.store.saved_unusable:
+                # a policy was learned for this joint and its saved copy is torn or refused: random
+                # torques of up to 10 N m would start again on someone already assisted; wait for the
+                # learner's next policy at zero torque instead
+                mode = "wait_saved_unusable"
             elif c.explore and self.explore_steps < c.explore_max_steps:
                 mode = "explore"
             else:
@@ -194,6 +201,8 @@ class Assist(Service):
         done = (
             f" (exploration over after {self.explore_steps} steps, no policy yet: zero torque)"
             if self.mode == "explored"
+            else f" (the saved policy unusable: {s.saved_unusable}; zero torque until the learner's next)"
+            if self.mode == "wait_saved_unusable"
             else ""
         )
         return state, (

@@ -72,7 +72,12 @@ class Learner(Service):
         self.buffer = TransitionBuffer(config.buffer)
         self._lock = threading.Lock()
         self._worker: threading.Thread | None = None
-        self._trained_at = 0  # buffer.total when the last iteration started
+        #: buffer.total when the last iteration ended (its policy out, or its failure): the next waits
+        #: for transitions_per_iteration more, of that policy acting. Counted from the start, the
+        #: transitions that came in while PILCO trained (~20 s, the previous policy's) made the next
+        #: iteration due at once, on no data of the policy it followed.
+        self._trained_at = 0
+        self._started = False  # an iteration has run (or failed) since start
         self.trainer = None
         self.package: wlib.WeightsPackage | None = None
         self.version = 0
@@ -130,10 +135,10 @@ class Learner(Service):
             busy = self._worker is not None and self._worker.is_alive()
             n = self.buffer.total
             due = n >= c.initial_transitions and (
-                self._trained_at == 0 or n - self._trained_at >= c.transitions_per_iteration
+                not self._started or n - self._trained_at >= c.transitions_per_iteration
             )
             if due and not busy:
-                self._trained_at = n
+                self._started = True
                 data = self.buffer.arrays()
                 self._worker = threading.Thread(target=self._iterate, args=(data,), name="pilco", daemon=True)
                 self._worker.start()
@@ -141,6 +146,13 @@ class Learner(Service):
             self._publish(self.package)
 
     def _iterate(self, data) -> None:
+        try:
+            self._train_and_publish(data)
+        finally:
+            with self._lock:
+                self._trained_at = self.buffer.total
+
+    def _train_and_publish(self, data) -> None:
         from hilo.learner.trainer import AssistTrainer
 
         t0 = time.monotonic()

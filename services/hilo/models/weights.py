@@ -192,13 +192,25 @@ def save(pkg: WeightsPackage, directory: str | Path, name: str | None = None) ->
         "signer": pkg.signer,
         **pkg.meta,
     }
-    for path, data in ((d / f"{name}.safetensors", pkg.safetensors), (d / f"{name}.json", None)):
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        if data is None:
-            tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-        else:
-            tmp.write_bytes(data)
-        tmp.replace(path)
+    # Both written whole before either replaces its file: a write that fails (a full disk) leaves the
+    # old pair as it was. Written and replaced one by one, a failed header left the new bytes under the
+    # old header, which every loader refuses (assist then started with no policy at all).
+    files = ((d / f"{name}.safetensors", pkg.safetensors), (d / f"{name}.json", None))
+    tmps = []
+    try:
+        for path, data in files:
+            tmp = path.with_suffix(path.suffix + ".tmp")
+            tmps.append(tmp)
+            if data is None:
+                tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+            else:
+                tmp.write_bytes(data)
+    except OSError:
+        for tmp in tmps:
+            tmp.unlink(missing_ok=True)
+        raise
+    for (path, _), tmp in zip(files, tmps, strict=True):
+        tmp.replace(path)  # microseconds apart: only a kill between the two leaves a torn pair
     return d / f"{name}.safetensors"
 
 
