@@ -158,3 +158,16 @@ def test_echo_into_a_reader_that_goes_away_exits_quietly(router):
     finally:
         done.set()
         stop(proc)
+
+
+@pytest.mark.parametrize("tool", ["echo", "hz", "list"])
+@pytest.mark.parametrize("keyexpr", ["hilo/walker*", "hilo//x"])
+def test_a_key_expression_zenoh_refuses_exits_2_with_the_reason(tool, keyexpr, capsys):
+    """A typo in the key expression: exit 2 and Zenoh's reason in one line, before any bus is opened
+    (it crashed with Zenoh's traceback from the subscribe)."""
+    main = {"echo": monitor.main_echo, "hz": monitor.main_hz, "list": monitor.main_list}[tool]
+    with pytest.raises(SystemExit) as e:
+        main([keyexpr, "--connect", "tcp/127.0.0.1:9"])  # never reached: nothing listens there
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid key expression" in err and "Traceback" not in err

@@ -833,3 +833,68 @@ def test_recorder_keeps_20k_msgs_per_s_of_1kib_for_10s():
     from hilo.core.report import check_metric_names
 
     check_metric_names(r)
+
+
+def test_a_chunk_is_read_a_message_at_a_time_and_its_index_skipped(tmp_path, monkeypatch):
+    """`hilo play` at rate 1 reads the file as it sends. Reaching a chunk, only the message asked for is
+    parsed, and the message index after the chunk is skipped unread: a chunk of ~2,000 messages and
+    its index parsed whole when the chunk was reached held its first message back 6-15 ms (the replay
+    keeps to 5 ms). Every message still comes, in order."""
+    from mcap.records import Message as McapMessage
+    from mcap.records import MessageIndex
+
+    path = tmp_path / "two_chunks.mcap"
+    with McapWriter(path, chunk_size=64 * 1024) as w:
+        for i in range(3000):
+            msg = m.Odometry(x=float(i))
+            msg.header.source_stamp_ns = msg.header.publish_stamp_ns = 1_000_000_000 + i * 250_000
+            w.write_message("hilo/t/odom", msg)
+    parsed, indexes = [0], [0]
+    read_msg, read_index = McapMessage.read, MessageIndex.read
+
+    def count_msg(*a, **kw):
+        parsed[0] += 1
+        return read_msg(*a, **kw)
+
+    def count_index(*a, **kw):
+        indexes[0] += 1
+        return read_index(*a, **kw)
+
+    monkeypatch.setattr(McapMessage, "read", staticmethod(count_msg))
+    monkeypatch.setattr(MessageIndex, "read", staticmethod(count_index))
+    entries = mcap_io.iter_entries(path)
+    first = next(entries)
+    assert m.Odometry.FromString(first.payload).x == 0.0 and parsed[0] == 1
+    xs = [0.0] + [m.Odometry.FromString(e.payload).x for e in entries]
+    assert xs == [float(i) for i in range(3000)] and parsed[0] == 3000
+    assert indexes[0] == 0
+    assert sum(1 for _ in mcap_io.iter_records(path)) > 3000  # several chunks: schema, channel, messages
+
+
+def test_record_refuses_a_lone_bad_key_expression_before_creating_its_file(tmp_path, capsys):
+    """`hilo record -o F 'hilo/walker*'`: exit 2 with the reason, and no F left behind (it crashed with a
+    traceback after creating F, and the next try then refused F as existing)."""
+    from hilo.tools import record
+
+    out = tmp_path / "bad.mcap"
+    with pytest.raises(SystemExit) as e:
+        record.main(["-o", str(out), "hilo/walker*"])
+    assert e.value.code == 2 and "invalid key expression" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_remap_from_a_key_expression_is_refused_and_one_matching_nothing_is_said(router, offline_file):
+    """--remap FROM is a literal prefix: 'hilo/*=sim' matched nothing and the replay went out on the
+    recorded keys, exit 0. Now a wildcard in FROM is an error (exit 2), and a FROM that no recorded topic
+    starts with is said on stderr."""
+    from hilo.tools import play
+
+    with pytest.raises(ValueError, match="not a key expression"):
+        play.parse_remap(["hilo/*=sim"])
+    with pytest.raises(ValueError, match="not a key expression"):
+        play.parse_remap(["hilo/$*=sim"])
+    assert play.parse_remap(["hilo/w1=hilo/w2"]) == [("hilo/w1", "hilo/w2")]
+    path, _ = offline_file
+    proc = spawn(["play", str(path), "--rate", "0", "--no-progress", "--remap", "hilo/nothere=hilo/sim"])
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0 and "no recorded topic starts with 'hilo/nothere'" in err

@@ -31,10 +31,11 @@ from pathlib import Path
 from typing import IO, Any, NamedTuple
 
 from google.protobuf.message import DecodeError, Message
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, Metadata, Schema
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.summary import Summary
 from mcap.writer import CompressionType
 from mcap.writer import Writer as _RawWriter
@@ -275,9 +276,38 @@ def iter_records(path: str | Path, result: ReadResult | None = None) -> Iterator
         yield from _iter_records_from(f, result)
 
 
+class _StreamReader(StreamReader):
+    """mcap's stream reader with the message indexes skipped unread: `hilo play` at rate 1 reads the
+    file as it sends, and the index after each chunk (~2,000 entries at a few kHz) parsed entry by
+    entry in Python held the next message back by a few ms."""
+
+    def _read_record(self, opcode: int, length: int):
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._stream.read(length)
+            return None
+        return super()._read_record(opcode, length)
+
+
+def _chunk_records(stream, length: int) -> Iterator[Any]:
+    """The records of a decompressed, checked chunk, parsed one at a time as they are asked for: parsed
+    whole when the chunk was reached (mcap's breakup_chunk), its first message went out 6-15 ms late
+    at rate 1 for a chunk of ~2,000 messages, past the 5 ms the replay keeps to."""
+    while stream.count < length:
+        opcode = stream.read1()
+        n = stream.read8()
+        if opcode == Opcode.MESSAGE:
+            yield McapMessage.read(stream, n)
+        elif opcode == Opcode.CHANNEL:
+            yield Channel.read(stream)
+        elif opcode == Opcode.SCHEMA:
+            yield Schema.read(stream)
+        else:
+            stream.read(n)
+
+
 def _iter_records_from(f: IO[bytes], result: ReadResult | None = None) -> Iterator[Any]:
     result = result if result is not None else ReadResult()
-    reader = StreamReader(f, emit_chunks=True, validate_crcs=False)
+    reader = _StreamReader(f, emit_chunks=True, validate_crcs=False)
     it = reader.records
     while True:
         try:
@@ -290,12 +320,20 @@ def _iter_records_from(f: IO[bytes], result: ReadResult | None = None) -> Iterat
             return
         result.started = True
         if isinstance(rec, Chunk):
-            try:
-                inner = breakup_chunk(rec, validate_crc=True)
+            try:  # decompressed and its CRC checked whole, before any of its records is given out
+                stream, length = get_chunk_data_stream(rec, validate_crc=True)
             except Exception as e:  # a chunk cut short or damaged: nothing after it is trusted
                 result.error = f"bad chunk: {type(e).__name__}: {e}"
                 return
-            for r in inner:
+            inner = _chunk_records(stream, length)
+            while True:
+                try:
+                    r = next(inner)
+                except StopIteration:
+                    break
+                except Exception as e:  # a record that does not parse: nothing after it is trusted
+                    result.error = f"bad chunk: {type(e).__name__}: {e}"
+                    return
                 result.records += 1
                 yield r
         elif isinstance(rec, Schema | Channel | McapMessage | Metadata | Attachment):

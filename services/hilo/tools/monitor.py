@@ -18,7 +18,7 @@ from google.protobuf import json_format, text_format
 
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.bus import Bus, BusConfig, RawSample
+from hilo.core.bus import Bus, BusConfig, RawSample, keyexpr_intersects
 from hilo.core.report import format_table
 from hilo.core.signals import stop_event_on_signals
 
@@ -38,6 +38,16 @@ def _stop_event() -> threading.Event:
     return stop_event_on_signals()
 
 
+def _check_keyexpr(p: argparse.ArgumentParser, keyexpr: str) -> None:
+    """A key expression Zenoh refuses (`hilo/walker*`: within a chunk Zenoh writes `$*`), or a
+    key-expression argument that is none, exits 2 with the reason before the bus is opened (it crashed
+    with Zenoh's traceback)."""
+    try:
+        keyexpr_intersects(keyexpr, keyexpr)
+    except ValueError as e:
+        p.error(str(e))
+
+
 # ---------------------------------------------------------------------------------------------- echo
 def main_echo(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="hilo echo", description="Print decoded messages of a key expression.")
@@ -48,6 +58,7 @@ def main_echo(argv: list[str] | None = None) -> int:
     p.add_argument("--no-arrays", action="store_true", help="elide long repeated fields (scans, rollouts)")
     _bus_args(p)
     args = p.parse_args(argv)
+    _check_keyexpr(p, args.keyexpr)
     stop = _stop_event()
     printed = 0
     bad: dict[str, int] = defaultdict(int)
@@ -179,6 +190,7 @@ def main_hz(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="end with one JSON line of the last figures")
     _bus_args(p)
     args = p.parse_args(argv)
+    _check_keyexpr(p, args.keyexpr)
     stop = _stop_event()
     meter = RateMeter(args.window)
     t_end = time.monotonic() + args.duration if args.duration else float("inf")
@@ -230,6 +242,8 @@ def main_list(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="one JSON object of keys and services")
     _bus_args(p)
     args = p.parse_args(argv)
+    _check_keyexpr(p, args.keyexpr)
+    stop = _stop_event()  # Ctrl-C ends the listening early, with the table so far
     meter = RateMeter(window_s=args.duration)
     publishers: dict[str, set[str]] = defaultdict(set)
     lock = threading.Lock()
@@ -270,7 +284,7 @@ def main_list(argv: list[str] | None = None) -> int:
         # Liveliness over the whole listening time, and asked once more at its end: a single query
         # right after the session opens can come back empty before the routes are in place.
         bus.watch_alive(alive_expr, on_alive, history=True)
-        time.sleep(args.duration)
+        stop.wait(args.duration)
         last = bus.alive_now(alive_expr, timeout_s=1.0)
     with lock:
         alive = sorted(tokens | set(last))

@@ -67,6 +67,8 @@ def parse_remap(items: list[str]) -> list[tuple[str, str]]:
         a, b = a.strip().rstrip("/"), b.strip().rstrip("/")
         if not a or not b:
             raise ValueError(f"--remap {item!r}: empty prefix")
+        if "*" in a or "$" in a:  # matched as a literal prefix, it matched nothing and played unremapped
+            raise ValueError(f"--remap {item!r}: FROM is a key prefix, not a key expression (no '*' or '$')")
         if not is_key(b):
             raise ValueError(
                 f"--remap {item!r}: {b!r} is not a key prefix (no '*', '$', empty chunk or leading '/')"
@@ -494,6 +496,10 @@ def main(argv: list[str] | None = None) -> int:
             allow_commands=args.allow_commands,
             allow_weights=args.allow_weights,
         )
+        topics = player.recorded_topics()
+        for a, b in remaps:  # a typo in FROM would replay on the recorded (perhaps live) keys unseen
+            if not any(t == a or t.startswith(a + "/") for t in topics):
+                print(f"hilo play: --remap {a}={b}: no recorded topic starts with {a!r}", file=sys.stderr)
         bad = player.bad_topics()
         if not bad and args.keys and not player.planned_keys():  # nothing selected: say why if it is this
             bad = player.bad_topics(selected_only=False)

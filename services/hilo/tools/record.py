@@ -272,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         for i, a in enumerate(args.keyexprs):
+            keyexpr_intersects(a, a)  # each one valid, before the file is created (a lone one too)
             for b in args.keyexprs[i + 1 :]:
                 if keyexpr_intersects(a, b):
                     log.warning("%s and %s overlap: keys matching both are recorded twice", a, b)
