@@ -720,6 +720,49 @@ def test_the_next_iteration_waits_for_an_episode_of_the_policy_just_out(tmp_path
     svc._worker.join(5.0)
 
 
+def test_a_restarted_learner_warm_starts_its_search_from_the_saved_policy(tmp_path, monkeypatch):
+    """The learner restarted mid-session (the launcher restarts it on failure) goes on from the policy
+    the joint runs: the saved package's tensors are its trainer's warm start (its search started from a
+    random policy, and the next policy could undo the session's learning). The agent takes a policy of
+    its own layout and refuses another."""
+    from hilo.learner import trainer as trainer_mod
+    from hilo.learner.service import Learner, LearnerConfig
+    from hilo.models import assist_policy
+    from hilo.models import weights as wlib
+
+    t1 = trainer_mod.AssistTrainer()
+    t1.agent._init_policy()
+    tensors = t1.agent.policy_tensors()
+    t2 = trainer_mod.AssistTrainer()
+    t2.warm_start(tensors)
+    got = t2.agent.policy_tensors()
+    assert set(got) == set(tensors) and all(torch.equal(got[k], tensors[k]) for k in tensors)
+    other = dict(tensors, spec_policy_idx=torch.tensor([0, 1]))
+    with pytest.raises(ValueError):
+        t2.warm_start(other)
+
+    pkg = wlib.pack(assist_policy.MODEL, assist_policy.architecture_of(tensors), tensors, version=4)
+    wlib.save(pkg, tmp_path, assist_policy.MODEL)
+    warm = []
+
+    class Recording:
+        def __init__(self, cfg):
+            pass
+
+        def warm_start(self, t):
+            warm.append(t)
+
+        def train(self, *data):
+            return _trainer_returning(tensors).train(*data)
+
+    monkeypatch.setattr(trainer_mod, "AssistTrainer", Recording)
+    svc = Learner(LearnerConfig(directory=str(tmp_path)), StandInBus("learner"))
+    svc.start()
+    svc._iterate((np.zeros((3, 4)), np.zeros((3, 1)), np.zeros((3, 4))))
+    assert len(warm) == 1 and all(torch.equal(warm[0][k], tensors[k]) for k in tensors)
+    assert svc.version == 5
+
+
 def test_a_failed_policy_save_leaves_the_last_pair_whole(tmp_path, monkeypatch):
     """A full disk while the header is written: the saved pair is the old one, loadable (the bytes were
     replaced first and the old header then named another sha256: a pair every loader refused)."""

@@ -159,6 +159,14 @@ class Learner(Service):
         try:
             if self.trainer is None:
                 self.trainer = AssistTrainer(self.config.trainer)
+                if self.package is not None:  # restarted mid-session: on from the policy the joint runs
+                    from safetensors.torch import load as st_load
+
+                    try:
+                        self.trainer.warm_start(st_load(self.package.safetensors))
+                        log.info("search warm-started from the saved policy v%d", self.package.version)
+                    except (ValueError, KeyError, RuntimeError) as e:  # another layout: a random start
+                        log.warning("saved policy v%d not a warm start here (%s)", self.package.version, e)
             res = self.trainer.train(*data)
             bad = sorted(k for k, v in res.metrics.items() if not math.isfinite(float(v)))
             if bad:  # the bus drops a ModelWeights with a non-finite metric at every subscriber

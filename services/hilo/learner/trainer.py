@@ -149,6 +149,10 @@ class AssistTrainer:
         self.agent = Pilco(spec, cost, pc)
         self.iterations = 0
 
+    def warm_start(self, tensors: dict) -> None:
+        """Start the next search from these policy tensors (the package the joint runs)."""
+        self.agent.warm_start(tensors)
+
     def train(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> TrainResult:
         c = self.cfg
         t0 = time.perf_counter()

@@ -269,6 +269,19 @@ class Pilco:
     def policy_tensors(self) -> dict[str, torch.Tensor]:
         return policy_to_tensors(self.policy, self.spec)
 
+    def warm_start(self, tensors: dict[str, torch.Tensor]) -> None:
+        """The next search starts from this policy (`policy_tensors` of another agent, a saved package's
+        tensors): a learner restarted in the middle of a session goes on from the policy the joint runs,
+        not from a random one. ValueError where it is not a policy of this agent's state layout."""
+        spec = tuple(int(v) for v in tensors.get("spec_policy_idx", torch.tensor([], dtype=torch.int64)))
+        if spec != tuple(self.spec.pol_idx) or int(tensors["spec_state_dim"][0]) != self.spec.state_dim:
+            raise ValueError(f"policy for inputs {spec}, this agent's are {tuple(self.spec.pol_idx)}")
+        pol = policy_from_tensors({k: v for k, v in tensors.items() if not k.startswith("spec_")})
+        kind = LinearPolicy if self.config.policy == "linear" else RBFPolicy
+        if not isinstance(pol, kind):
+            raise ValueError(f"a {type(pol).__name__}, this agent searches a {kind.__name__}")
+        self.policy = pol.to(self.device)
+
     def controller(self) -> StateController:
         return StateController(self.spec, self.policy)
 
