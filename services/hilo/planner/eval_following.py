@@ -14,8 +14,8 @@ linear and angular velocity, and of the human-robot separation against the refer
 over every tick of every walk and profile (as the paper pools its 2000 frames).
 
 `--tune-kinematic`: the kinematic baseline's gains by grid search on training walks only (walking
-training trials under every profile, plus a few ETH/UCY training tracks), minimising the sum of
-the four RMSEs each divided by its value at the current defaults; written to
+training trials and a few ETH/UCY training tracks, each under every profile), minimising the sum of
+the four RMSEs each divided by the lowest value any setting of the grid reached; written to
 `weights/kinematic_gains.json`, which this evaluation and the planner service (in kinematic mode,
 `kinematic_gains_file`) load.
 """
@@ -333,10 +333,12 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 3, max_s: float = 30.0, p
     from tqdm import tqdm
 
     jobs = training_subset(n_walking, n_ethucy, ethucy_every_profile=True)
+    # On this subset the grid of (0.75, 1.5, 3.0) x (1.0, 2.0, 4.0) x (0, 1, 2) chose (0.75, 1.0, 1.0), on
+    # its lower edge in two gains: widened below them
     grid = {
-        "k_separation": (0.75, 1.5, 3.0),
-        "k_heading": (1.0, 2.0, 4.0),
-        "k_bearing": (0.0, 1.0, 2.0),
+        "k_separation": (0.375, 0.75, 1.5, 3.0),
+        "k_heading": (0.5, 1.0, 2.0),
+        "k_bearing": (0.0, 0.5, 1.0, 2.0),
     }
 
     def score(g: KinematicGains) -> dict[str, float]:
@@ -347,12 +349,17 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 3, max_s: float = 30.0, p
         return rmse(runs)
 
     base = score(KinematicGains())
-    results = []
     combos = list(itertools.product(*grid.values()))
+    scored = []
     for c in tqdm(combos, desc="kinematic grid", disable=not progress, leave=False):
         g = KinematicGains(*c)
-        m = score(g)
-        results.append((sum(m[k] / max(base[k], 1e-9) for k in METRICS), asdict(g), m))
+        scored.append((asdict(g), score(g)))
+    # Each RMSE over the lowest any setting reached, so that the four count alike. Over its value at
+    # the defaults (the objective before 2026-12-25) the position and separation hardly counted once
+    # the defaults lost users on a turning track (3.09 m): that grid's best kept v and w smooth at
+    # 0.27 m of position RMSE where another setting reached 0.23.
+    lowest = {k: min(m[k] for _, m in scored) for k in METRICS}
+    results = [(sum(m[k] / max(lowest[k], 1e-9) for k in METRICS), g, m) for g, m in scored]
     best = min(results, key=lambda r: r[0])
     return {
         "gains": best[1],
@@ -360,7 +367,11 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 3, max_s: float = 30.0, p
         "objective": best[0],
         "defaults_metrics": base,
         "grid": {k: list(v) for k, v in grid.items()},
-        "objective_def": "sum of the four RMSEs, each divided by its value at the previous defaults",
+        "objective_def": "sum of the four RMSEs, each divided by the lowest value any setting of the grid reached",
+        "lowest_metrics": lowest,
+        "all": [
+            {"gains": g, "metrics": m, "objective": o} for o, g, m in sorted(results, key=lambda r: r[0])
+        ],
         "training_walks": [f"{s.name}@{p}" for s, p in jobs],
         "max_s_per_walk": max_s,
     }
