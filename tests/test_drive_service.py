@@ -4,6 +4,7 @@ odometry it publishes only from fresh encoder estimates and the health it report
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import time
 
@@ -172,11 +173,10 @@ def test_no_odometry_from_stale_encoder_estimates_and_health_says_why():
         live.close()
 
 
-def test_no_joint_state_from_a_stale_encoder_estimate_and_health_says_why():
-    """The joint's drive: its encoder estimates stop (the heartbeats go on). The last angle republished
-    stamped now would read as fresh to `hilo assist`, which judges the joint by when its state
-    arrives, and it would assist from a frozen angle: no JointState goes out once the estimate is older
-    than angle_stale_s, health says DEGRADED, and both come back with the estimates."""
+@contextlib.contextmanager
+def _joint_drive():
+    """The joint's drive as a service object on a virtual CAN bus, an emulated axis (node 2) running in
+    real time on it: (service, its stand-in bus, the emulator, its runner); stopped after."""
     ch = f"t_drive_svc_{next(_chan)}"
     emu = ODriveEmulator([ODriveAxisConfig(node_id=2)])
     emu_bus = can.Bus(interface="virtual", channel=ch)
@@ -184,20 +184,35 @@ def test_no_joint_state_from_a_stale_encoder_estimate_and_health_says_why():
     bus = StandInBus("drive")
     svc = Drive(DriveServiceConfig(kind="joint", can=CanConfig(interface="virtual", channel=ch)), bus)
     svc.start()
-    key = next(iter(bus.subs))
-    sent: list[tuple[float, int]] = []
-
-    def run(seconds: float) -> None:
-        t_end = next_t = time.monotonic()
-        t_end += seconds
-        while time.monotonic() < t_end:
-            bus.subs[key](m.TorqueCommand(torque=0.2), key)
-            svc.tick(time.monotonic())
-            sent.append((time.monotonic(), len(bus.sent(keys.JOINT))))
-            next_t += 0.01
-            time.sleep(max(0.0, next_t - time.monotonic()))
-
     try:
+        yield svc, bus, emu, runner
+    finally:
+        try:
+            svc.stop()
+        finally:
+            runner.stop()
+            emu_bus.shutdown()
+
+
+def test_no_joint_state_from_a_stale_encoder_estimate_and_health_says_why():
+    """The joint's drive: its encoder estimates stop (the heartbeats go on). The last angle republished
+    stamped now would read as fresh to `hilo assist`, which judges the joint by when its state
+    arrives, and it would assist from a frozen angle: no JointState goes out once the estimate is older
+    than angle_stale_s, health says DEGRADED, and both come back with the estimates."""
+    with _joint_drive() as (svc, bus, emu, runner):
+        key = next(iter(bus.subs))
+        sent: list[tuple[float, int]] = []
+
+        def run(seconds: float) -> None:
+            t_end = next_t = time.monotonic()
+            t_end += seconds
+            while time.monotonic() < t_end:
+                bus.subs[key](m.TorqueCommand(torque=0.2), key)
+                svc.tick(time.monotonic())
+                sent.append((time.monotonic(), len(bus.sent(keys.JOINT))))
+                next_t += 0.01
+                time.sleep(max(0.0, next_t - time.monotonic()))
+
         run(1.0)
         assert svc.status.armed and sent[-1][1] > 30
         assert svc.health_state() == (m.health_pb2.SERVICE_STATE_OK, "in control")
@@ -213,12 +228,6 @@ def test_no_joint_state_from_a_stale_encoder_estimate_and_health_says_why():
             emu.axis(2).config.encoder_period_s = 0.01
         run(0.3)
         assert sent[-1][1] > n_then and svc.health_state() == (m.health_pb2.SERVICE_STATE_OK, "in control")
-    finally:
-        try:
-            svc.stop()
-        finally:
-            runner.stop()
-            emu_bus.shutdown()
 
 
 def test_the_joint_reads_unarmed_until_drive_is_in_control():
@@ -226,16 +235,9 @@ def test_the_joint_reads_unarmed_until_drive_is_in_control():
     torque, and drive sends it nothing. Every JointState of that time says armed=False and torque 0, so
     that `hilo assist` neither explores nor records transitions of a torque that never acted (it read
     armed=True from the heartbeat, with the commanded 0.2 N m); once drive is in control, armed=True."""
-    ch = f"t_drive_svc_{next(_chan)}"
-    emu = ODriveEmulator([ODriveAxisConfig(node_id=2)])
-    emu_bus = can.Bus(interface="virtual", channel=ch)
-    runner = EmulatorRunner(emu, emu_bus).start()
-    bus = StandInBus("drive")
-    svc = Drive(DriveServiceConfig(kind="joint", can=CanConfig(interface="virtual", channel=ch)), bus)
-    svc.start()
-    key = next(iter(bus.subs))
-    seen = []  # (drive in control, the axis armed by its heartbeat, the JointState's armed and torque)
-    try:
+    with _joint_drive() as (svc, bus, _emu, _runner):
+        key = next(iter(bus.subs))
+        seen = []  # (drive in control, the axis armed by its heartbeat, the JointState's armed and torque)
         t_end = next_t = time.monotonic()
         t_end += 1.5
         while time.monotonic() < t_end:
@@ -250,12 +252,6 @@ def test_the_joint_reads_unarmed_until_drive_is_in_control():
         assert len(self_test) >= 10, "no JointState while the axis was armed for the self-test"
         assert all(not armed and torque == 0.0 for _, _, armed, torque in self_test)
         assert seen[-1][0] and seen[-1][2] and seen[-1][3] == pytest.approx(0.2)
-    finally:
-        try:
-            svc.stop()
-        finally:
-            runner.stop()
-            emu_bus.shutdown()
 
 
 def test_odometry_goes_on_while_drive_ramps_down_on_stop():
