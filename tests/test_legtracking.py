@@ -270,6 +270,24 @@ def test_a_leg_like_post_behind_the_user_gives_the_leg_back_once_left_behind():
     assert np.allclose(sorted([e.left_leg.y, e.right_leg.y]), [-0.15, 0.15], atol=0.05)
 
 
+def test_the_users_own_pair_stays_a_candidate_beside_a_better_explained_one():
+    """The same still scene (a user standing 0.7 m away, a leg-like post beside and behind one leg):
+    every pair of legs within reach is a candidate, the user's own one too, at a finite price of what
+    it costs the scan's best pairing (offering the best pairing's pairs alone left the user's pair out,
+    for as long as the post stayed)."""
+    user = np.array([[0.7, -0.15], [0.7, 0.15]])
+    post = np.array([[0.9, 0.32]])
+    tr = PersonTracker(HOKUYO, TrackerConfig.rollator())
+    seg = segments(HOKUYO, legs_at(HOKUYO, np.vstack([user, post])))
+    prob = tr.classifier(seg)
+    assert len(seg) == 3 and (prob >= tr.cfg.leg_prob_detect).all()
+    by_y = np.argsort(seg.centroid[:, 1])  # the user's right leg, left leg, the post
+    own = sorted(int(i) for i in by_y[:2])
+    cands = {tuple(sorted(c[2])): c[1] for c in tr._candidates(seg, prob, allow_single=False)}
+    assert tuple(own) in cands and 0.0 < cands[tuple(own)] < 0.2
+    assert min(cands.values()) == 0.0
+
+
 def test_dropouts_inside_a_near_leg_do_not_split_it():
     """Five beams without return in the middle of a leg 0.6 m from the laser (2 cm of it): one leg,
     not two (counted in beams, the gap had split it, and the tracker took the halves for the user)."""
