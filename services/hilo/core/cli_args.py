@@ -30,6 +30,19 @@ def non_negative_int(text: str) -> int:
     return _int_at_least(text, 0)
 
 
+def key_expression(text: str) -> str:
+    """argparse type: a key expression Zenoh accepts (`hilo/walker*` it refuses: within a chunk it writes
+    `$*`). Checked when the command line is read: a tool that met it at subscribe crashed with Zenoh's
+    traceback, and `hilo record` had created its file by then."""
+    from hilo.core.bus import keyexpr_intersects  # Zenoh only for the commands that take one
+
+    try:
+        keyexpr_intersects(text, text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 def torch_device(text: str) -> str:
     """argparse type: `auto`, `cpu`, `cuda`, `cuda:N` or `mps`, a GPU only where torch has one."""
     import torch

@@ -18,7 +18,8 @@ from google.protobuf import json_format, text_format
 
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.bus import Bus, BusConfig, RawSample, keyexpr_intersects
+from hilo.core.bus import Bus, BusConfig, RawSample
+from hilo.core.cli_args import key_expression
 from hilo.core.report import format_table
 from hilo.core.signals import stop_event_on_signals
 
@@ -38,27 +39,16 @@ def _stop_event() -> threading.Event:
     return stop_event_on_signals()
 
 
-def _check_keyexpr(p: argparse.ArgumentParser, keyexpr: str) -> None:
-    """A key expression Zenoh refuses (`hilo/walker*`: within a chunk Zenoh writes `$*`), or a
-    key-expression argument that is none, exits 2 with the reason before the bus is opened (it crashed
-    with Zenoh's traceback)."""
-    try:
-        keyexpr_intersects(keyexpr, keyexpr)
-    except ValueError as e:
-        p.error(str(e))
-
-
 # ---------------------------------------------------------------------------------------------- echo
 def main_echo(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="hilo echo", description="Print decoded messages of a key expression.")
-    p.add_argument("keyexpr", help="e.g. hilo/walker1/human or hilo/walker1/**")
+    p.add_argument("keyexpr", type=key_expression, help="e.g. hilo/walker1/human or hilo/walker1/**")
     p.add_argument("--json", action="store_true", help="one JSON object per line: key, type, message")
     p.add_argument("--count", type=int, default=0, help="stop after N messages (0: run until Ctrl-C)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: no limit)")
     p.add_argument("--no-arrays", action="store_true", help="elide long repeated fields (scans, rollouts)")
     _bus_args(p)
     args = p.parse_args(argv)
-    _check_keyexpr(p, args.keyexpr)
     stop = _stop_event()
     printed = 0
     bad: dict[str, int] = defaultdict(int)
@@ -183,14 +173,13 @@ def main_hz(argv: list[str] | None = None) -> int:
         description="Per key: rate, jitter of inter-arrival times, latency from the source stamp "
         "(the measurement's time) and from the publish stamp (the last hop).",
     )
-    p.add_argument("keyexpr")
+    p.add_argument("keyexpr", type=key_expression)
     p.add_argument("--window", type=float, default=5.0, help="seconds of history per figure")
     p.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: run until Ctrl-C)")
     p.add_argument("--period", type=float, default=1.0, help="seconds between printed tables")
     p.add_argument("--json", action="store_true", help="end with one JSON line of the last figures")
     _bus_args(p)
     args = p.parse_args(argv)
-    _check_keyexpr(p, args.keyexpr)
     stop = _stop_event()
     meter = RateMeter(args.window)
     t_end = time.monotonic() + args.duration if args.duration else float("inf")
@@ -235,14 +224,13 @@ def main_list(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="hilo list", description="Live keys with their types, rates and the services publishing them."
     )
-    p.add_argument("keyexpr", nargs="?", default=f"{keys.PREFIX}/**")
+    p.add_argument("keyexpr", nargs="?", type=key_expression, default=f"{keys.PREFIX}/**")
     p.add_argument(
         "--duration", type=float, default=2.0, help="seconds to listen (health comes once a second)"
     )
     p.add_argument("--json", action="store_true", help="one JSON object of keys and services")
     _bus_args(p)
     args = p.parse_args(argv)
-    _check_keyexpr(p, args.keyexpr)
     stop = _stop_event()  # Ctrl-C ends the listening early, with the table so far
     meter = RateMeter(window_s=args.duration)
     publishers: dict[str, set[str]] = defaultdict(set)

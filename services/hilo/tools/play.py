@@ -41,6 +41,7 @@ from tqdm import tqdm
 from hilo.core import keys as keylib
 from hilo.core import messages as m
 from hilo.core.bus import Bus, BusConfig, RawPublisher, keyexpr_intersects
+from hilo.core.cli_args import key_expression
 from hilo.core.signals import on_stop_signals
 from hilo.tools.mcap_io import (
     Entry,
@@ -88,12 +89,15 @@ def is_key(k: str) -> bool:
     return True
 
 
+def under_prefix(key: str, prefix: str) -> bool:
+    """Whether key is prefix or lies under it, in whole chunks (hilo/walker1 is no prefix of hilo/walker10)."""
+    return key == prefix or key.startswith(prefix + "/")
+
+
 def remap_key(key: str, remaps: list[tuple[str, str]]) -> str:
     """Replace a key's prefix (whole chunks only: hilo/walker1 does not match hilo/walker10)."""
     for a, b in remaps:
-        if key == a:
-            return b
-        if key.startswith(a + "/"):
+        if under_prefix(key, a):
             return b + key[len(a) :]
     return key
 
@@ -168,6 +172,7 @@ class Player:
         self._out_key: dict[int, str] = {}
         self._last: dict[tuple[str, int], int] = {}
         self._warned_tail = False
+        self._topics: set[str] | None = None  # recorded_topics, once read
         # Per pass: the timeline origin.
         self._t0 = 0
         self._wall0 = 0
@@ -193,10 +198,14 @@ class Player:
         return ""
 
     def recorded_topics(self) -> set[str]:
-        s = read_summary(self.path)
-        if s is not None:
-            return {c.topic for c in s.channels.values()}
-        return {e.key for e in iter_entries(self.path)}
+        """The file's topics, read once (from its summary, or by reading through a file cut short)."""
+        if self._topics is None:
+            s = read_summary(self.path)
+            if s is not None:
+                self._topics = {c.topic for c in s.channels.values()}
+            else:
+                self._topics = {e.key for e in iter_entries(self.path)}
+        return set(self._topics)
 
     def bad_topics(self, selected_only: bool = True) -> list[str]:
         """Recorded topics that are no key after --remap (played, they would fail on the first put);
@@ -405,6 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         "--keys",
         action="append",
         default=[],
+        type=key_expression,
         metavar="KEYEXPR",
         help="play only the recorded keys matching this (before --remap)",
     )
@@ -452,11 +462,6 @@ def main(argv: list[str] | None = None) -> int:
         remaps = parse_remap(args.remap)
     except ValueError as e:
         p.error(str(e))
-    for k in args.keys:
-        try:
-            keyexpr_intersects(k, k)
-        except ValueError as e:
-            p.error(str(e))
     if args.rate < 0:
         p.error("--rate must be >= 0")
     # Before the bus: a file that is no recording at all is an error (exit 2), not "0 messages played";
@@ -498,7 +503,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         topics = player.recorded_topics()
         for a, b in remaps:  # a typo in FROM would replay on the recorded (perhaps live) keys unseen
-            if not any(t == a or t.startswith(a + "/") for t in topics):
+            if not any(under_prefix(t, a) for t in topics):
                 print(f"hilo play: --remap {a}={b}: no recorded topic starts with {a!r}", file=sys.stderr)
         bad = player.bad_topics()
         if not bad and args.keys and not player.planned_keys():  # nothing selected: say why if it is this

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from hilo.core import messages as m
 from hilo.core.bus import Bus, BusConfig, RawSample
+from hilo.core.cli_args import key_expression
 from hilo.core.signals import on_stop_signals
 from hilo.tools.mcap_io import McapWriter, NotMcapError, repair
 
@@ -216,7 +217,9 @@ def _summary_line(path: Path, st: RecordStats) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="hilo record", description=__doc__.split("\n\n")[0])
-    p.add_argument("keyexprs", nargs="*", metavar="KEYEXPR", help="e.g. 'hilo/walker1/**'")
+    p.add_argument(
+        "keyexprs", nargs="*", type=key_expression, metavar="KEYEXPR", help="e.g. 'hilo/walker1/**'"
+    )
     p.add_argument("-o", "--output", help="MCAP file to write (an existing one is refused without --force)")
     p.add_argument("--force", action="store_true", help="overwrite the -o file if it exists")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
@@ -270,14 +273,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from hilo.core.bus import keyexpr_intersects
 
-    try:
-        for i, a in enumerate(args.keyexprs):
-            keyexpr_intersects(a, a)  # each one valid, before the file is created (a lone one too)
-            for b in args.keyexprs[i + 1 :]:
-                if keyexpr_intersects(a, b):
-                    log.warning("%s and %s overlap: keys matching both are recorded twice", a, b)
-    except ValueError as e:
-        p.error(str(e))
+    for i, a in enumerate(args.keyexprs):  # each valid already (key_expression)
+        for b in args.keyexprs[i + 1 :]:
+            if keyexpr_intersects(a, b):
+                log.warning("%s and %s overlap: keys matching both are recorded twice", a, b)
     cfg = RecordConfig(chunk_size=args.chunk_size, flush_period_s=args.flush_period, max_queue=args.max_queue)
     stop = threading.Event()
 
