@@ -348,12 +348,13 @@ def tune_kinematic(n_walking: int = 4, n_ethucy: int = 3, max_s: float = 30.0, p
         ]
         return rmse(runs)
 
-    base = score(KinematicGains())
     combos = list(itertools.product(*grid.values()))
     scored = []
     for c in tqdm(combos, desc="kinematic grid", disable=not progress, leave=False):
         g = KinematicGains(*c)
         scored.append((asdict(g), score(g)))
+    defaults = asdict(KinematicGains())  # for the record; a point of the grid, scored once
+    base = next((m for g, m in scored if g == defaults), None) or score(KinematicGains())
     # Each RMSE over the lowest any setting reached, so that the four count alike. Over its value at
     # the defaults (the objective before 2026-12-25) the position and separation hardly counted once
     # the defaults lost users on a turning track (3.09 m): that grid's best kept v and w smooth at
