@@ -77,7 +77,6 @@ class Learner(Service):
         #: transitions that came in while PILCO trained (~20 s, the previous policy's) made the next
         #: iteration due at once, on no data of the policy it followed.
         self._trained_at = 0
-        self._started = False  # an iteration has run (or failed) since start
         self.trainer = None
         self.package: wlib.WeightsPackage | None = None
         self.version = 0
@@ -135,10 +134,9 @@ class Learner(Service):
             busy = self._worker is not None and self._worker.is_alive()
             n = self.buffer.total
             due = n >= c.initial_transitions and (
-                not self._started or n - self._trained_at >= c.transitions_per_iteration
+                self.iterations + self.failures == 0 or n - self._trained_at >= c.transitions_per_iteration
             )
             if due and not busy:
-                self._started = True
                 data = self.buffer.arrays()
                 self._worker = threading.Thread(target=self._iterate, args=(data,), name="pilco", daemon=True)
                 self._worker.start()
