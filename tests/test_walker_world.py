@@ -549,3 +549,20 @@ def test_walk_summary_scores_the_walk_itself_not_the_standing_before_or_after():
     assert metrics["tracking"]["scans_count"] == metrics["tracking"]["estimates_count"] == 10
     assert metrics["tracking"]["com_rmse_m"] == pytest.approx(0.0, abs=1e-9)
     assert len(series["robot"]) == 10
+
+
+@pytest.mark.parametrize("profile", ["slow", "ataxic", "freezing"])
+def test_sim_walker_plays_a_mocap_trial_on_the_scan_grid(shared_data, profile):
+    """A profile transforms the trial's pelvis resampled onto the laser's grid (the native 100-240 Hz
+    samples were played one per 28 ms scan: the user walked 1.4-6.7 times too slowly)."""
+    from hilo.data import walking
+    from hilo.sim.walker import load_user
+
+    pelvis = walking.load_pelvis("sample_32__vicon_zerowire", resampled=True)
+    u = load_user("walking:vicon_zerowire", P.ProfileConfig(name=profile))
+    assert np.allclose(np.diff(u.t), DT, atol=1e-9)
+    # the velocities are those of the positions as played, one sample per scan
+    assert np.allclose(np.gradient(u.com, DT, axis=0)[5:-5], u.com_v[5:-5], atol=0.05)
+    if profile == "slow":
+        assert u.t[-1] == pytest.approx(pelvis.t[-1] / 0.55, abs=2 * DT)
+        assert np.mean(np.hypot(*u.com_v.T)) == pytest.approx(0.55 * np.mean(pelvis.speed), rel=0.03)

@@ -25,6 +25,7 @@ from hilo.canbus.interfaces import CanConfig
 from hilo.core import keys
 from hilo.core import messages as m
 from hilo.core.service import Service, ServiceConfig, run
+from hilo.data.trajectory import LASER_PERIOD_S
 from hilo.sim.messages import scan_message, truth_message
 
 log = logging.getLogger(__name__)
@@ -68,7 +69,11 @@ class SimWalkerConfig(ServiceConfig):
     at_end: str = "exit"
 
 
-def load_user(spec: str, profile: ProfileConfig, start_ramp_s: float = 0.0) -> UserMotion:
+def load_user(
+    spec: str, profile: ProfileConfig, start_ramp_s: float = 0.0, period_s: float = LASER_PERIOD_S
+) -> UserMotion:
+    """The user of `spec` on the grid of `period_s` (the laser's scan time: the world plays one sample
+    per scan)."""
     from hilo.data import recordings
 
     if spec == "demo":
@@ -86,12 +91,15 @@ def load_user(spec: str, profile: ProfileConfig, start_ramp_s: float = 0.0) -> U
                 continue
             trial = c3d.load_trial(path)
             if profile.name == "normal" and trial.has_legs:
-                return user_from_leg_trial(c3d.resample_legs(trial))
+                return user_from_leg_trial(c3d.resample_legs(trial, period_s=period_s))
             # a profile transforms the pelvis path, with legs from the gait model (as for ETH/UCY)
             pelvis = data_path(*walking.PELVIS_DIR, f"{csv_name}.csv")
             if not pelvis.exists():
                 raise ValueError(f"walking trial {arg!r}: profile {profile.name!r} needs {pelvis}")
-            traj = start_from_standstill(walking.load_pelvis(pelvis), start_ramp_s)
+            # resampled onto the scan grid as every evaluation does (its native 100-240 Hz samples, one
+            # per scan, had the user walk 1.4-6.7 times too slowly)
+            pelvis_traj = walking.load_pelvis(pelvis, resampled=True, period_s=period_s)
+            traj = start_from_standstill(pelvis_traj, start_ramp_s)
             return user_from_trajectory(traj, profile=profile)
         raise ValueError(f"no walking trial named {arg!r} (a C3D stem or a pelvis CSV name)")
     if kind == "csv":
@@ -161,7 +169,7 @@ class SimWalker(Service):
             raise ValueError(f"base must be reference or can, got {c.base!r}")
         if c.at_end not in AT_END:
             raise ValueError(f"at_end must be one of {', '.join(AT_END)}, got {c.at_end!r}")
-        self.user = load_user(c.trajectory, c.profile, c.start_ramp_s)
+        self.user = load_user(c.trajectory, c.profile, c.start_ramp_s, c.world.laser.scan_time_s)
         self.world = WalkerWorld(
             self.user, base="reference" if c.base == "reference" else "external", cfg=c.world
         )
