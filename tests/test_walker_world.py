@@ -566,3 +566,66 @@ def test_sim_walker_plays_a_mocap_trial_on_the_scan_grid(shared_data, profile):
     if profile == "slow":
         assert u.t[-1] == pytest.approx(pelvis.t[-1] / 0.55, abs=2 * DT)
         assert np.mean(np.hypot(*u.com_v.T)) == pytest.approx(0.55 * np.mean(pelvis.speed), rel=0.03)
+
+
+def _csv_walk(path, dt, columns=5, speed=1.0, dur=12.0):
+    t = np.arange(0, dur, dt)
+    rows = [t, speed * t, 0 * t] + ([speed + 0 * t, 0 * t] if columns == 5 else [])
+    np.savetxt(path, np.column_stack(rows), fmt="%.4f", delimiter=",")
+    return path
+
+
+def _sim(**kw):
+    from support import StandInBus
+
+    from hilo.sim.walker import SimWalker, SimWalkerConfig
+
+    svc = SimWalker(SimWalkerConfig(start_delay_s=0, **kw), StandInBus("sim"))
+    svc.start()
+    return svc
+
+
+def _wall_speed(svc) -> float:
+    """The user's speed in wall-clock time: the distance per tick over the tick's period."""
+    u = svc.user
+    step = np.linalg.norm(np.diff(u.com, axis=0), axis=1)[len(u.t) // 2 :]
+    return float(np.median(step) / svc.tick_period_s)
+
+
+@pytest.mark.parametrize("dt", [0.1, DT])
+@pytest.mark.parametrize("columns", [3, 5])
+@pytest.mark.parametrize("ramp", [0.0, 5.0])
+def test_sim_walker_plays_a_csv_at_its_own_speed(tmp_path, dt, columns, ramp):
+    """`csv:<path>` at any rate plays on the scan grid at the file's own speed (a 10 Hz file played one
+    sample per 28 ms scan, 3.6 times too fast); a t,x,y file gets velocities (without a start ramp it
+    crashed with IndexError)."""
+    path = _csv_walk(tmp_path / "walk.csv", dt, columns)
+    svc = _sim(trajectory=f"csv:{path}", start_ramp_s=ramp)
+    u = svc.user
+    assert np.allclose(np.diff(u.t), DT, atol=1e-9) and u.t[0] == 0
+    assert _wall_speed(svc) == pytest.approx(1.0, rel=0.01)
+    assert np.allclose(u.com_v[len(u.t) // 2 : -5], [1.0, 0.0], atol=0.01)
+
+
+def test_sim_walker_plays_the_demo_on_another_scan_time():
+    from hilo.algorithms.walker_world.laser import LaserConfig
+    from hilo.algorithms.walker_world.world import WorldConfig
+
+    base = _sim()
+    slow = _sim(world=WorldConfig(laser=LaserConfig(scan_time_s=0.05)))
+    assert np.allclose(np.diff(slow.user.t), 0.05, atol=1e-9) and slow.tick_period_s == 0.05
+    assert _wall_speed(slow) == pytest.approx(_wall_speed(base), rel=0.05)
+    assert slow.user.t[-1] == pytest.approx(base.user.t[-1], abs=0.05)
+
+
+def test_sim_walker_refuses_a_user_off_the_scan_grid(monkeypatch, capsys):
+    """Whatever the trajectory, the world plays one sample per scan: a user sampled at another period
+    stops the simulator at start, saying so (exit 2, a bad configuration)."""
+    from hilo.sim import walker
+
+    user = U.user_from_trajectory(straight_walk(1.0, 5.0))
+    user.t = user.t * (0.05 / DT)
+    monkeypatch.setattr(walker, "load_user", lambda *a, **k: user)
+    with pytest.raises(SystemExit) as e:
+        _sim()
+    assert e.value.code == 2 and "scan_time_s" in capsys.readouterr().err

@@ -83,8 +83,9 @@ def load_demo_walk(path: Path = DEMO_WALK) -> Trajectory:
                 break
             k, _, v = line[1:].strip().partition("=")
             meta[k] = v
-    d = np.loadtxt(path, delimiter=",", comments="#")
-    return Trajectory(t=d[:, 0], xy=d[:, 1:3], vxy=d[:, 3:5], source=str(path), meta=meta)
+    d = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+    vxy = d[:, 3:5] if d.shape[1] >= 5 else None  # a t,x,y file has no velocities
+    return Trajectory(t=d[:, 0], xy=d[:, 1:3], vxy=vxy, source=str(path), meta=meta)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -111,6 +111,30 @@ def resample(
     return tn - t[0], cs(tn), cs(tn, 1)
 
 
+#: stamps within this of the grid count as on it (the recordings' CSVs write stamps to 0.1 ms)
+GRID_TOL_S = 1e-4
+
+
+def on_grid(t: np.ndarray, period_s: float, tol_s: float = GRID_TOL_S) -> bool:
+    """Whether the steps of `t` are all `period_s` (within `tol_s`)."""
+    d = np.diff(np.asarray(t, dtype=float))
+    return len(d) > 0 and bool(np.all(np.abs(d - period_s) <= tol_s))
+
+
+def to_grid(traj: Trajectory, period_s: float = LASER_PERIOD_S, cutoff_hz: float = 0.0) -> Trajectory:
+    """`traj` on the grid `k * period_s` from t = 0, with velocities. Samples already on it are kept
+    as they are (their velocities too; central differences of the positions where it has none);
+    others are resampled (`resample`, unfiltered by default: the path as given, spline-derivative
+    velocities)."""
+    t = np.asarray(traj.t, dtype=float)
+    if on_grid(t, period_s):
+        v = traj.vxy if traj.vxy is not None else np.gradient(traj.xy, t, axis=0)
+        return Trajectory(t=t - t[0], xy=traj.xy, vxy=v, source=traj.source, meta=dict(traj.meta))
+    tn, xy, v = resample(t, traj.xy, period_s=period_s, cutoff_hz=cutoff_hz)
+    meta = dict(traj.meta, resampled_period_s=period_s)
+    return Trajectory(t=tn, xy=xy, vxy=v, source=traj.source, meta=meta)
+
+
 def causal_resample(
     t: np.ndarray,
     xy: np.ndarray,

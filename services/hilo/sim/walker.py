@@ -24,8 +24,8 @@ from hilo.algorithms.walker_world.world import WalkerWorld, WorldConfig
 from hilo.canbus.interfaces import CanConfig
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.service import Service, ServiceConfig, run
-from hilo.data.trajectory import LASER_PERIOD_S
+from hilo.core.service import BadConfiguration, Service, ServiceConfig, run
+from hilo.data.trajectory import LASER_PERIOD_S, on_grid, to_grid
 from hilo.sim.messages import scan_message, truth_message
 
 log = logging.getLogger(__name__)
@@ -44,7 +44,8 @@ class WheelAxes:
 @dataclass
 class SimWalkerConfig(ServiceConfig):
     #: "demo" (recordings/ethucy_walk.csv), "walking:<trial>" (a mocap trial: its own leg markers
-    #: where it has them), or "csv:<path>" (t,x,y in the recordings' format).
+    #: where it has them), or "csv:<path>" (t,x,y[,vx,vy] in the recordings' format; resampled to the
+    #: laser's scan time if sampled at another, velocities from the positions where it has none).
     trajectory: str = "demo"
     profile: ProfileConfig = field(default_factory=ProfileConfig)
     base: str = "reference"  # reference | can
@@ -77,9 +78,8 @@ def load_user(
     from hilo.data import recordings
 
     if spec == "demo":
-        return user_from_trajectory(
-            start_from_standstill(recordings.load_demo_walk(), start_ramp_s), profile=profile
-        )
+        walk = to_grid(recordings.load_demo_walk(), period_s)
+        return user_from_trajectory(start_from_standstill(walk, start_ramp_s), profile=profile)
     kind, _, arg = spec.partition(":")
     if kind == "walking":
         from hilo.data import c3d, walking
@@ -103,9 +103,10 @@ def load_user(
             return user_from_trajectory(traj, profile=profile)
         raise ValueError(f"no walking trial named {arg!r} (a C3D stem or a pelvis CSV name)")
     if kind == "csv":
-        return user_from_trajectory(
-            start_from_standstill(recordings.load_demo_walk(arg), start_ramp_s), profile=profile
-        )
+        # on the scan grid, with velocities (a t,x,y file has none; one at another rate played one
+        # sample per scan at the wrong speed)
+        walk = to_grid(recordings.load_demo_walk(arg), period_s)
+        return user_from_trajectory(start_from_standstill(walk, start_ramp_s), profile=profile)
     raise ValueError(f"trajectory {spec!r}: expected demo, walking:<trial> or csv:<path>")
 
 
@@ -170,6 +171,14 @@ class SimWalker(Service):
         if c.at_end not in AT_END:
             raise ValueError(f"at_end must be one of {', '.join(AT_END)}, got {c.at_end!r}")
         self.user = load_user(c.trajectory, c.profile, c.start_ramp_s, c.world.laser.scan_time_s)
+        if not on_grid(self.user.t, c.world.laser.scan_time_s):
+            # the world plays one sample per scan: any other period plays the walk at the wrong speed
+            dt = float(np.median(np.diff(self.user.t)))
+            raise BadConfiguration(
+                self.name,
+                f"trajectory {c.trajectory!r} is sampled every {dt * 1e3:.1f} ms, the laser scans every "
+                f"{c.world.laser.scan_time_s * 1e3:.1f} ms (world.laser.scan_time_s): they must agree",
+            )
         self.world = WalkerWorld(
             self.user, base="reference" if c.base == "reference" else "external", cfg=c.world
         )
