@@ -629,3 +629,19 @@ def test_sim_walker_refuses_a_user_off_the_scan_grid(monkeypatch, capsys):
     with pytest.raises(SystemExit) as e:
         _sim()
     assert e.value.code == 2 and "scan_time_s" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "kw, says",
+    [
+        ({"base": "can", "at_end": "loop"}, "loop"),
+        ({"base": "wheels"}, "base must be"),
+        ({"at_end": "again"}, "at_end must be"),
+    ],
+)
+def test_sim_walker_refuses_settings_it_cannot_play(kw, says, capsys):
+    """at_end "loop" with base "can" restarted the user 9.5 m from a base that stays where the walk ended
+    (it moves only as drive commands it): refused at start, as a bad base or at_end is (exit 2)."""
+    with pytest.raises(SystemExit) as e:
+        _sim(**kw)
+    assert e.value.code == 2 and says in capsys.readouterr().err

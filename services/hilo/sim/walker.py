@@ -63,7 +63,8 @@ class SimWalkerConfig(ServiceConfig):
     start_ramp_s: float = 5.0
     #: Real-time factor: 1.0 plays the walk at the laser's own rate.
     rate: float = 1.0
-    #: At the end of the walk: "exit" (exit 0), "loop" (start it again), or "hold": the user stands
+    #: At the end of the walk: "exit" (exit 0), "loop" (start it again; base "reference" only: the
+    #: user restarts at the walk's start, where a driven base is not), or "hold": the user stands
     #: where the walk ended (the truth says `walk_ended`) and the base stays simulated until the
     #: system is stopped, so that `hilo drive` ramps down and disarms emulated axes that are still
     #: there, as on the robot (`hilo demo` stops the launch when it sees the walk end).
@@ -167,9 +168,16 @@ class SimWalker(Service):
     def start(self) -> None:
         c: SimWalkerConfig = self.config
         if c.base not in ("reference", "can"):
-            raise ValueError(f"base must be reference or can, got {c.base!r}")
+            raise BadConfiguration(self.name, f"base must be reference or can, got {c.base!r}")
         if c.at_end not in AT_END:
-            raise ValueError(f"at_end must be one of {', '.join(AT_END)}, got {c.at_end!r}")
+            raise BadConfiguration(self.name, f"at_end must be one of {', '.join(AT_END)}, got {c.at_end!r}")
+        if c.at_end == "loop" and c.base == "can":
+            # the loop restarts the user at the walk's start; a base that moves only as drive commands
+            # it stays where the walk ended (9.5 m away on the demo walk, beyond the laser's range)
+            raise BadConfiguration(
+                self.name, 'at_end = "loop" needs base = "reference": with base = "can" the user would '
+                'restart the walk far from the robot (use at_end = "hold" or "exit")',
+            )  # fmt: skip
         self.user = load_user(c.trajectory, c.profile, c.start_ramp_s, c.world.laser.scan_time_s)
         if not on_grid(self.user.t, c.world.laser.scan_time_s):
             # the world plays one sample per scan: any other period plays the walk at the wrong speed
