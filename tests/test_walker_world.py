@@ -645,3 +645,35 @@ def test_sim_walker_refuses_settings_it_cannot_play(kw, says, capsys):
     with pytest.raises(SystemExit) as e:
         _sim(**kw)
     assert e.value.code == 2 and says in capsys.readouterr().err
+
+
+def test_current_step_length_is_the_latest_stride_and_computed_once_per_walk(monkeypatch):
+    """Half the latest completed stride per sample (of strikes at one time the last listed), as the
+    loop over every strike said; and the simulator's truth takes it from the reference, made once for
+    the walk (recomputed per tick over samples x strikes it cost 25 ms a tick on a 15 min walk)."""
+    from hilo.sim.messages import truth_message
+
+    u = U.user_from_trajectory(straight_walk(1.0, 6.0))
+    h0 = next(h for h in u.heel_strikes if h.stride_length_m is not None)
+    u.heel_strikes.insert(0, U.HeelStrike(h0.t, 1 - h0.leg, h0.xy, 0.5))  # a tie, listed first
+    u.heel_strikes.append(U.HeelStrike(u.t[3], 0, h0.xy, None))  # a first strike: no stride
+
+    def by_loop(default):
+        out = np.full(len(u.t), float(default))
+        for h in sorted((h for h in u.heel_strikes if h.stride_length_m is not None), key=lambda h: h.t):
+            out[u.t >= h.t] = h.stride_length_m / 2
+        return out
+
+    got = u.current_step_length(0.35)
+    assert np.array_equal(got, by_loop(0.35)) and got[0] == 0.35 and len(set(got)) > 2
+    empty = U.UserMotion(u.t, u.com, u.com_v, u.heading, u.legs, u.feet, [], "gait_model")
+    assert np.array_equal(empty.current_step_length(0.3), np.full(len(u.t), 0.3))
+
+    world = WalkerWorld(u, base="reference")
+    calls = []
+    monkeypatch.setattr(u, "current_step_length", lambda d: calls.append(d) or by_loop(d))
+    for _ in range(len(u.t)):
+        tk = world.step()
+        truth = truth_message(tk, world, "synthetic", "normal")
+        assert truth.stride_length == pytest.approx(2 * got[tk.k])
+    assert calls == []

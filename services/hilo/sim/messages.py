@@ -21,8 +21,9 @@ def truth_message(tick, world, trajectory: str, profile: str, standing: bool = F
     tr = tick.truth
     truth = m.SimTruth(trajectory=trajectory, profile=profile)
     k = min(tick.k, len(world.user.t) - 1)
-    # before the first stride: the reference rollator's own assumption (ReferenceConfig.default_step_m)
-    truth.stride_length = float(world.user.current_step_length(world.cfg.reference.default_step_m)[k] * 2)
+    # the step length the reference was made from, computed once for the walk (recomputed per tick it
+    # cost 25 ms a tick on a 15 min walk); before the first stride ReferenceConfig.default_step_m
+    truth.stride_length = float(world.ref.step_length[k] * 2)
     truth.user_com.x, truth.user_com.y = map(float, tr.user_com)
     truth.user_com.vx, truth.user_com.vy = (0.0, 0.0) if standing else tuple(map(float, tr.user_v))
     truth.left_leg.x, truth.left_leg.y = map(float, tr.legs[0])

@@ -58,6 +58,7 @@ class ReferencePath:
     v: np.ndarray  # (N,) m/s forward
     w: np.ndarray  # (N,) rad/s
     v_lateral: np.ndarray  # (N,) m/s sideways (a unicycle cannot do this; should stay small)
+    step_length: np.ndarray  # (N,) m, the step length the ideal separation was made from
 
 
 def ideal_separation(step_length_m, cfg: ReferenceConfig | None = None):
@@ -115,6 +116,7 @@ def reference_rollator(
         v=v,
         w=w,
         v_lateral=vl,
+        step_length=np.array(step),
     )
 
 

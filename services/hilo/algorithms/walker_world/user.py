@@ -51,11 +51,12 @@ class UserMotion:
 
     def current_step_length(self, default: float) -> np.ndarray:
         """Per sample: half the latest completed stride (either foot); `default` before the first."""
-        out = np.full(len(self.t), float(default))
         hs = sorted((h for h in self.heel_strikes if h.stride_length_m is not None), key=lambda h: h.t)
-        for h in hs:
-            out[self.t >= h.t] = h.stride_length_m / 2
-        return out
+        times = np.array([h.t for h in hs], dtype=float)
+        half = np.array([h.stride_length_m / 2 for h in hs] + [float(default)])
+        # the last strike at or before each sample (of strikes at the same time, the last listed); -1:
+        # none yet, which picks the default at the end of `half`
+        return half[np.searchsorted(times, self.t, side="right") - 1]
 
 
 def _strikes(times_pos: list[tuple[np.ndarray, np.ndarray]]) -> list[HeelStrike]:
