@@ -677,3 +677,29 @@ def test_current_step_length_is_the_latest_stride_and_computed_once_per_walk(mon
         truth = truth_message(tk, world, "synthetic", "normal")
         assert truth.stride_length == pytest.approx(2 * got[tk.k])
     assert calls == []
+
+
+def _ataxic_lateral(walk, seed):
+    """The ataxic profile's lateral offset of a walk along x, its stride-locked sway switched off."""
+    cfg = P.ProfileConfig(name="ataxic", seed=seed)
+    cfg.ataxic.sway_amp_m = 0.0
+    out, _ = P.apply_profile(walk, cfg)
+    return out.t, out.xy[:, 1]
+
+
+def test_ataxic_wander_is_stationary_from_the_start_and_bounded_on_short_walks():
+    """The wander's sd is `wander_sd_m` from the walk's first sample on, and a short walk is not blown
+    up: scaled by a short draw's sample sd after a low-pass started on one raw noise value, it was 0.72 m
+    off at p95 in the first 0.5 s (sd 0.08 m) and 48 m off on a 12-sample walk."""
+    sd = P.AtaxicConfig().wander_sd_m
+    walk = straight_walk(1.0, 30.0)
+    lat = np.array([_ataxic_lateral(walk, s)[1] for s in range(60)])
+    t = _ataxic_lateral(walk, 0)[0]
+    start, middle = lat[:, t < 0.5], lat[:, (t > 10) & (t < 20)]
+    assert np.sqrt(np.mean(start**2)) == pytest.approx(sd, rel=0.35)
+    assert np.sqrt(np.mean(middle**2)) == pytest.approx(sd, rel=0.35)
+    assert np.percentile(np.abs(start), 95) < 2.5 * sd
+    assert np.allclose(lat.mean(axis=1), 0.0, atol=1e-9)  # no offset off the walked line on average
+    for n in (2, 5, 12, 100):
+        short = Trajectory(t=walk.t[:n], xy=walk.xy[:n], vxy=walk.vxy[:n])
+        assert all(np.abs(_ataxic_lateral(short, s)[1]).max() < 3 * sd for s in range(20))

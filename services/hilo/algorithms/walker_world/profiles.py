@@ -4,8 +4,8 @@
 - slow: time stretched by 1 / `speed_scale` (same path, slower), strides shortened by
   `step_length_scale` on top of what the slower speed gives through L(v).
 - ataxic: slower; lateral sway at the stride frequency (`sway_amp_m`) plus a slow random lateral
-  wander (white noise low-passed at 1 / (2 pi `wander_tau_s`), sd `wander_sd_m`) added across the
-  walking direction; wider
+  wander (white noise low-passed at 1 / (2 pi `wander_tau_s`), stationary sd `wander_sd_m`, zero mean
+  over the walk: `lateral_wander`) added across the walking direction; wider
   steps; irregular strides (per-stride cadence CV, per-step foothold noise).
 - freezing: sudden stops and restarts: at Poisson times (`freeze_rate_per_s`) the progress along the
   path ramps to zero within `ramp_s`, stays for U(`freeze_min_s`, `freeze_max_s`), and ramps back;
@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.interpolate import CubicSpline
+from scipy.signal import butter, sosfreqz
 
 from hilo.algorithms.walker_world.gait import GaitParams, GaitVariation
 from hilo.algorithms.walker_world.geometry import heading_from_velocity
@@ -110,6 +111,37 @@ def freeze_rate(n: int, dt: float, cfg: FreezingConfig, rng: np.random.Generator
     return r, events
 
 
+#: the noise behind the wander is drawn this many filter time constants beyond each end of the walk
+#: and cropped, so that the low-pass has settled where the walk starts (its edge transient, started
+#: from one raw noise sample, is 20 times the stationary sd at the edge and gone within ~8 tau)
+WANDER_MARGIN_TAU = 8.0
+WANDER_FILTER_ORDER = 2
+
+
+def _lowpassed_noise_sd(rate_hz: float, cutoff_hz: float, order: int) -> float:
+    """The stationary sd of unit white noise through `lowpass` (zero-phase: |H|^2 twice)."""
+    if cutoff_hz <= 0 or cutoff_hz >= 0.45 * rate_hz:  # `lowpass` leaves it unfiltered
+        return 1.0
+    sos = butter(order, cutoff_hz, btype="low", fs=rate_hz, output="sos")
+    _, h = sosfreqz(sos, worN=1 << 16)
+    return float(np.sqrt(np.mean(np.abs(h) ** 4)))
+
+
+def lateral_wander(n: int, dt: float, tau_s: float, sd_m: float, rng: np.random.Generator) -> np.ndarray:
+    """A slow random drift off the walked line (n,): white noise low-passed (zero-phase Butterworth) at
+    1 / (2 pi `tau_s`), drawn with a margin of `WANDER_MARGIN_TAU` time constants each side and
+    cropped, its mean over the walk removed, scaled by the filtered noise's stationary sd to `sd_m`.
+    (Scaled by the sample sd of a draw as long as the walk, a walk started on the filter's transient,
+    0.72 m off at p95 in its first 0.5 s for 0.08 m configured, and a short one was blown up: 48 m on
+    12 samples.) A walk much shorter than `tau_s` hardly wanders: the drift has no time to build."""
+    if n < 2:
+        return np.zeros(n)
+    rate, cutoff = 1.0 / dt, 1.0 / (2 * np.pi * tau_s)
+    m = int(np.ceil(WANDER_MARGIN_TAU * tau_s / dt))
+    raw = lowpass(rng.standard_normal(n + 2 * m), rate, cutoff, order=WANDER_FILTER_ORDER)[m : m + n]
+    return sd_m * (raw - raw.mean()) / _lowpassed_noise_sd(rate, cutoff, WANDER_FILTER_ORDER)
+
+
 def apply_profile(
     traj: Trajectory, cfg: ProfileConfig, params: GaitParams | None = None
 ) -> tuple[Trajectory, GaitVariation]:
@@ -133,9 +165,7 @@ def apply_profile(
         # stride frequency from the fitted step-length model: v / (2 L(v))
         f = speed / (2 * params.step_length(speed))
         ph = np.cumsum(f * dt)
-        # smooth random wander: white noise, zero-phase low-passed at 1 / (2 pi tau), scaled to sd
-        raw = lowpass(rng.standard_normal(len(out.t)), 1 / dt, 1 / (2 * np.pi * c.wander_tau_s), order=2)
-        wander = c.wander_sd_m * raw / max(float(raw.std()), 1e-9)
+        wander = lateral_wander(len(out.t), dt, c.wander_tau_s, c.wander_sd_m, rng)
         lat = c.sway_amp_m * np.sin(2 * np.pi * ph) + wander
         xy = out.xy + nrm * lat[:, None]
         out = Trajectory(
