@@ -703,3 +703,37 @@ def test_ataxic_wander_is_stationary_from_the_start_and_bounded_on_short_walks()
     for n in (2, 5, 12, 100):
         short = Trajectory(t=walk.t[:n], xy=walk.xy[:n], vxy=walk.vxy[:n])
         assert all(np.abs(_ataxic_lateral(short, s)[1]).max() < 3 * sd for s in range(20))
+
+
+def test_freezing_without_freezes_is_the_slower_gait_alone():
+    """freeze_rate_per_s = 0 means no freezes (it crashed with ZeroDivisionError)."""
+    cfg = P.ProfileConfig(name="freezing", freezing=P.FreezingConfig(freeze_rate_per_s=0.0))
+    u = U.user_from_trajectory(straight_walk(1.0, 10.0), profile=cfg)
+    assert u.meta["freezes_s"] == [] and u.t[-1] == pytest.approx(10.0 / 0.7, abs=0.1)
+    assert np.hypot(*u.com_v[20:-20].T).min() == pytest.approx(0.7, abs=0.01)
+
+
+def test_freezing_shortens_the_strides_before_a_freeze():
+    """Festination, as the profile says: over `festination_s` before a freeze the steps shorten to
+    `festination_step_scale` of the profile's (the strides before a freeze were as long as any)."""
+    walk = straight_walk(1.2, 40.0)
+    on = U.user_from_trajectory(walk, profile=P.ProfileConfig(name="freezing"))
+    off_cfg = P.ProfileConfig(name="freezing")
+    off_cfg.freezing.festination_s = 0.0
+    off = U.user_from_trajectory(walk, profile=off_cfg)
+    c = P.FreezingConfig()
+    freezes = on.meta["freezes_s"]
+    assert len(freezes) >= 2 and freezes == off.meta["freezes_s"] and np.array_equal(on.com, off.com)
+
+    def strides(u, lo, hi):  # of strides that end (heel strike) in [a0 - hi, a0 - lo] before a freeze
+        return [
+            h.stride_length_m
+            for h in u.heel_strikes
+            if h.stride_length_m is not None
+            and any(a - c.ramp_s - hi <= h.t <= a - c.ramp_s - lo for a, _ in freezes)
+        ]
+
+    last_on, last_off = strides(on, 0.0, 0.5), strides(off, 0.0, 0.5)
+    assert len(last_on) >= 2 and np.mean(last_on) < 0.8 * np.mean(last_off)
+    # well before the window: unchanged
+    assert np.mean(strides(on, 2.5, 4.0)) == pytest.approx(np.mean(strides(off, 2.5, 4.0)), rel=0.02)

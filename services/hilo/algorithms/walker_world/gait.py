@@ -240,6 +240,8 @@ class GaitVariation:
     stride_time_cv: float = 0.0  # irregular strides: per-stride random cadence, coefficient of variation
     step_length_sd_m: float = 0.0  # per-step foothold noise along the walking direction
     step_width_sd_m: float = 0.0  # per-step foothold noise across it
+    #: per sample of the path (N,): a further factor on the step length (festination), or None
+    step_length_scale_t: np.ndarray | None = None
 
 
 @dataclass
@@ -268,6 +270,8 @@ def generate_legs(
     speed = np.hypot(com_v[:, 0], com_v[:, 1])
     th = heading_from_velocity(com_v, min_speed=0.05)
     L = params.step_length(speed) * var.step_length_scale
+    if var.step_length_scale_t is not None:
+        L = L * np.asarray(var.step_length_scale_t, dtype=float)
     rate = speed / (2 * L)  # strides per second: a stance foot does not slip
     if var.stride_time_cv > 0:
         # one random cadence factor per stride, applied by the cumulative phase

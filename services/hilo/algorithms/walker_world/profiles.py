@@ -7,9 +7,12 @@
   wander (white noise low-passed at 1 / (2 pi `wander_tau_s`), stationary sd `wander_sd_m`, zero mean
   over the walk: `lateral_wander`) added across the walking direction; wider
   steps; irregular strides (per-stride cadence CV, per-step foothold noise).
-- freezing: sudden stops and restarts: at Poisson times (`freeze_rate_per_s`) the progress along the
-  path ramps to zero within `ramp_s`, stays for U(`freeze_min_s`, `freeze_max_s`), and ramps back;
-  strides just before a freeze shortened (festination).
+- freezing: sudden stops and restarts: at Poisson times (`freeze_rate_per_s`; 0: no freezes) the
+  progress along the path ramps to zero within `ramp_s`, stays for U(`freeze_min_s`, `freeze_max_s`),
+  and ramps back; strides just before a freeze shortened (festination): over the `festination_s`
+  before the ramp down the step length falls linearly to `festination_step_scale` of the profile's,
+  stays there through the freeze and recovers over the ramp back (at the same speed, shorter steps
+  are quicker ones).
 
 Each maps a `Trajectory` (t, xy, vxy on the 28 ms grid) to a new one plus a `GaitVariation`.
 Velocities of the result are central differences of its positions (`np.gradient`).
@@ -57,6 +60,10 @@ class FreezingConfig:
     freeze_max_s: float = 3.0
     ramp_s: float = 0.4  # sudden: stop / restart within a few steps' fraction
     first_after_s: float = 2.0  # walk at least this long before the first freeze
+    #: festination: strides shorten over this long before each freeze (0: not at all) ...
+    festination_s: float = 2.0
+    #: ... down to this fraction of the profile's step length when the ramp down begins
+    festination_step_scale: float = 0.6
 
 
 @dataclass
@@ -96,6 +103,8 @@ def freeze_rate(n: int, dt: float, cfg: FreezingConfig, rng: np.random.Generator
     r = np.ones(n)
     t = dt * np.arange(n)
     events = []
+    if cfg.freeze_rate_per_s <= 0:  # no freezes: the slower, shorter-stepped gait alone
+        return r, events
     s = cfg.first_after_s + rng.exponential(1 / cfg.freeze_rate_per_s)
     while s < t[-1]:
         dur = rng.uniform(cfg.freeze_min_s, cfg.freeze_max_s)
@@ -109,6 +118,23 @@ def freeze_rate(n: int, dt: float, cfg: FreezingConfig, rng: np.random.Generator
         events.append((a1, b0))
         s = b1 + cfg.first_after_s + rng.exponential(1 / cfg.freeze_rate_per_s)
     return r, events
+
+
+def festination_scale(t: np.ndarray, freezes: list, cfg: FreezingConfig) -> np.ndarray:
+    """Per sample of `t`: the factor on the step length before and through each freeze (a standstill
+    from a1 to b0 of `freeze_rate`): 1 until `festination_s` before the ramp down (a1 - ramp_s), falling
+    linearly to `festination_step_scale` there, held through the freeze, back to 1 over the ramp up."""
+    out = np.ones(len(t))
+    if cfg.festination_s <= 0 or cfg.festination_step_scale == 1.0:
+        return out
+    lo = cfg.festination_step_scale
+    for a1, b0 in freezes:
+        a0 = a1 - cfg.ramp_s
+        down = np.clip((t - (a0 - cfg.festination_s)) / cfg.festination_s, 0.0, 1.0)
+        up = np.clip((t - b0) / max(cfg.ramp_s, 1e-9), 0.0, 1.0)
+        w = np.where(t <= b0, down, 1.0 - up)
+        out = np.minimum(out, 1.0 - (1.0 - lo) * w)
+    return out
 
 
 #: the noise behind the wander is drawn this many filter time constants beyond each end of the walk
@@ -194,7 +220,9 @@ def apply_profile(
         out = _time_warp(traj, r, dt)
         out.meta["profile"] = "freezing"
         out.meta["freezes_s"] = [(a, b) for a, b in holder["events"] if a < out.t[-1]]
-        return out, GaitVariation(step_length_scale=c.step_length_scale)
+        # festination: every freeze of the draw, also one that starts just past the walk's end
+        fest = festination_scale(out.t, holder["events"], c)
+        return out, GaitVariation(step_length_scale=c.step_length_scale, step_length_scale_t=fest)
     raise ValueError(f"unknown profile {cfg.name!r}; one of {PROFILES}")
 
 
