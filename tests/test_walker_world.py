@@ -737,3 +737,18 @@ def test_freezing_shortens_the_strides_before_a_freeze():
     assert len(last_on) >= 2 and np.mean(last_on) < 0.8 * np.mean(last_off)
     # well before the window: unchanged
     assert np.mean(strides(on, 2.5, 4.0)) == pytest.approx(np.mean(strides(off, 2.5, 4.0)), rel=0.02)
+
+
+@pytest.mark.parametrize("profile", ["slow", "ataxic", "freezing"])
+def test_profiles_play_a_path_whose_clock_does_not_start_at_zero(profile):
+    """A profile plays the path from its first sample: on a clock from 10 s the time warp ran its
+    progress from 0 and began 10 m before the path (spline extrapolation), playing it 10 s too long."""
+    walk = straight_walk(1.0, 8.0)
+    late = Trajectory(t=walk.t + 10.0, xy=walk.xy, vxy=walk.vxy, source="synthetic")
+    cfg = P.ProfileConfig(name=profile)
+    a, _ = P.apply_profile(walk, cfg)
+    b, _ = P.apply_profile(late, cfg)
+    assert b.t[0] == 0 and np.allclose(b.t, a.t) and np.allclose(b.xy, a.xy)
+    assert np.allclose(b.xy[0], walk.xy[0], atol=0.2) and np.allclose(b.xy[-1], walk.xy[-1], atol=0.2)
+    sped = P.start_from_standstill(late, 0.0)  # no ramp: the path as it is, through the profile
+    assert np.allclose(P.apply_profile(sped, cfg)[0].xy, a.xy)

@@ -75,8 +75,19 @@ class ProfileConfig:
     seed: int = 0
 
 
+def _from_zero(traj: Trajectory) -> Trajectory:
+    """`traj` with its clock shifted to start at 0."""
+    if traj.t[0] == 0:
+        return traj
+    return Trajectory(
+        t=traj.t - traj.t[0], xy=traj.xy, vxy=traj.vxy, source=traj.source, meta=dict(traj.meta)
+    )
+
+
 def _time_warp(traj: Trajectory, rate: np.ndarray, dt: float) -> Trajectory:
-    """Play `traj` at progress rate `rate` (samples of d tau / dt on the new grid, 0..)."""
+    """Play `traj` at progress rate `rate` (samples of d tau / dt on the new grid, 0..), from its
+    first sample whatever its clock reads there."""
+    traj = _from_zero(traj)  # tau runs from 0: on a clock from 10 s it played 10 s of extrapolation
     tau = np.concatenate([[0.0], np.cumsum(rate[:-1] * dt)])
     keep = tau <= traj.t[-1] + 1e-9
     tau = tau[keep]
@@ -177,6 +188,7 @@ def apply_profile(
     dt = float(np.median(np.diff(traj.t)))
     if cfg.name == "normal":
         return traj, GaitVariation()
+    traj = _from_zero(traj)  # the lengths below are its duration, t[-1]
     if cfg.name == "slow":
         c = cfg.slow
         out = _time_warp(traj, np.full(int(np.ceil(traj.t[-1] / dt / c.speed_scale)) + 2, c.speed_scale), dt)
