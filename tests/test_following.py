@@ -250,6 +250,12 @@ def test_standins():
     assert np.allclose(f[-1, :2], [0.28, 0.14]) and np.allclose(f[:, 2:], [1.0, 0.5])
     assert np.allclose(stride_coupling(0.45, 3), [[0.6, 0.0]] * 3)
     assert stride_coupling(2.0, 1)[0, 0] == pytest.approx(0.9)  # clipped as the reference clips
+    # the reference's own rule, whatever its constants
+    from hilo.algorithms.walker_world.reference import ReferenceConfig, ideal_separation
+
+    ref = ReferenceConfig(offset_m=0.1, min_sep_m=0.5, max_sep_m=0.7)
+    for step in (0.0, 0.3, 0.45, 0.55, 0.6, 0.65, 2.0):
+        assert stride_coupling(step, 2, ref)[:, 0] == pytest.approx([float(ideal_separation(step, ref))] * 2)
 
 
 @pytest.mark.slow

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hilo.algorithms.walker_world.reference import ReferenceConfig
+from hilo.algorithms.walker_world.reference import ReferenceConfig, ideal_separation
 
 FLAG_TRACKER = "stand-in tracker: ground truth + noise"
 FLAG_FORECAST = "stand-in forecast: constant velocity + stride-length coupling"
@@ -86,6 +86,5 @@ def cv_forecast(state: np.ndarray, horizon: int, dt: float) -> np.ndarray:
 
 def stride_coupling(step_m: float, horizon: int, ref: ReferenceConfig | None = None) -> np.ndarray:
     """(T, 2) [separation, bearing]: step length + offset, clipped as the reference does; bearing 0."""
-    ref = ref or ReferenceConfig()
-    sep = float(np.clip(step_m + ref.offset_m, ref.min_sep_m, ref.max_sep_m))
+    sep = float(ideal_separation(step_m, ref or ReferenceConfig()))  # the one rule, the reference's
     return np.tile([sep, 0.0], (horizon, 1))
