@@ -9,13 +9,16 @@ import os
 
 import pytest
 
-from hilo.data.paths import DataNotFound, data_root
+from hilo.data.paths import DataNotFound, data_root, missing_sets
 
 
 @pytest.fixture(scope="session")
 def shared_data():
     try:
-        return data_root()
+        root = data_root()
+        if missing := missing_sets(root):  # HILO_DATA at a folder without the data: not the data
+            raise DataNotFound(f"{root} lacks the shared data's {', '.join(missing)}")
+        return root
     except DataNotFound as e:
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(f"CI must have the shared data: {e}")

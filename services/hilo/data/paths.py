@@ -12,21 +12,30 @@ class DataNotFound(FileNotFoundError):
     pass
 
 
+#: The sets the shared data holds (its README): a folder without them is not the data.
+DATA_SETS = ("emg", "ethucy", "legtracker", "walking")
+
+
 def data_root() -> Path:
-    """The shared data folder; raises DataNotFound with the places it looked."""
-    candidates = []
+    """The shared data folder: `HILO_DATA` when set (no other place is tried then: a wrong setting
+    must not be hidden by a copy found elsewhere), else `../shared/data` beside the checkout; raises
+    DataNotFound saying where it looked."""
     env = os.environ.get("HILO_DATA")
     if env:
-        candidates.append(Path(env))
-    candidates.append(REPO_ROOT.parent / "shared" / "data")
-    for c in candidates:
-        if (c / "README.md").exists() or c.is_dir():
-            return c
+        if Path(env).is_dir():
+            return Path(env)
+        raise DataNotFound(f"real data not found: HILO_DATA={env} is not a folder")
+    beside = REPO_ROOT.parent / "shared" / "data"
+    if beside.is_dir():
+        return beside
     raise DataNotFound(
-        "real data not found; set HILO_DATA or lay shared/data beside the checkout (looked in: "
-        + ", ".join(str(c) for c in candidates)
-        + ")"
+        f"real data not found; set HILO_DATA or lay shared/data beside the checkout (looked in: {beside})"
     )
+
+
+def missing_sets(root: Path) -> list[str]:
+    """The sets of `DATA_SETS` that `root` lacks (a folder that holds none of them is not the data)."""
+    return [s for s in DATA_SETS if not (root / s).is_dir()]
 
 
 def data_path(*parts: str) -> Path:

@@ -499,9 +499,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--out {why}")
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr)
     torch.set_num_threads(args.threads)
-    data_path()  # fail early, with the places looked, when the data is absent (hilo: exit 2)
-    if args.finetune_tracked:
+    if args.finetune_tracked:  # a bad --init is the user's to fix whether the data is here or not
         _check_init(ap, args.init)
+    data_path()  # fail early, with the places looked, when the data is absent (hilo: exit 2)
     if args.model == "coupling":
         from hilo.intention import train_coupling
 
