@@ -94,6 +94,19 @@ def test_a_health_period_or_log_level_no_service_can_run_with_exits_2(setting):
     assert e.value.code == 2 and setting.split("=")[0] in str(e.value)
 
 
+@pytest.mark.parametrize("robot", ['"a/b"', '""', '"r*"'])
+def test_a_robot_id_no_key_can_hold_exits_2_before_the_bus_opens(robot, monkeypatch):
+    """The id was checked when the first key was built, after the bus had opened: a ValueError's
+    traceback and exit 1, which `hilo launch` restarts (a configuration error exits 2)."""
+    from hilo.core import service
+    from hilo.sim.walker import SimWalker
+
+    monkeypatch.setattr(service, "Bus", lambda *a, **k: pytest.fail("the bus opened"))
+    with pytest.raises(service.BadConfiguration) as e:
+        service.run(SimWalker, ["--set", f"robot={robot}"])
+    assert e.value.code == 2 and "robot id" in str(e.value)
+
+
 def test_a_failing_handler_logs_its_traceback_once(router, caplog):
     """A handler that always raises: counted every time, its traceback logged once (it was logged for
     every sample: 28 in 3 s at 10 Hz)."""

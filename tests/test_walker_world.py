@@ -637,6 +637,8 @@ def test_sim_walker_refuses_a_user_off_the_scan_grid(monkeypatch, capsys):
         ({"base": "can", "at_end": "loop"}, "loop"),
         ({"base": "wheels"}, "base must be"),
         ({"at_end": "again"}, "at_end must be"),
+        ({"trajectory": "nonexistent"}, "trajectory 'nonexistent': expected demo"),  # was a traceback, exit 1
+        ({"trajectory": "csv:/nonexistent.csv"}, "trajectory 'csv:/nonexistent.csv'"),
     ],
 )
 def test_sim_walker_refuses_settings_it_cannot_play(kw, says, capsys):

@@ -60,6 +60,11 @@ def _check_chunk(what: str, value: str) -> str:
     return value
 
 
+def check_robot(robot: str) -> str:
+    """`robot` if it is a valid robot id (one key chunk); ValueError saying why otherwise."""
+    return _check_chunk("robot id", robot)
+
+
 def key(robot: str, topic: str) -> str:
     """`hilo/<robot>/<topic>` for a known topic (or `weights/<model>`, `truth/<what>`, ...)."""
     _check_chunk("robot id", robot)

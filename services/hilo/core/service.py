@@ -133,6 +133,10 @@ class BadConfiguration(SystemExit):
 def run(cls: type[Service], argv: list[str] | None = None, config: ServiceConfig | None = None) -> int:
     """Run a service until SIGINT/SIGTERM or until it asks to stop; returns the exit code."""
     cfg = config or load_service_config(cls, argv)
+    try:
+        keys.check_robot(cfg.robot)  # every key is built from it: checked at the first, it was a traceback
+    except ValueError as e:
+        raise BadConfiguration(cls.name, e) from None
     setup_logging(cfg.log_level)
     log.info("hilo %s starting with configuration:\n%s", cls.name, configlib.dump(cfg))
     bus = Bus(cfg.bus, cfg.robot, cls.name)

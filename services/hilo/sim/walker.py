@@ -178,7 +178,10 @@ class SimWalker(Service):
                 self.name, 'at_end = "loop" needs base = "reference": with base = "can" the user would '
                 'restart the walk far from the robot (use at_end = "hold" or "exit")',
             )  # fmt: skip
-        self.user = load_user(c.trajectory, c.profile, c.start_ramp_s, c.world.laser.scan_time_s)
+        try:
+            self.user = load_user(c.trajectory, c.profile, c.start_ramp_s, c.world.laser.scan_time_s)
+        except (ValueError, FileNotFoundError) as e:  # a trajectory named wrong, a file absent or bad
+            raise BadConfiguration(self.name, f"trajectory {c.trajectory!r}: {e}") from None
         if not on_grid(self.user.t, c.world.laser.scan_time_s):
             # the world plays one sample per scan: any other period plays the walk at the wrong speed
             dt = float(np.median(np.diff(self.user.t)))
