@@ -25,6 +25,16 @@ def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+def _installed_version(dist: str) -> str:
+    """A distribution's installed version ("?" if unknown): zenoh's module has no __version__."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "?"
+
+
 def run_info(
     config: Mapping[str, Any] | None = None,
     files: Iterable[str | Path] = (),
@@ -35,10 +45,10 @@ def run_info(
     import numpy
 
     versions = {"python": platform.python_version(), "numpy": numpy.__version__}
-    for mod in ("torch", "zenoh", "scipy"):
+    for mod, dist in (("torch", "torch"), ("zenoh", "eclipse-zenoh"), ("scipy", "scipy")):
         m = sys.modules.get(mod)
         if m is not None:
-            versions[mod] = getattr(m, "__version__", "?")
+            versions[mod] = getattr(m, "__version__", None) or _installed_version(dist)
     from hilo import __version__
 
     versions["hilo"] = __version__

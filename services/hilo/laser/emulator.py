@@ -266,12 +266,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo sim laser-device", description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: until Ctrl-C)")
     a = ap.parse_args(argv)
+    from hilo.core.signals import stop_event_on_signals
+
+    stop = stop_event_on_signals()  # SIGTERM as Ctrl-C: the device closed, exit 0
     dev, path = open_pty_device()
     print(path, flush=True)
     try:
         deadline = time.monotonic() + a.seconds if a.seconds > 0 else math.inf
-        while time.monotonic() < deadline:
-            time.sleep(0.2)
+        while time.monotonic() < deadline and not stop.wait(min(0.2, deadline - time.monotonic())):
+            pass
     except KeyboardInterrupt:
         pass
     dev.close()
