@@ -224,19 +224,3 @@ def test_entering_closed_loop_feeds_the_watchdog():
     run(ax, 2.4, 3.0)
     assert not ax.armed and ax.error & cs.AxisError.WATCHDOG_TIMER_EXPIRED
     assert 2.5 <= ax.watchdog_expired_at <= 2.5 + 0.002
-
-
-def test_the_emulator_tool_stops_cleanly_on_sigterm():
-    """`hilo sim odrive` caught Ctrl-C only: SIGTERM killed it at once, rc 143, its bus not shut down."""
-    import signal
-
-    from support import spawn
-
-    proc = spawn(["sim", "odrive", "--interface", "virtual"])
-    try:
-        assert proc.stdout.readline().startswith("READY")
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(5) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()

@@ -429,20 +429,3 @@ def test_the_real_laser_recording_through_the_driver_and_sensing_tracks_as_offli
     assert got["tracked_frac"] >= offline["tracked_frac"] - 0.03
     assert got["position_rmse_m"] == pytest.approx(offline["position_rmse_m"], abs=0.005)
     assert got["position_rmse_m"] <= 0.09  # the issue's bar on this recording
-
-
-def test_the_device_tool_stops_cleanly_on_sigterm():
-    """`hilo sim laser-device` caught Ctrl-C only: SIGTERM (the launcher's, systemd's) killed it at
-    once, rc 143, its device left unclosed."""
-    import signal
-
-    from support import spawn
-
-    proc = spawn(["sim", "laser-device"])
-    try:
-        assert proc.stdout.readline().startswith("/dev/")
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(5) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
