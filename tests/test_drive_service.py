@@ -401,3 +401,20 @@ def test_odometry_is_stamped_when_its_estimates_were_taken():
     lags = [(now - s) / 1e9 for s, now in sent]
     assert min(lags) >= 0.0 and max(lags) <= live.svc.config.wheels.estimate_timeout_s + 0.02
     assert sorted(s for s, _ in sent) == [s for s, _ in sent]  # in order
+
+
+def test_odometry_stamps_never_step_back_by_the_jitter_of_reading_two_clocks(monkeypatch):
+    """Each stamp was the wall clock less the estimates' age on the monotonic one, both read anew: one
+    estimate republished by the next tick, or the next estimate, came out ~0.2 us earlier under load,
+    and the bus dropped that odometry as going backwards. A step back of the clock itself stays."""
+    from hilo.drive import service as drive_service
+
+    svc = Drive(DriveServiceConfig(), StandInBus("drive"))
+    wall = iter([10_000_000_000, 9_999_999_000, 8_000_000_000])  # ns: read, read 1 us late, stepped back
+    monkeypatch.setattr(drive_service.m, "now_ns", lambda: next(wall))
+    monkeypatch.setattr(drive_service.time, "monotonic", lambda: 5.0)
+    first = svc._odometry_stamp(4.99)
+    assert first == 9_990_000_000
+    assert svc._odometry_stamp(4.99) == first  # the same estimates again: the same stamp
+    assert svc._odometry_stamp(4.9900001) == first  # 0.1 us newer, read 0.9 us under the first
+    assert svc._odometry_stamp(4.995) == 7_995_000_000  # the clock stepped back 2 s: not hidden

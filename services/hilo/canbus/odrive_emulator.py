@@ -407,10 +407,12 @@ def main(argv: list[str] | None = None) -> int:
     ]
     bus = open_bus(CanConfig(interface=args.interface, channel=args.channel, port=args.port))
     runner = EmulatorRunner(ODriveEmulator(axes), bus)
-    print(f"READY nodes={','.join(map(str, nodes))}", flush=True)
     from hilo.core.signals import on_stop_signals
 
-    on_stop_signals(lambda _name: runner.stop())  # SIGTERM as Ctrl-C: the bus shut down, exit 0
+    # SIGTERM as Ctrl-C: the bus shut down, exit 0 (installed before READY, which a caller may answer
+    # with a signal at once)
+    on_stop_signals(lambda _name: runner.stop())
+    print(f"READY nodes={','.join(map(str, nodes))}", flush=True)
     try:
         runner.run(args.duration)
     except KeyboardInterrupt:

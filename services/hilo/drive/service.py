@@ -93,6 +93,26 @@ class Drive(Service):
         self._stopping = False
         self.status = None
         self._can_seen = (0, 0)  # CAN send errors and bad frames at the last health message
+        self._last_odometry: tuple[float, int] = (math.nan, 0)  # (estimates' monotonic time, stamp)
+
+    #: A new estimate's wall-clock stamp under its predecessor's by less than this is the jitter of
+    #: reading two clocks, not a clock step: it is stamped as its predecessor.
+    STAMP_JITTER_NS = 1_000_000
+
+    def _odometry_stamp(self, taken_monotonic_s: float) -> int:
+        """The wall-clock time of the estimates taken at `taken_monotonic_s`. One estimate (republished
+        by a tick that heard no newer one) keeps its stamp, and stamps never step back by the jitter of
+        reading the two clocks: each time read anew, they went back by ~0.2 us under load and the bus
+        dropped that odometry as going backwards. A step back larger than that is the clock's own
+        (NTP), which the receivers' backwards check forgets."""
+        last_taken, last_ns = self._last_odometry
+        if taken_monotonic_s == last_taken:
+            return last_ns
+        ns = m.now_ns() - max(0, round((time.monotonic() - taken_monotonic_s) * 1e9))
+        if 0 < last_ns - ns < self.STAMP_JITTER_NS:
+            ns = last_ns
+        self._last_odometry = (taken_monotonic_s, ns)
+        return ns
 
     def start(self) -> None:
         c: DriveServiceConfig = self.config
@@ -160,8 +180,7 @@ class Drive(Service):
                 armed=all(st.armed),
                 stale_command=st.setpoint.stale,
             )
-            taken_ns = m.now_ns() - max(0, round((time.monotonic() - o.t) * 1e9))
-            self.out.put(msg, source_stamp_ns=taken_ns)
+            self.out.put(msg, source_stamp_ns=self._odometry_stamp(o.t))
             return
         else:
             # as the wheels' odometry: a stale angle republished stamped now would read as fresh to
