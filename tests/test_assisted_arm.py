@@ -9,6 +9,7 @@ from hilo.algorithms.assisted_arm import (
     AssistedArmEnv,
     EmgSynthConfig,
     EmgSynthesizer,
+    EmgTexture,
 )
 from hilo.algorithms.emg_processing import EmgProcessor, envelope_sums
 
@@ -66,6 +67,30 @@ def test_synthesizer_scaling(shared_data):
             np.testing.assert_allclose(e.mean(axis=0), a * e_mvc, rtol=0.1)
             cv = e.std(axis=0) / e.mean(axis=0)
             assert np.all((cv > 0.05) & (cv < 0.6))  # real texture: E fluctuates, but not wildly
+
+
+@pytest.mark.parametrize("window", [25, 75, 125])
+def test_every_carrier_lasts_seconds_and_no_window_puts_nan_in_the_state(shared_data, window):
+    """The UCI biceps femoris is never clearly active: a threshold at 4x its own quiet level kept
+    1.96 s of it, and at a demodulation window of 75 (125) samples 12 (0) samples: a NaN gain and
+    a NaN state with no error (a crash). Each channel's upper half is seconds long at any window."""
+    cfg = ArmConfig(synth=EmgSynthConfig(texture="uci", envelope_window=window))
+    env = AssistedArmEnv(cfg, seed=0)
+    lengths = [len(c) for c in env.synth.texture.carrier]
+    assert min(lengths) >= cfg.synth.min_carrier_s * 250, lengths
+    assert np.all(np.isfinite(env.synth._gain)) and np.all(env.synth._gain > 0)
+    r = env.rollout(lambda x: 0.0, steps=5)
+    assert np.all(np.isfinite(r["states"]))
+
+
+def test_a_carrier_too_short_or_a_gain_not_finite_is_a_clear_error(shared_data, monkeypatch):
+    with pytest.raises(ValueError, match=r"rectus femoris \(E_r\) carrier is \d+ samples.*min_carrier_s"):
+        EmgSynthesizer(5.0, EmgSynthConfig(texture="uci", active_frac=0.05))
+    # a flat carrier calibrates to an infinite gain: refused, not simulated
+    flat = EmgTexture((np.ones(2500), np.zeros(2500)), np.ones(2500), 0.04, "flat")
+    monkeypatch.setattr(EmgSynthesizer, "_load", staticmethod(lambda cfg, seed: flat))
+    with pytest.raises(ValueError, match="E_l carrier gain"):
+        EmgSynthesizer(5.0, EmgSynthConfig())
 
 
 def _mean_mvc(env, policy, n=3):

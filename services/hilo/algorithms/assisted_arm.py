@@ -105,7 +105,11 @@ class EmgSynthConfig:
     texture: str = "auto"  # "uci": real texture (needs shared data); "gaussian": band-limited noise;
     # "auto": uci when the data is there, else gaussian with a warning
     uci_task_peak_mvc_frac: float = 0.5  # the UCI task (unloaded knee extension) is submaximal
-    active_threshold: float = 4.0  # texture only where the envelope is this many times the rest level
+    # texture from the upper active_frac of each channel's moving RMS: its most active part, whatever
+    # its level (the UCI biceps femoris is never more than ~4x its own quiet level, so a threshold on
+    # that ratio kept 1.96 s of it at 4x and 0.14 s at 5x)
+    active_frac: float = 0.5
+    min_carrier_s: float = 5.0  # a shorter carrier (looped) is refused: too little texture to loop
     floor_scale: float = 1.0  # multiplies the real rest noise (1 = as recorded)
     envelope_window: int = PAPER_WINDOW  # moving-RMS window that demodulates the texture
 
@@ -302,10 +306,22 @@ def _demodulate(x: np.ndarray, window: int) -> np.ndarray:
     return np.sqrt(np.convolve(x * x, k, mode="same"))
 
 
+UCI_CHANNEL_NAMES = ("rectus femoris (E_r)", "biceps femoris (E_l)")
+
+
 @functools.lru_cache(maxsize=4)
 def load_uci_texture(path: str, config_key: tuple = ()) -> EmgTexture:
-    """Carriers from rectus femoris and biceps femoris, rest noise from rectus femoris at rest."""
-    active_threshold, window = config_key or (4.0, PAPER_WINDOW)
+    """Carriers from rectus femoris and biceps femoris, rest noise from rectus femoris at rest.
+
+    ``config_key`` = (active_frac, envelope_window, min_carrier_s), as in :class:`EmgSynthConfig`.
+    Each carrier is its channel's filtered signal divided by its own moving RMS, kept where that RMS
+    is in the channel's upper ``active_frac`` (a rank, not a level: it selects the same share of a
+    channel that is never clearly active, as the biceps femoris here). Raises ValueError, naming the
+    channel, when a carrier comes out shorter than ``min_carrier_s`` or not finite."""
+    d = EmgSynthConfig()
+    active_frac, window, min_s = config_key or (d.active_frac, d.envelope_window, d.min_carrier_s)
+    if not 0.0 < active_frac <= 1.0:
+        raise ValueError(f"active_frac must be in (0, 1], got {active_frac}")
     data = np.loadtxt(path, skiprows=UCI_HEADER_LINES)
     pair = data[:, [UCI_RF, UCI_BF]]
     y = filter_offline(pair, UCI_FS_HZ, EmgProcessingConfig())  # 250 Hz, band-passed, notched
@@ -315,12 +331,22 @@ def load_uci_texture(path: str, config_key: tuple = ()) -> EmgTexture:
     carriers = []
     for ch in range(2):
         rms = _demodulate(y[:, ch], window)
-        floor_rms = np.percentile(rms, 5)
-        active = rms > active_threshold * floor_rms
-        # carrier = signal / its own envelope, kept where the muscle is clearly active
-        carrier = y[active, ch] / rms[active]
-        carriers.append(carrier / np.sqrt(np.mean(carrier**2)))
-    rms0 = _demodulate(y[:, 0], window)
+        active = rms >= np.quantile(rms, 1.0 - active_frac)
+        # carrier = signal / its own envelope, kept where the muscle is most active
+        with np.errstate(divide="ignore", invalid="ignore"):
+            carrier = y[active, ch] / rms[active]
+            carrier = carrier / np.sqrt(np.mean(carrier**2))
+        seconds = len(carrier) / PAPER_FS_HZ
+        if seconds < min_s:
+            raise ValueError(
+                f"UCI EMG texture: the {UCI_CHANNEL_NAMES[ch]} carrier is {len(carrier)} samples "
+                f"({seconds:.2f} s), under min_carrier_s = {min_s} s (active_frac {active_frac}, "
+                f"envelope_window {window})"
+            )
+        if not np.all(np.isfinite(carrier)):
+            raise ValueError(f"UCI EMG texture: the {UCI_CHANNEL_NAMES[ch]} carrier is not finite")
+        carriers.append(carrier)
+    rms0 = _demodulate(y[:, 0], PAPER_WINDOW)  # the rest selection keeps its own, short window
     quiet = rms0 < 1.5 * np.percentile(rms0, 5)
     rest = y[quiet, 0] / peak[0]
     log.info(
@@ -363,11 +389,21 @@ class EmgSynthesizer:
         self._gain = np.zeros(2)
         for ch in range(2):
             e_unit = self._mean_envelope(tex.carrier[ch])
-            self._gain[ch] = self.e_mvc / e_unit
+            self._gain[ch] = self.e_mvc / e_unit if e_unit > 0 else math.nan
         rest_frac_mvc = tex.rest_frac_of_task_peak * cfg.uci_task_peak_mvc_frac
         e_rest_unit = self._mean_envelope(tex.rest_noise)
-        self._rest_gain = cfg.floor_scale * rest_frac_mvc * self.e_mvc / e_rest_unit
+        self._rest_gain = (
+            cfg.floor_scale * rest_frac_mvc * self.e_mvc / e_rest_unit if e_rest_unit > 0 else math.nan
+        )
         self.rest_mvc_frac = cfg.floor_scale * rest_frac_mvc
+        # a gain that is not finite would put NaN into every state from here on, silently
+        for name, g in (
+            ("E_r carrier", self._gain[0]),
+            ("E_l carrier", self._gain[1]),
+            ("rest noise", self._rest_gain),
+        ):
+            if not math.isfinite(g) or g < 0:
+                raise ValueError(f"EMG synthesiser ({tex.source}): the {name} gain is {g}, not a finite gain")
         n_c = [len(c) for c in tex.carrier]
         self._pos = [int(self.rng.integers(0, n)) for n in n_c]
         self._rest_pos = [int(self.rng.integers(0, len(tex.rest_noise))) for _ in range(2)]
@@ -385,13 +421,19 @@ class EmgSynthesizer:
                 raise
             log.warning("UCI EMG data not found: synthesising EMG from band-limited Gaussian noise")
             return gaussian_texture(seed)
-        return load_uci_texture(str(Path(path)), (cfg.active_threshold, cfg.envelope_window))
+        return load_uci_texture(str(Path(path)), (cfg.active_frac, cfg.envelope_window, cfg.min_carrier_s))
 
     @staticmethod
     def _mean_envelope(x: np.ndarray) -> float:
+        """Mean E (eq. 25) of x played in a loop, as the synthesiser plays it: the chain settles on the
+        loop's last second, then E is measured over one whole pass of x."""
+        x = np.asarray(x, dtype=float)
+        settle = int(PAPER_FS_HZ)
+        lead = np.resize(x[::-1], settle)[::-1]  # the last second of the loop, wrapped if x is shorter
         proc = EmgProcessor(PAPER_FS_HZ, n_channels=1)
-        r = proc.rectify(np.asarray(x)[:, None])[int(PAPER_FS_HZ) :]  # skip the filter transient
-        return float(envelope_sums(r, PAPER_WINDOW).mean())
+        r = proc.rectify(np.concatenate([lead, x])[:, None])[settle:]
+        e = envelope_sums(r, PAPER_WINDOW)
+        return float(e.mean()) if len(e) else math.nan
 
     def _take(self, arr: np.ndarray, pos: int, n: int) -> tuple[np.ndarray, int]:
         idx = (pos + np.arange(n)) % len(arr)
