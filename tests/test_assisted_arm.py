@@ -34,7 +34,8 @@ def test_interface(env):
     x = env.reset()
     assert env.control_dt == 0.1 and x.shape == (4,)
     assert x[0] == 0.0 and x[1] == 0.0
-    assert abs(x[2] - 1.5) < 0.4 and abs(x[3] - 1.5) < 0.4  # paper's mu_0 E = 1.5
+    # paper's mu_0 E = 1.5; one window of real texture varies by sd ~0.25 about it from reset to reset
+    assert abs(x[2] - 1.5) < 0.8 and abs(x[3] - 1.5) < 0.8
     y = env.step(0.0)
     assert y.shape == (4,) and np.all(np.isfinite(y))
     assert len(env.trace["t"]) == 25 and env.trace["t"][-1] == pytest.approx(0.1)
@@ -91,6 +92,30 @@ def test_a_carrier_too_short_or_a_gain_not_finite_is_a_clear_error(shared_data, 
     monkeypatch.setattr(EmgSynthesizer, "_load", staticmethod(lambda cfg, seed: flat))
     with pytest.raises(ValueError, match="E_l carrier gain"):
         EmgSynthesizer(5.0, EmgSynthConfig())
+
+
+def _cv_over_slow_envelope(e: np.ndarray, upper_half: bool = False) -> np.ndarray:
+    """Window-to-window CV of E against its own 0.7 s (7-window) moving mean; optionally where that
+    mean is in its channel's upper half (the part of the recording the carriers come from)."""
+    from scipy.ndimage import uniform_filter1d
+
+    slow = uniform_filter1d(e, 7, axis=0, mode="nearest")
+    keep = slow >= np.quantile(slow, 0.5, axis=0) if upper_half else np.ones(e.shape, bool)
+    return np.array([(e[keep[:, ch], ch] / slow[keep[:, ch], ch]).std() for ch in range(e.shape[1])])
+
+
+def test_synthetic_e_is_as_variable_as_the_real_recording(shared_data):
+    """Demodulated over the 25 samples that E sums, each window's RMS was ~1 by construction: the CV
+    of E at a constant activation was 0.10, under white noise's 0.17 and the real 0.18-0.19."""
+    from hilo.algorithms.assisted_arm import UCI_FILE
+    from hilo.data.paths import data_path
+
+    real = np.loadtxt(data_path(*UCI_FILE), skiprows=7)[:, :2]
+    cv_real = _cv_over_slow_envelope(EmgProcessor(1000.0, 2).process(real).envelope[10:], upper_half=True)
+    syn = EmgSynthesizer(5.0, EmgSynthConfig(texture="uci", floor_scale=0.0), seed=1)
+    e_syn = EmgProcessor(250.0, 2).process(syn.block(0.3, 0.3, 250 * 60)).envelope[10:]
+    np.testing.assert_allclose(_cv_over_slow_envelope(e_syn), cv_real, rtol=0.15)
+    assert np.all(e_syn.std(0) / e_syn.mean(0) > 0.15)
 
 
 def _mean_mvc(env, policy, n=3):

@@ -31,10 +31,23 @@ has no MVC trial: its task peak (an unloaded seated knee extension, submaximal) 
 relaxed level is the recording's own: rectus femoris at rest reads 4.7 % of the task peak there
 (electrode and amplifier noise), so 2.4 % MVC here, E ~ 0.12: a relaxed muscle is near zero.
 
+EMG texture. Each carrier is the real signal divided by its own centred moving RMS over
+``envelope_window`` samples, so it keeps the recording's spectrum and its fluctuation at time scales
+under that window. Demodulated over 25 samples, the window E itself sums, every E window's RMS was
+~1 by construction and E too steady: the window-to-window CV of E at a constant activation was
+0.100 / 0.104 (E_r / E_l), below even white Gaussian noise through the same chain (0.170). Measured
+(seeds 0-7, 60 s each at a = 0.3, no floor; the real recording in its upper half, each E over its
+0.7 s moving mean, and the synthetic alike): the real rectus femoris 0.185, biceps femoris 0.183
+(rectus femoris where it is above 4x its quiet level: 0.22);
+synthetic at a window of 25 / 50 / 75 / 125 / 250 samples 0.094 / 0.157 / 0.151 / 0.179 /
+0.179 (E_r) and 0.099 / 0.157 / 0.172 / 0.187 / 0.201 (E_l). 125 (0.5 s) matches the recording
+best (plain CV of E 0.177 / 0.185); a longer window would carry the recording's own slow
+activation changes into the carrier, which the subject's activation owns here.
+
 Measured with the defaults (seeds 0-2, 5 episodes each, mean %MVC over both channels and the 30
-steps): unassisted 26.7-27.2 %MVC, arm within 0.04 rad of pi/2 at 3 s; with the hand-written
-assist u = the subject's intended torque at the true state, 5.4-5.6 %MVC (ratio 0.20), within
-0.01 rad; a constant -1 N m against the subject raises it to ~45 %MVC.
+steps): unassisted 26.0-26.8 %MVC, arm within 0.035 rad of pi/2 at 3 s; with the hand-written
+assist u = the subject's intended torque at the true state, 5.4-5.7 %MVC (ratio 0.21-0.22), within
+0.01 rad; a constant -1 N m against the subject raises it to ~45-46 %MVC.
 """
 
 from __future__ import annotations
@@ -111,7 +124,9 @@ class EmgSynthConfig:
     active_frac: float = 0.5
     min_carrier_s: float = 5.0  # a shorter carrier (looped) is refused: too little texture to loop
     floor_scale: float = 1.0  # multiplies the real rest noise (1 = as recorded)
-    envelope_window: int = PAPER_WINDOW  # moving-RMS window that demodulates the texture
+    # moving-RMS window that demodulates the texture: 125 samples (0.5 s, 5 E windows); see the module
+    # docstring ("EMG texture") for the variability it leaves, against the real recording's
+    envelope_window: int = 125
 
 
 @dataclass
@@ -294,7 +309,7 @@ class SimulatedSubject:
 class EmgTexture:
     """Unit-envelope EMG carriers (agonist, antagonist) and a rest-noise record, at 250 Hz."""
 
-    carrier: tuple[np.ndarray, np.ndarray]  # each 1-D, RMS ~1, real spectral shape and fluctuation
+    carrier: tuple[np.ndarray, np.ndarray]  # each 1-D, RMS 1, real spectral shape and fluctuation
     rest_noise: np.ndarray  # 1-D, in units where the source task peak E (eq. 25) is 1
     rest_frac_of_task_peak: float  # E of rest noise / task-peak E in the source
     source: str
