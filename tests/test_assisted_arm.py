@@ -143,3 +143,18 @@ def test_runs_without_the_data():
     assert env.emg_texture_source == "gaussian"
     r = env.rollout(lambda x: 0.0, steps=5)
     assert r["states"].shape == (6, 4) and np.all(np.isfinite(r["states"]))
+
+
+@pytest.mark.parametrize("k_l", [0.5, 0.25])
+def test_a_subject_with_unequal_channel_gains_expects_no_robot_that_is_not_there(shared_data, k_l):
+    """The subject split its command and judged its own torque with K_r for both channels: at
+    K_l = 0.25 it came to expect +0.42 N m of a robot that never pushed, and ended 0.125 rad short."""
+    env = AssistedArmEnv(ArmConfig(k_l=k_l, synth=EmgSynthConfig(texture="uci")), seed=0)
+    for _ in range(3):
+        env.reset()
+        expected = []
+        for _ in range(30):
+            x = env.step(0.0)
+            expected.append(env.subject.expected_assist_nm)
+        assert abs(np.mean(expected[-10:])) < 0.15, expected[-10:]
+        assert abs(x[0] - math.pi / 2) < 0.1

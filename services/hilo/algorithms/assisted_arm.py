@@ -235,8 +235,8 @@ class SimulatedSubject:
         # and the efference copy aligned with it
         keep = max(self._delay_n, self._sense_n) + 3
         self._hist: deque[tuple[float, float]] = deque(maxlen=keep)
-        k = self.arm.k_r  # the subject's gain from activation to torque, per channel
-        self._torque_per_act = k * self.e_mvc
+        # the subject's gain from activation to torque, per channel (its muscles' own, as the arm's)
+        self._torque_per_act = (self.arm.k_r * self.e_mvc, self.arm.k_l * self.e_mvc)
         a0 = self.cfg.onset_e / self.e_mvc
         # own expected net muscle torque per step (efference copy), after the 25-sample EMG window
         self._act_hist: list[tuple[float, float]] = [(a0, a0)] * PAPER_WINDOW
@@ -249,7 +249,8 @@ class SimulatedSubject:
 
     def _efference_torque(self) -> float:
         acts = np.asarray(self._act_hist[-PAPER_WINDOW:])
-        return float(self._torque_per_act * (acts[:, 0].mean() - acts[:, 1].mean()))
+        k_r, k_l = self._torque_per_act
+        return float(k_r * acts[:, 0].mean() - k_l * acts[:, 1].mean())
 
     def command(self, theta: float, theta_dot: float, t: float) -> tuple[float, float]:
         c = self.cfg
@@ -278,15 +279,22 @@ class SimulatedSubject:
         needed = self.model_torque(th_hat, thd_hat, accel)
         lack = needed - self.expected_assist_nm
         self.net_command_nm = lack
-        d_e = lack / self.arm.k_r  # net E the agonist/antagonist pair must produce
-        # co-contraction follows effort, from the onset pre-tension
-        cc_target = c.cocontraction_rest_e + c.cocontraction_gain * abs(d_e)
+        # split in torque, each channel through its own gain: k_r E_r - k_l E_l = lack exactly. The
+        # co-contraction c is E in both channels, so it makes (k_r - k_l) c of net torque itself
+        k_r, k_l = self.arm.k_r, self.arm.k_l
+        k_mean = 0.5 * (k_r + k_l)
+        cc = self.cocontraction_e
+        n = lack - (k_r - k_l) * cc  # net torque the phasic parts must make
+        # co-contraction follows effort (the net E at the mean gain), from the onset pre-tension
+        cc_target = c.cocontraction_rest_e + c.cocontraction_gain * abs(n) / k_mean
         if t >= c.reaction_time_s:  # pre-tension is held until the reach starts
             self.cocontraction_e += dt / c.cocontraction_tau_s * (cc_target - self.cocontraction_e)
-        eps = c.split_smoothing_e
-        half = 0.5 * math.sqrt(d_e * d_e + eps * eps)
-        e_r = self.cocontraction_e + half + 0.5 * d_e - 0.5 * eps
-        e_l = self.cocontraction_e + half - 0.5 * d_e - 0.5 * eps
+        cc = self.cocontraction_e
+        n = lack - (k_r - k_l) * cc
+        eps = c.split_smoothing_e * k_mean
+        half = 0.5 * math.sqrt(n * n + eps * eps)
+        e_r = cc + (half + 0.5 * n - 0.5 * eps) / k_r
+        e_l = cc + (half - 0.5 * n - 0.5 * eps) / k_l
         # signal-dependent motor noise, low-pass (Ornstein-Uhlenbeck)
         alpha = dt / c.motor_noise_tau_s
         self._noise += -alpha * self._noise + math.sqrt(2 * alpha) * self.rng.standard_normal(2)
