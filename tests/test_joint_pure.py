@@ -905,3 +905,31 @@ def test_assist_with_a_trusted_key_that_is_not_one_is_a_configuration_error():
         cfg = svc_mod.AssistConfig(policy=PolicyStoreConfig(directory="", trusted_keys={"learner": key}))
         with pytest.raises(BadConfiguration, match="trusted_keys.learner"):
             svc_mod.Assist(cfg, StandInBus("assist"))
+
+
+@pytest.mark.parametrize("jitter_ms", [0.0, 10.0])
+def test_sim_joint_publishes_truth_every_5_steps_however_late_its_ticks(jitter_ms):
+    """Truth came every truth_every steps of one tick, not of all: with ticks up to 10 ms late, a
+    tick caught up 3-7 steps and truth/joint came at 32 Hz instead of 50."""
+    from hilo.algorithms.assisted_arm import ArmConfig, EmgSynthConfig
+    from hilo.canbus.interfaces import CanConfig
+    from hilo.core import keys
+    from hilo.sim.joint import SimJoint, SimJointConfig
+
+    cfg = SimJointConfig(
+        arm=ArmConfig(synth=EmgSynthConfig(texture="gaussian")),
+        can=CanConfig(interface="virtual", channel=f"truth-rate-{jitter_ms}"),
+    )
+    sim = SimJoint(cfg, StandInBus("sim"))
+    sim.start()
+    try:
+        rng = np.random.default_rng(0)
+        sim.t0 = 0.0
+        for k in range(250):  # 5 s of 20 ms ticks, each late by up to jitter_ms
+            sim.tick(0.0003 + 0.02 * k + rng.uniform(0.0, jitter_ms * 1e-3))
+    finally:
+        sim.stop()
+    truth = sim.bus.pubs[keys.truth(cfg.robot, "joint")].sent
+    steps = round(sim.world.t / sim.world.dt)
+    assert steps >= 1245  # 4.98 s of 4 ms steps at least
+    assert len(truth) == steps // 5  # 50 Hz

@@ -75,6 +75,7 @@ class JointWorld:
         self.rest_steps = int(round(cfg.rest_s / self.dt))
         self.episode = 0
         self.k = 0  # physics steps into the episode (rest included)
+        self.steps = 0  # physics steps since start, all episodes and ticks
         self.t = 0.0  # simulated seconds since start
         self.env.reset()
         self._rest_raw = None
@@ -92,6 +93,7 @@ class JointWorld:
         else:
             raw = env.substep(u if math.isfinite(u) else 0.0)
         self.k += 1
+        self.steps += 1
         self.t += self.dt
         if self.k >= self.steps_per_episode + self.rest_steps:
             self.episode += 1
@@ -143,7 +145,6 @@ class SimJoint(Service):
         c: SimJointConfig = self.config
         w = self.world
         target_t = now - self.t0
-        n = 0
         while w.t + w.dt <= target_t + 1e-9:
             with self.runner.lock:
                 u = self.axis.torque_nm if self.axis.armed else 0.0
@@ -162,8 +163,8 @@ class SimJoint(Service):
                 msg.channels.extend(CHANNELS)
                 msg.samples.extend(block.reshape(-1).tolist())
                 self.raw_pub.put(msg, source_stamp_ns=stamp)
-            n += 1
-            if n % c.truth_every == 0:
+            # counted over all steps, not those of this tick: a late tick's catch-up keeps 50 Hz
+            if w.steps % c.truth_every == 0:
                 truth = m.SimTruth(
                     theta=float(ph.theta),
                     theta_dot=float(ph.theta_dot),
