@@ -158,3 +158,21 @@ def test_a_subject_with_unequal_channel_gains_expects_no_robot_that_is_not_there
             expected.append(env.subject.expected_assist_nm)
         assert abs(np.mean(expected[-10:])) < 0.15, expected[-10:]
         assert abs(x[0] - math.pi / 2) < 0.1
+
+
+def test_gravity_warns_when_the_subject_cannot_hold_the_arm_and_a_light_link_reaches(shared_data, caplog):
+    """With gravity the paper's 1 kg link takes 4.9 N m to hold horizontal, the subject's EMG makes
+    1.9 N m at most: the arm fell to -2.6 rad with no word of why. Now a warning; 0.2 kg reaches."""
+    with caplog.at_level("WARNING", logger="hilo.algorithms.assisted_arm"):
+        heavy = AssistedArmEnv(ArmConfig(gravity=True, synth=EmgSynthConfig(texture="uci")), seed=0)
+    assert any("unassisted the arm falls" in r.getMessage() for r in caplog.records)
+    assert heavy.subject.strongest_net_torque_nm == pytest.approx(2.5 / 1.3)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="hilo.algorithms.assisted_arm"):
+        light = AssistedArmEnv(
+            ArmConfig(gravity=True, mass_kg=0.2, synth=EmgSynthConfig(texture="uci")), seed=0
+        )
+    assert not caplog.records
+    for _ in range(3):
+        r = light.rollout(lambda x: 0.0)
+        assert abs(r["states"][-1, 0] - math.pi / 2) < 0.1

@@ -44,6 +44,15 @@ synthetic at a window of 25 / 50 / 75 / 125 / 250 samples 0.094 / 0.157 / 0.151 
 best (plain CV of E 0.177 / 0.185); a longer window would carry the recording's own slow
 activation changes into the carrier, which the subject's activation owns here.
 
+Gravity (``ArmConfig.gravity``, off as in the paper). The subject's internal model holds gravity
+(its command adds the gravity torque it expects as a feedforward term), but its strength is the
+paper's: the strongest net torque its EMG can make is ``K_r E_mvc / (1 + cocontraction_gain K_l /
+K_mean)``, 1.9 N m with the defaults (2.5 N m at full agonist activation without co-contraction),
+while holding the paper's 1 kg link horizontal (centre of mass at ``com_frac`` 0.5 of 1 m) takes
+4.9 N m: unassisted the arm falls, whatever the subject does, and :class:`AssistedArmEnv` warns. A
+lighter link makes gravity usable: ``mass_kg`` 0.2 (0.98 N m to hold) reaches within 0.025 rad
+unassisted at 41 %MVC (seed 0, 3 episodes); 0.25 (1.23 N m) ended up to 0.24 rad short.
+
 Measured with the defaults (seeds 0-2, 5 episodes each, mean %MVC over both channels and the 30
 steps): unassisted 26.0-26.8 %MVC, arm within 0.035 rad of pi/2 at 3 s; with the hand-written
 assist u = the subject's intended torque at the true state, 5.4-5.7 %MVC (ratio 0.21-0.22), within
@@ -138,7 +147,9 @@ class ArmConfig:
     physics_dt_s: float = 0.004  # paper: dynamics every 4 ms, = one EMG sample
     control_dt_s: float = 0.1  # paper
     horizon_s: float = 3.0  # paper's prediction horizon
-    gravity: bool = False  # paper: horizontal plane, no gravity term
+    # paper: horizontal plane, no gravity term. With gravity the 1 kg link needs 4.9 N m to hold,
+    # more than the subject can make (1.9 N m): set mass_kg 0.2 or less (module docstring, "Gravity")
+    gravity: bool = False
     g_mps2: float = 9.81
     com_frac: float = 0.5  # centre of mass at mid-link (uniform link) when gravity is on
     k_r: float = 0.5  # N m/mV, paper
@@ -224,6 +235,14 @@ class SimulatedSubject:
             a = self.arm
             g = a.mass_kg * a.g_mps2 * a.com_frac * a.length_m * math.cos(theta)
         return c.inertia_model_kgm2 * accel + c.damping_model_nms * theta_dot + g
+
+    @property
+    def strongest_net_torque_nm(self) -> float:
+        """The largest net torque K_r E_r - K_l E_l its command can make: the agonist at full
+        activation, the antagonist at the co-contraction that so much effort brings."""
+        a, c = self.arm, self.cfg
+        k_mean = 0.5 * (a.k_r + a.k_l)
+        return a.k_r * self.e_mvc / (1.0 + c.cocontraction_gain * a.k_l / k_mean)
 
     def intended_torque(self, theta: float, theta_dot: float) -> float:
         """Net torque the intended movement needs at this state (used as a hand-made assist in tests)."""
@@ -494,6 +513,16 @@ class AssistedArmEnv:
         self._episode = 0
         self.physics = ArmPhysics(cfg)
         self.subject = SimulatedSubject(cfg, seed=seed)
+        if cfg.gravity:
+            hold = cfg.mass_kg * cfg.g_mps2 * cfg.com_frac * cfg.length_m  # at its worst, horizontal
+            strongest = self.subject.strongest_net_torque_nm
+            if hold > strongest:
+                log.warning(
+                    "gravity: holding the %.2f kg link horizontal takes %.2f N m, more than the simulated "
+                    "subject's strongest net torque (%.2f N m): unassisted the arm falls; a mass_kg of "
+                    "%.2f or less leaves it half its strength for the reach",
+                    cfg.mass_kg, hold, strongest, 0.5 * strongest / (cfg.g_mps2 * cfg.com_frac * cfg.length_m),
+                )  # fmt: skip
         self.synth = EmgSynthesizer(self.e_mvc, cfg.synth, seed=seed + 7919)
         self.processor = EmgProcessor(PAPER_FS_HZ, 2, cfg.processing)
         self._ring = np.zeros((PAPER_WINDOW, 2))
