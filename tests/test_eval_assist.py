@@ -117,3 +117,16 @@ def test_seeds_and_jobs_must_be_positive(capsys):
     with pytest.raises(SystemExit):
         assist.main(["--seeds", "0"])
     assert "at least 1" in capsys.readouterr().err
+
+
+def test_the_cost_width_gives_the_documented_unassisted_cost_per_step(shared_data):
+    """The module docstring's figures for sigma_c = 0.04 (it said "near 0.5" per step; it is 0.37-0.39,
+    bimodal): the reach's first 1.2 s cost most, the rest of the episode little."""
+    from hilo.algorithms.assisted_arm import AssistedArmEnv
+
+    _, cost, _ = assist.make_task(assist.AssistEvalConfig(), seed=0)
+    env = AssistedArmEnv(seed=0)
+    c = np.array([cost.value_np(env.rollout(lambda x: 0.0)["states"][1:]) for _ in range(5)])
+    assert 0.3 < c.mean() < 0.45
+    assert c[:, :12].mean() > 0.6 and c[:, 12:].mean() < 0.2
+    assert 0.3 < np.mean(c < 0.1) < 0.5 and np.mean(c > 0.9) < 0.15

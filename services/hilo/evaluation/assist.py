@@ -3,8 +3,13 @@ torque u of the one-link arm driven by a simulated subject's EMG (hilo.algorithm
 15 s of random torque u ~ N(5, 3^2), then 5 iterations of 3 s; cost on E_r, E_l only (T_s = 0).
 
 The paper's T sits in the exponent as a weight (T_s = 0 makes T^-1 undefined): c = 1 - exp(-E^T T E /
-(2 sigma_c^2)). sigma_c = 0.04 puts the unassisted subject's cost near 0.5 per step (E^T T E averages
-about 0.0024 in an unassisted reach), well inside (0.1, 0.9). The arm error is reported in m of
+(2 sigma_c^2)). sigma_c = 0.04 puts the unassisted subject's mean cost per step at 0.37-0.39 (E^T T E
+averages about 0.0024 in an unassisted reach): inside (0.1, 0.9) on the mean, but bimodal, not near
+0.5. The reach's first 1.2 s, the agonist working hard, cost 0.78 per step on average, the 1.8 s
+after it, the arm near the target and the subject relaxing, 0.10; 39-42 % of the unassisted steps
+cost under 0.1 and 6-10 % over 0.9 (seeds 0-2, 5 episodes each; seed 0 alone before the EMG texture
+was demodulated over 125 samples: 0.385, 41 %, 6 %). So the episode's sum (~11) is mostly the reach,
+where the cost still tells a stronger push from a weaker one. The arm error is reported in m of
 arc at the 1 m link tip (equal to rad).
 
 Why the %MVC ratio lags the cost ratio (measured, seed 0, 4 episodes per point, hand-made assist
