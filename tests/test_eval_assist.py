@@ -68,6 +68,10 @@ def test_cli_prints_the_iterations_and_ends_with_json(shared_data, capsys, tmp_p
     assert res["run"]["config"]["optim"]["time_limit_s"] == 0.0
     assert res["run"]["config"]["optim"]["max_iter"] == 15
     assert any(line.startswith("iteration") for line in out)
+    assert any(line.startswith("unassisted final error per trial (m): ") for line in out)
+    assert len(m["unassisted_final_error_per_trial_m"]) == 5  # the paper's five unassisted trials
+    assert m["unassisted_final_error_m"] == pytest.approx(np.mean(m["unassisted_final_error_per_trial_m"]))
+    assert m["cost_rises_count"] == 0 and m["last_to_first_cost_ratio"] == 1.0  # one iteration
 
 
 def test_the_live_learner_runs_the_task_that_eval_assist_evaluates():
@@ -110,6 +114,10 @@ def test_several_seeds_in_parallel_report_their_means_and_each_seed(shared_data,
     assert m["final_to_unassisted_mvc_worst_ratio"] == max(r)
     assert m["accumulated_cost"] == pytest.approx([np.mean([p["accumulated_cost"][0] for p in per.values()])])
     assert m["mvc_target_met_count"] == sum(x <= 0.25 for x in r)
+    # what each count counts, said in the output
+    assert any(line.startswith("final_error_target_met_count: seeds whose last (assisted)") for line in out)
+    assert "cost_fell_every_iteration_count" in m and "unassisted_final_error_target_met_count" in m
+    assert all(len(p["unassisted_final_error_per_trial_m"]) == 5 for p in per.values())
     assert png.stat().st_size > 10_000
 
 
@@ -130,3 +138,35 @@ def test_the_cost_width_gives_the_documented_unassisted_cost_per_step(shared_dat
     assert 0.3 < c.mean() < 0.45
     assert c[:, :12].mean() > 0.6 and c[:, 12:].mean() < 0.2
     assert 0.3 < np.mean(c < 0.1) < 0.5 and np.mean(c > 0.9) < 0.15
+
+
+def _fake_run(costs, un_errors, final_error=0.01):
+    rows = [{"iteration": i + 1, "accumulated_cost": c, "mvc_pct": 10.0, "mvc_r_pct": 10.0, "mvc_l_pct": 10.0,
+             "final_error_rad": final_error, "policy_opt_s": 1.0, "model_fit_s": 1.0}
+            for i, c in enumerate(costs)]  # fmt: skip
+    return {"rows": rows, "unassisted_cost": 11.0, "unassisted_mvc_pct": 26.0, "unassisted_mvc_r_pct": 30.0,
+            "unassisted_mvc_l_pct": 22.0, "unassisted_final_error_rad": float(np.mean(un_errors)),
+            "unassisted_final_errors_rad": un_errors, "interaction_s": 30.0}  # fmt: skip
+
+
+def test_the_cost_falling_over_the_iterations_and_each_unassisted_trial_are_reported():
+    """The target "the accumulated cost falls over the 5 iterations" was computed nowhere (seed 0 rose
+    from 11.3 to 22.6 at iteration 2, unflagged), and the unassisted final error only as a mean."""
+    rose = assist.seed_metrics(_fake_run([11.3, 22.6, 4.6, 2.8, 1.0], [0.03, 0.12, 0.02]))
+    assert rose["cost_rises_count"] == 1
+    assert rose["last_to_first_cost_ratio"] == pytest.approx(1.0 / 11.3)
+    assert rose["unassisted_final_error_per_trial_m"] == [0.03, 0.12, 0.02]
+    assert rose["unassisted_final_error_worst_m"] == 0.12
+    fell = assist.seed_metrics(_fake_run([12.0, 9.0, 7.0, 5.0, 3.0], [0.01, 0.02, 0.03]))
+    assert fell["cost_rises_count"] == 0
+    worse = assist.seed_metrics(_fake_run([5.0, 6.0, 7.0, 8.0, 9.0], [0.01, 0.02, 0.03], final_error=0.3))
+    pooled = assist.pooled_metrics([rose, fell, worse])
+    assert pooled["cost_fell_every_iteration_count"] == 1
+    assert pooled["cost_last_below_first_count"] == 2
+    assert pooled["final_error_target_met_count"] == 2  # the assisted last episode's error
+    assert pooled["unassisted_final_error_target_met_count"] == 2  # every unassisted trial within 0.1 rad
+    assert pooled["unassisted_final_error_worst_m"] == 0.12
+    assert "unassisted_final_error_per_trial_m" not in pooled  # a per-seed figure
+    assert set(assist.COUNT_NOTES) == {k for k in pooled if k.endswith("_count") and k != "seeds_count"} - {
+        "cost_rises_count"
+    }

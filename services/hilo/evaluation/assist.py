@@ -294,7 +294,8 @@ def run(cfg: AssistEvalConfig, seed: int, env_factory=None, progress=None) -> di
     return {"seed": seed, "rows": rows, "texture": src, "unassisted_cost": un_cost, "unassisted_mvc_pct": un_mvc,
             "unassisted_mvc_r_pct": float(un_mvc_rl[0]), "unassisted_mvc_l_pct": float(un_mvc_rl[1]), "interaction_s": interaction,
             "traces": traces, "target_rad": math.pi / 2,
-            "unassisted_final_error_rad": float(np.mean([abs(e[0][-1, 0] - math.pi / 2) for e in un]))}  # fmt: skip
+            "unassisted_final_error_rad": float(np.mean([abs(e[0][-1, 0] - math.pi / 2) for e in un])),
+            "unassisted_final_errors_rad": [float(abs(e[0][-1, 0] - math.pi / 2)) for e in un]}  # fmt: skip
 
 
 def plot(results: dict | list[dict], path: str) -> None:
@@ -363,13 +364,19 @@ def plot(results: dict | list[dict], path: str) -> None:
 
 
 def seed_metrics(r: dict) -> dict:
-    """One seed's figures from a `run` result (metric names end in their units)."""
+    """One seed's figures from a `run` result (metric names end in their units). The target "the
+    accumulated cost falls over the iterations" as two figures: ``cost_rises_count``, the iterations
+    whose cost is above the one before (0: it fell every time), and ``last_to_first_cost_ratio``
+    (below 1: the last iteration cost less than the first)."""
     rows = r["rows"]
     costs = [x["accumulated_cost"] for x in rows]
+    un_errors = r.get("unassisted_final_errors_rad", [r["unassisted_final_error_rad"]])
     return {
         "accumulated_cost": costs,
         "unassisted_cost": r["unassisted_cost"],
         "final_to_unassisted_cost_ratio": costs[-1] / r["unassisted_cost"],
+        "cost_rises_count": sum(b > a for a, b in zip(costs[:-1], costs[1:], strict=True)),
+        "last_to_first_cost_ratio": costs[-1] / costs[0],
         "mvc_pct": [x["mvc_pct"] for x in rows],
         "unassisted_mvc_pct": r["unassisted_mvc_pct"],
         "final_to_unassisted_mvc_ratio": rows[-1]["mvc_pct"] / r["unassisted_mvc_pct"],
@@ -380,7 +387,9 @@ def seed_metrics(r: dict) -> dict:
         "unassisted_mvc_r_pct": r["unassisted_mvc_r_pct"],
         "unassisted_mvc_l_pct": r["unassisted_mvc_l_pct"],
         "final_error_m": rows[-1]["final_error_rad"],
-        "unassisted_final_error_m": r["unassisted_final_error_rad"],
+        "unassisted_final_error_m": r["unassisted_final_error_rad"],  # the mean over the trials
+        "unassisted_final_error_per_trial_m": list(un_errors),
+        "unassisted_final_error_worst_m": float(max(un_errors)),
         "interaction_s": r["interaction_s"],
         "policy_opt_max_s": max(x["policy_opt_s"] for x in rows),
         "model_fit_max_s": max(x["model_fit_s"] for x in rows),
@@ -391,11 +400,19 @@ def pooled_metrics(per_seed: list[dict]) -> dict:
     """Several seeds (the paper's seven sessions): means of each figure over the seeds (per iteration
     for the series, as the paper's Fig. 6 shows them), the spread of the final ratios, and on how many
     seeds each target holds. The outcome of one seed turns on small differences (a policy search that
-    lands in another basin), so one seed's figure says little on its own."""
+    lands in another basin), so one seed's figure says little on its own.
+
+    The counts, over the seeds: ``cost_target_met_count`` (final cost at most half the unassisted),
+    ``mvc_target_met_count`` (final %MVC at most a quarter of it), ``cost_fell_every_iteration_count``
+    (no iteration above the one before), ``cost_last_below_first_count``, ``final_error_target_met_count``
+    (the last, assisted, episode ends within 0.1 rad of the target) and
+    ``unassisted_final_error_target_met_count`` (every unassisted trial does)."""
     out: dict = {"seeds_count": len(per_seed)}
     for k, v in per_seed[0].items():
         vals = [p[k] for p in per_seed]
-        if k.endswith("_max_s"):
+        if k == "unassisted_final_error_per_trial_m":
+            continue  # per seed only (per_seed); pooled as unassisted_final_error_worst_m
+        if k.endswith(("_max_s", "_worst_m")):
             out[k] = float(np.max(vals))
         elif isinstance(v, list):
             out[k] = np.mean(vals, axis=0).tolist()
@@ -411,8 +428,26 @@ def pooled_metrics(per_seed: list[dict]) -> dict:
     out["mvc_target_met_count"] = sum(
         p["final_to_unassisted_mvc_ratio"] <= MVC_TARGET_RATIO for p in per_seed
     )
+    out["cost_fell_every_iteration_count"] = sum(p["cost_rises_count"] == 0 for p in per_seed)
+    out["cost_last_below_first_count"] = sum(p["last_to_first_cost_ratio"] < 1.0 for p in per_seed)
     out["final_error_target_met_count"] = sum(p["final_error_m"] <= FINAL_ERROR_TARGET_RAD for p in per_seed)
+    out["unassisted_final_error_target_met_count"] = sum(
+        p["unassisted_final_error_worst_m"] <= FINAL_ERROR_TARGET_RAD for p in per_seed
+    )
     return out
+
+
+# what each count of pooled_metrics counts, printed under the table
+COUNT_NOTES = {
+    "cost_target_met_count": f"seeds whose last iteration's cost is at most {COST_TARGET_RATIO} x the unassisted",
+    "mvc_target_met_count": f"seeds whose last iteration's %MVC is at most {MVC_TARGET_RATIO} x the unassisted",
+    "cost_fell_every_iteration_count": "seeds whose cost fell at every iteration (cost_rises_count 0)",
+    "cost_last_below_first_count": "seeds whose last iteration cost less than their first",
+    "final_error_target_met_count": f"seeds whose last (assisted) episode ends within {FINAL_ERROR_TARGET_RAD} rad "
+    "of the target",
+    "unassisted_final_error_target_met_count": f"seeds whose every unassisted trial ends within "
+    f"{FINAL_ERROR_TARGET_RAD} rad",
+}
 
 
 def _set_up_process(verbose: bool, compile_gp: bool) -> None:
@@ -510,6 +545,13 @@ def main(argv: list[str] | None = None) -> int:
     scalars = {k: v for k, v in metrics.items() if not isinstance(v, (list, dict))}
     if len(seeds) == 1:
         text.append(format_table([scalars]))
+        p = per_seed[0]
+        text.append(
+            "unassisted final error per trial (m): "
+            + " ".join(f"{e:.3f}" for e in p["unassisted_final_error_per_trial_m"])
+            + f"\ncost rises at {p['cost_rises_count']} of {len(p['accumulated_cost']) - 1} iterations; "
+            f"last / first cost {p['last_to_first_cost_ratio']:.3f}"
+        )
     else:
         # one line per seed, then the pooled figures one per line: too many for one row
         text.append(format_table([
@@ -518,10 +560,14 @@ def main(argv: list[str] | None = None) -> int:
              "final_cost_ratio": p["final_to_unassisted_cost_ratio"],
              "final_mvc_ratio": p["final_to_unassisted_mvc_ratio"],
              "final_mvc_r_l_pct": f"{p['mvc_r_pct'][-1]:.1f} / {p['mvc_l_pct'][-1]:.1f}",
-             "final_error_m": p["final_error_m"]}
+             "cost_rises_count": p["cost_rises_count"],
+             "last_to_first_cost_ratio": p["last_to_first_cost_ratio"],
+             "final_error_m": p["final_error_m"],
+             "unassisted_final_error_per_trial_m": " ".join(f"{e:.3f}" for e in p["unassisted_final_error_per_trial_m"])}
             for s, p in zip(seeds, per_seed, strict=True)
         ]))  # fmt: skip
         text.append(format_table([{"pooled over the seeds": k, "value": v} for k, v in scalars.items()]))
+        text.append("\n".join(f"{k}: {note}" for k, note in COUNT_NOTES.items()))
     tex = results[0].get("texture", "")
     files = [tex.split(":", 1)[1]] if tex.startswith("uci:") else []
     emit(
