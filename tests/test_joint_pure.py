@@ -44,15 +44,23 @@ def test_joint_world_episodes_reset_the_arm():
 
     cfg = SimJointConfig(arm=ArmConfig(synth=EmgSynthConfig(texture="gaussian")), episode_s=0.4, rest_s=0.1)
     w = JointWorld(cfg)
+    assert w.pretensed and w.k == -25  # 0.1 s of pre-tension, the arm held, before the first reach
+    for _ in range(25):
+        w.step(5.0)
+        assert w.env.physics.theta == 0.0
+    assert not w.pretensed and w.k == 0
     thetas = []
-    for _ in range(100):  # 0.4 s reach, 0.1 s rest, then the next episode
+    for _ in range(100):  # 0.4 s reach, 0.1 s rest, 0.1 s pre-tension, then the next episode
         w.step(5.0)
         thetas.append(w.env.physics.theta)
     assert w.episode == 0 and w.resting
     assert max(thetas) > 0.05  # the subject and u moved the arm
     for _ in range(25):
+        w.step(5.0)
+    assert w.episode == 1 and w.pretensed and w.env.physics.theta == 0.0
+    for _ in range(25):
         raw = w.step(5.0)
-    assert w.episode == 1 and not w.resting and w.k == 0
+    assert w.episode == 1 and not w.resting and not w.pretensed and w.k == 0
     assert w.env.physics.theta == 0.0 and raw.shape == (2,)
 
 
@@ -933,3 +941,31 @@ def test_sim_joint_publishes_truth_every_5_steps_however_late_its_ticks(jitter_m
     steps = round(sim.world.t / sim.world.dt)
     assert steps >= 1245  # 4.98 s of 4 ms steps at least
     assert len(truth) == steps // 5  # 50 Hz
+
+
+def test_the_live_envelope_at_each_reach_start_is_the_pre_tension_and_the_worlds_own():
+    """The world's reset pre-tensed the subject through its own EMG chain only, and reset that chain:
+    `hilo emg`, fed the published raw stream, read each reach's x_0 as the previous reach relaxed
+    (E 0.13-0.20 / 0.34-0.44 against mu_0 = 1.5), and its first windows off the arm's by up to 0.2."""
+    from hilo.algorithms.assisted_arm import ArmConfig, EmgSynthConfig
+    from hilo.sim.joint import JointWorld, SimJointConfig
+
+    w = JointWorld(SimJointConfig(arm=ArmConfig(synth=EmgSynthConfig(texture="gaussian"))))
+    pipe = EmgPipeline()
+    felt, starts, bus_e, buf, now = [], [], [], [], 0.0
+    for _ in range(4 * (750 + 25)):  # four reaches, each after its pre-tension
+        buf.append(w.step(0.0))
+        if w.k % 25 == 0:  # a control boundary: the E the arm felt over the last window
+            felt.append(w.env._ring.sum(axis=0).copy())
+            if w.k == 0:
+                starts.append(len(felt) - 1)
+        if len(buf) == 5:
+            now += 0.02
+            bus_e += [e.e for e in pipe.feed(np.array(buf, dtype=np.float32), 250.0, now, int(now * 1e9))]
+            buf = []
+    felt, bus_e = np.array(felt), np.array(bus_e)
+    assert len(felt) == len(bus_e) == 4 * 31 and starts == [0, 31, 62, 93]
+    # after the first reach (the two chains started from different states) they agree to rounding
+    np.testing.assert_allclose(bus_e[31:], felt[31:], atol=1e-4)
+    for i in starts[1:]:  # x_0 on the bus: the onset co-contraction, mu_0 = 1.5
+        assert np.all(np.abs(bus_e[i] - 1.5) < 0.8), bus_e[i]

@@ -549,6 +549,17 @@ class AssistedArmEnv:
     def reset(self) -> np.ndarray:
         """Arm at rest at theta0; the subject pre-tensed at E0 (paper's mu_0), EMG chain settled."""
         cfg = self.config
+        self.new_episode()
+        self.processor.reset()
+        n_pre = int(round(cfg.preroll_s / self.physics_dt))
+        n_pre += (-n_pre) % PAPER_WINDOW
+        for _ in range(n_pre):  # arm held still; the EMG chain and window fill at the onset level
+            self.pretension_sample()
+        return self.begin_reach()
+
+    def new_episode(self) -> None:
+        """Arm back at theta0 at rest, the subject reset, a new noise stream; the EMG chain as it is
+        (a live world goes on with it, then sends the pre-tension out: ``pretension_sample``)."""
         # a new seed stream per episode, reproducible from the env seed
         ss = np.random.SeedSequence([self.seed, self._episode])
         s1, s2 = ss.spawn(2)
@@ -558,12 +569,16 @@ class AssistedArmEnv:
         self.synth._pos = [int(self.synth.rng.integers(0, len(c))) for c in self.synth.texture.carrier]
         self.physics.reset()
         self.subject.reset()
-        self.processor.reset()
-        a0 = cfg.subject.onset_e / self.e_mvc
-        n_pre = int(round(cfg.preroll_s / self.physics_dt))
-        n_pre += (-n_pre) % PAPER_WINDOW
-        for _ in range(n_pre):  # arm held still; the EMG chain and window fill at the onset level
-            self._emg_sample(a0, a0)
+
+    def pretension_sample(self) -> np.ndarray:
+        """One EMG sample of the pre-tension before a reach: the arm held at theta0, both channels at
+        the onset co-contraction (E0, the paper's mu_0); returns the raw sample (mV, shape (2,))."""
+        a0 = self.config.subject.onset_e / self.e_mvc
+        self.physics.reset()
+        return self._emg_sample(a0, a0)
+
+    def begin_reach(self) -> np.ndarray:
+        """t = 0 of the reach: E is the last 25 samples' sum (the pre-tension's); returns the state."""
         self._last_e = self._ring.sum(axis=0)
         self.t = 0.0
         self.trace = {"t": [], "theta": [], "theta_dot": [], "raw": [], "a": [], "u": []}

@@ -17,11 +17,18 @@ catches up instead of stretching time). Interfaces, as the hardware would presen
   only by evaluation and monitors.
 
 Episode protocol (the paper's reaching task, Sec. V): the subject reaches from theta = 0 for the
-target pi/2 during `episode_s` = 3 s (the prediction horizon); then the simulated arm is put back
-at 0 at rest and the subject starts the next reach pre-tensed at the paper's E0 = 1.5 (mu_0) with
-a fresh noise stream, after `rest_s` with the arm held at 0 and the subject relaxed (0 by default:
-reaches follow each other, as PILCO's rollouts do). A reset shows on the bus only as the arm's
-jump back to 0; the learner drops the one transition that spans it."""
+target pi/2 during `episode_s` = 3 s (the prediction horizon); then, after `rest_s` with the arm
+held at 0 and the subject relaxed (0 by default: reaches follow each other, as PILCO's rollouts do),
+the simulated arm is put back at 0 at rest with a fresh noise stream and the subject pre-tenses at
+the paper's E0 = 1.5 (mu_0) for `pretension_s`, the arm held, before it reaches again (the first
+reach too). The pre-tension goes out on `emg/raw` like any EMG, so the envelope `hilo emg` computes
+for the window that ends at a reach's start is the onset level, as x_0 is offline; the world's own
+EMG chain (the E the arm feels) runs on through it, never reset, as `hilo emg`'s does. A reset
+shows on the bus only as the arm's jump back to 0; the learner drops the one transition that spans
+it. `pretension_s` is one E window (0.1 s) by default: that transition spans the jump, so no
+transition of the held arm (where u moves nothing) reaches the learner; a longer pre-tension adds
+such transitions, one per extra 0.1 s. Episode, rest and pre-tension are whole 25-sample windows,
+so the E windows of `hilo emg` and of the world stay aligned."""
 
 from __future__ import annotations
 
@@ -34,6 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hilo.algorithms.assisted_arm import ArmConfig, AssistedArmEnv
+from hilo.algorithms.emg_processing import PAPER_WINDOW
 from hilo.canbus.interfaces import CanConfig
 from hilo.core import keys
 from hilo.core import messages as m
@@ -58,6 +66,9 @@ class SimJointConfig(ServiceConfig):
     block_samples: int = 5
     episode_s: float = 3.0  # the paper's horizon: one reach
     rest_s: float = 0.0  # arm held at 0, subject relaxed, between reaches
+    #: Arm held at 0, subject at the onset co-contraction (mu_0), before each reach, on `emg/raw`:
+    #: rounded up to whole 25-sample E windows (module docstring).
+    pretension_s: float = 0.1
     #: Ground truth every this many physics steps (5: 50 Hz).
     truth_every: int = 5
     #: Stop after this many episodes (0: run until stopped).
@@ -73,21 +84,37 @@ class JointWorld:
         self.dt = self.env.physics_dt
         self.steps_per_episode = int(round(cfg.episode_s / self.dt))
         self.rest_steps = int(round(cfg.rest_s / self.dt))
+        n_pre = int(round(cfg.pretension_s / self.dt))
+        self.pretension_steps = n_pre + (-n_pre) % PAPER_WINDOW
         self.episode = 0
-        self.k = 0  # physics steps into the episode (rest included)
+        # physics steps into the episode: the pre-tension before the reach negative, the reach from 0,
+        # then the rest
+        self.k = -self.pretension_steps
         self.steps = 0  # physics steps since start, all episodes and ticks
         self.t = 0.0  # simulated seconds since start
-        self.env.reset()
-        self._rest_raw = None
+        self._begin_pretension(first=True)
 
     @property
     def resting(self) -> bool:
         return self.k >= self.steps_per_episode
 
+    @property
+    def pretensed(self) -> bool:
+        """In the pre-tension before a reach (arm held, the onset co-contraction)."""
+        return self.k < 0
+
+    def _begin_pretension(self, first: bool = False) -> None:
+        if not first:  # the env's first episode is set up already (AssistedArmEnv.__init__)
+            self.env.new_episode()  # arm back at 0 at rest, subject reset, new noise stream
+        if self.pretension_steps == 0:
+            self.env.begin_reach()
+
     def step(self, u: float) -> np.ndarray:
         """One 4 ms step with axis torque u; returns the raw EMG sample (2,)."""
         env = self.env
-        if self.resting:  # the arm is held; the subject is relaxed: only the electrode floor
+        if self.pretensed:  # the arm is held; the subject pre-tensed at E0 (mu_0)
+            raw = env.pretension_sample()
+        elif self.resting:  # the arm is held; the subject is relaxed: only the electrode floor
             raw = env.synth.block(0.0, 0.0, 1)[0]
             env.physics.reset()
         else:
@@ -95,10 +122,12 @@ class JointWorld:
         self.k += 1
         self.steps += 1
         self.t += self.dt
+        if self.k == 0 and self.pretension_steps:
+            env.begin_reach()  # x_0: E of the pre-tension's last window
         if self.k >= self.steps_per_episode + self.rest_steps:
             self.episode += 1
-            self.k = 0
-            env.reset()  # arm back at 0 at rest, subject pre-tensed at E0, new noise stream
+            self.k = -self.pretension_steps
+            self._begin_pretension()
         return raw
 
 
@@ -170,7 +199,7 @@ class SimJoint(Service):
                     theta_dot=float(ph.theta_dot),
                     target=float(c.arm.target_rad),
                     trajectory=f"episode-{w.episode}",
-                    profile="rest" if w.resting else "reach",
+                    profile="rest" if w.resting else "pretension" if w.pretensed else "reach",
                 )
                 self.truth_pub.put(truth, source_stamp_ns=stamp)
         if c.max_episodes and w.episode >= c.max_episodes:
