@@ -31,10 +31,32 @@ has no MVC trial: its task peak (an unloaded seated knee extension, submaximal) 
 relaxed level is the recording's own: rectus femoris at rest reads 4.7 % of the task peak there
 (electrode and amplifier noise), so 2.4 % MVC here, E ~ 0.12: a relaxed muscle is near zero.
 
+EMG texture. Each carrier is the real signal divided by its own centred moving RMS over
+``envelope_window`` samples, so it keeps the recording's spectrum and its fluctuation at time scales
+under that window. Demodulated over 25 samples, the window E itself sums, every E window's RMS was
+~1 by construction and E too steady: the window-to-window CV of E at a constant activation was
+0.100 / 0.104 (E_r / E_l), below even white Gaussian noise through the same chain (0.170). Measured
+(seeds 0-7, 60 s each at a = 0.3, no floor; the real recording in its upper half, each E over its
+0.7 s moving mean, and the synthetic alike): the real rectus femoris 0.185, biceps femoris 0.183
+(rectus femoris where it is above 4x its quiet level: 0.22);
+synthetic at a window of 25 / 50 / 75 / 125 / 250 samples 0.094 / 0.157 / 0.151 / 0.179 /
+0.179 (E_r) and 0.099 / 0.157 / 0.172 / 0.187 / 0.201 (E_l). 125 (0.5 s) matches the recording
+best (plain CV of E 0.177 / 0.185); a longer window would carry the recording's own slow
+activation changes into the carrier, which the subject's activation owns here.
+
+Gravity (``ArmConfig.gravity``, off as in the paper). The subject's internal model holds gravity
+(its command adds the gravity torque it expects as a feedforward term), but its strength is the
+paper's: the strongest net torque its EMG can make is ``K_r E_mvc / (1 + cocontraction_gain K_l /
+K_mean)``, 1.9 N m with the defaults (2.5 N m at full agonist activation without co-contraction),
+while holding the paper's 1 kg link horizontal (centre of mass at ``com_frac`` 0.5 of 1 m) takes
+4.9 N m: unassisted the arm falls, whatever the subject does, and :class:`AssistedArmEnv` warns. A
+lighter link makes gravity usable: ``mass_kg`` 0.2 (0.98 N m to hold) reaches within 0.025 rad
+unassisted at 41 %MVC (seed 0, 3 episodes); 0.25 (1.23 N m) ended up to 0.24 rad short.
+
 Measured with the defaults (seeds 0-2, 5 episodes each, mean %MVC over both channels and the 30
-steps): unassisted 26.7-27.2 %MVC, arm within 0.04 rad of pi/2 at 3 s; with the hand-written
-assist u = the subject's intended torque at the true state, 5.4-5.6 %MVC (ratio 0.20), within
-0.01 rad; a constant -1 N m against the subject raises it to ~45 %MVC.
+steps): unassisted 26.0-26.8 %MVC, arm within 0.035 rad of pi/2 at 3 s; with the hand-written
+assist u = the subject's intended torque at the true state, 5.4-5.7 %MVC (ratio 0.21-0.22), within
+0.01 rad; a constant -1 N m against the subject raises it to ~45-46 %MVC.
 """
 
 from __future__ import annotations
@@ -105,9 +127,15 @@ class EmgSynthConfig:
     texture: str = "auto"  # "uci": real texture (needs shared data); "gaussian": band-limited noise;
     # "auto": uci when the data is there, else gaussian with a warning
     uci_task_peak_mvc_frac: float = 0.5  # the UCI task (unloaded knee extension) is submaximal
-    active_threshold: float = 4.0  # texture only where the envelope is this many times the rest level
+    # texture from the upper active_frac of each channel's moving RMS: its most active part, whatever
+    # its level (the UCI biceps femoris is never more than ~4x its own quiet level, so a threshold on
+    # that ratio kept 1.96 s of it at 4x and 0.14 s at 5x)
+    active_frac: float = 0.5
+    min_carrier_s: float = 5.0  # a shorter carrier (looped) is refused: too little texture to loop
     floor_scale: float = 1.0  # multiplies the real rest noise (1 = as recorded)
-    envelope_window: int = PAPER_WINDOW  # moving-RMS window that demodulates the texture
+    # moving-RMS window that demodulates the texture: 125 samples (0.5 s, 5 E windows); see the module
+    # docstring ("EMG texture") for the variability it leaves, against the real recording's
+    envelope_window: int = 125
 
 
 @dataclass
@@ -119,7 +147,9 @@ class ArmConfig:
     physics_dt_s: float = 0.004  # paper: dynamics every 4 ms, = one EMG sample
     control_dt_s: float = 0.1  # paper
     horizon_s: float = 3.0  # paper's prediction horizon
-    gravity: bool = False  # paper: horizontal plane, no gravity term
+    # paper: horizontal plane, no gravity term. With gravity the 1 kg link needs 4.9 N m to hold,
+    # more than the subject can make (1.9 N m): set mass_kg 0.2 or less (module docstring, "Gravity")
+    gravity: bool = False
     g_mps2: float = 9.81
     com_frac: float = 0.5  # centre of mass at mid-link (uniform link) when gravity is on
     k_r: float = 0.5  # N m/mV, paper
@@ -206,6 +236,14 @@ class SimulatedSubject:
             g = a.mass_kg * a.g_mps2 * a.com_frac * a.length_m * math.cos(theta)
         return c.inertia_model_kgm2 * accel + c.damping_model_nms * theta_dot + g
 
+    @property
+    def strongest_net_torque_nm(self) -> float:
+        """The largest net torque K_r E_r - K_l E_l its command can make: the agonist at full
+        activation, the antagonist at the co-contraction that so much effort brings."""
+        a, c = self.arm, self.cfg
+        k_mean = 0.5 * (a.k_r + a.k_l)
+        return a.k_r * self.e_mvc / (1.0 + c.cocontraction_gain * a.k_l / k_mean)
+
     def intended_torque(self, theta: float, theta_dot: float) -> float:
         """Net torque the intended movement needs at this state (used as a hand-made assist in tests)."""
         return self.model_torque(theta, theta_dot, self.intended_accel(theta, theta_dot))
@@ -216,8 +254,8 @@ class SimulatedSubject:
         # and the efference copy aligned with it
         keep = max(self._delay_n, self._sense_n) + 3
         self._hist: deque[tuple[float, float]] = deque(maxlen=keep)
-        k = self.arm.k_r  # the subject's gain from activation to torque, per channel
-        self._torque_per_act = k * self.e_mvc
+        # the subject's gain from activation to torque, per channel (its muscles' own, as the arm's)
+        self._torque_per_act = (self.arm.k_r * self.e_mvc, self.arm.k_l * self.e_mvc)
         a0 = self.cfg.onset_e / self.e_mvc
         # own expected net muscle torque per step (efference copy), after the 25-sample EMG window
         self._act_hist: list[tuple[float, float]] = [(a0, a0)] * PAPER_WINDOW
@@ -230,7 +268,8 @@ class SimulatedSubject:
 
     def _efference_torque(self) -> float:
         acts = np.asarray(self._act_hist[-PAPER_WINDOW:])
-        return float(self._torque_per_act * (acts[:, 0].mean() - acts[:, 1].mean()))
+        k_r, k_l = self._torque_per_act
+        return float(k_r * acts[:, 0].mean() - k_l * acts[:, 1].mean())
 
     def command(self, theta: float, theta_dot: float, t: float) -> tuple[float, float]:
         c = self.cfg
@@ -259,15 +298,22 @@ class SimulatedSubject:
         needed = self.model_torque(th_hat, thd_hat, accel)
         lack = needed - self.expected_assist_nm
         self.net_command_nm = lack
-        d_e = lack / self.arm.k_r  # net E the agonist/antagonist pair must produce
-        # co-contraction follows effort, from the onset pre-tension
-        cc_target = c.cocontraction_rest_e + c.cocontraction_gain * abs(d_e)
+        # split in torque, each channel through its own gain: k_r E_r - k_l E_l = lack exactly. The
+        # co-contraction c is E in both channels, so it makes (k_r - k_l) c of net torque itself
+        k_r, k_l = self.arm.k_r, self.arm.k_l
+        k_mean = 0.5 * (k_r + k_l)
+        cc = self.cocontraction_e
+        n = lack - (k_r - k_l) * cc  # net torque the phasic parts must make
+        # co-contraction follows effort (the net E at the mean gain), from the onset pre-tension
+        cc_target = c.cocontraction_rest_e + c.cocontraction_gain * abs(n) / k_mean
         if t >= c.reaction_time_s:  # pre-tension is held until the reach starts
             self.cocontraction_e += dt / c.cocontraction_tau_s * (cc_target - self.cocontraction_e)
-        eps = c.split_smoothing_e
-        half = 0.5 * math.sqrt(d_e * d_e + eps * eps)
-        e_r = self.cocontraction_e + half + 0.5 * d_e - 0.5 * eps
-        e_l = self.cocontraction_e + half - 0.5 * d_e - 0.5 * eps
+        cc = self.cocontraction_e
+        n = lack - (k_r - k_l) * cc
+        eps = c.split_smoothing_e * k_mean
+        half = 0.5 * math.sqrt(n * n + eps * eps)
+        e_r = cc + (half + 0.5 * n - 0.5 * eps) / k_r
+        e_l = cc + (half - 0.5 * n - 0.5 * eps) / k_l
         # signal-dependent motor noise, low-pass (Ornstein-Uhlenbeck)
         alpha = dt / c.motor_noise_tau_s
         self._noise += -alpha * self._noise + math.sqrt(2 * alpha) * self.rng.standard_normal(2)
@@ -290,7 +336,7 @@ class SimulatedSubject:
 class EmgTexture:
     """Unit-envelope EMG carriers (agonist, antagonist) and a rest-noise record, at 250 Hz."""
 
-    carrier: tuple[np.ndarray, np.ndarray]  # each 1-D, RMS ~1, real spectral shape and fluctuation
+    carrier: tuple[np.ndarray, np.ndarray]  # each 1-D, RMS 1, real spectral shape and fluctuation
     rest_noise: np.ndarray  # 1-D, in units where the source task peak E (eq. 25) is 1
     rest_frac_of_task_peak: float  # E of rest noise / task-peak E in the source
     source: str
@@ -302,10 +348,22 @@ def _demodulate(x: np.ndarray, window: int) -> np.ndarray:
     return np.sqrt(np.convolve(x * x, k, mode="same"))
 
 
+UCI_CHANNEL_NAMES = ("rectus femoris (E_r)", "biceps femoris (E_l)")
+
+
 @functools.lru_cache(maxsize=4)
 def load_uci_texture(path: str, config_key: tuple = ()) -> EmgTexture:
-    """Carriers from rectus femoris and biceps femoris, rest noise from rectus femoris at rest."""
-    active_threshold, window = config_key or (4.0, PAPER_WINDOW)
+    """Carriers from rectus femoris and biceps femoris, rest noise from rectus femoris at rest.
+
+    ``config_key`` = (active_frac, envelope_window, min_carrier_s), as in :class:`EmgSynthConfig`.
+    Each carrier is its channel's filtered signal divided by its own moving RMS, kept where that RMS
+    is in the channel's upper ``active_frac`` (a rank, not a level: it selects the same share of a
+    channel that is never clearly active, as the biceps femoris here). Raises ValueError, naming the
+    channel, when a carrier comes out shorter than ``min_carrier_s`` or not finite."""
+    d = EmgSynthConfig()
+    active_frac, window, min_s = config_key or (d.active_frac, d.envelope_window, d.min_carrier_s)
+    if not 0.0 < active_frac <= 1.0:
+        raise ValueError(f"active_frac must be in (0, 1], got {active_frac}")
     data = np.loadtxt(path, skiprows=UCI_HEADER_LINES)
     pair = data[:, [UCI_RF, UCI_BF]]
     y = filter_offline(pair, UCI_FS_HZ, EmgProcessingConfig())  # 250 Hz, band-passed, notched
@@ -315,12 +373,22 @@ def load_uci_texture(path: str, config_key: tuple = ()) -> EmgTexture:
     carriers = []
     for ch in range(2):
         rms = _demodulate(y[:, ch], window)
-        floor_rms = np.percentile(rms, 5)
-        active = rms > active_threshold * floor_rms
-        # carrier = signal / its own envelope, kept where the muscle is clearly active
-        carrier = y[active, ch] / rms[active]
-        carriers.append(carrier / np.sqrt(np.mean(carrier**2)))
-    rms0 = _demodulate(y[:, 0], window)
+        active = rms >= np.quantile(rms, 1.0 - active_frac)
+        # carrier = signal / its own envelope, kept where the muscle is most active
+        with np.errstate(divide="ignore", invalid="ignore"):
+            carrier = y[active, ch] / rms[active]
+            carrier = carrier / np.sqrt(np.mean(carrier**2))
+        seconds = len(carrier) / PAPER_FS_HZ
+        if seconds < min_s:
+            raise ValueError(
+                f"UCI EMG texture: the {UCI_CHANNEL_NAMES[ch]} carrier is {len(carrier)} samples "
+                f"({seconds:.2f} s), under min_carrier_s = {min_s} s (active_frac {active_frac}, "
+                f"envelope_window {window})"
+            )
+        if not np.all(np.isfinite(carrier)):
+            raise ValueError(f"UCI EMG texture: the {UCI_CHANNEL_NAMES[ch]} carrier is not finite")
+        carriers.append(carrier)
+    rms0 = _demodulate(y[:, 0], PAPER_WINDOW)  # the rest selection keeps its own, short window
     quiet = rms0 < 1.5 * np.percentile(rms0, 5)
     rest = y[quiet, 0] / peak[0]
     log.info(
@@ -363,11 +431,21 @@ class EmgSynthesizer:
         self._gain = np.zeros(2)
         for ch in range(2):
             e_unit = self._mean_envelope(tex.carrier[ch])
-            self._gain[ch] = self.e_mvc / e_unit
+            self._gain[ch] = self.e_mvc / e_unit if e_unit > 0 else math.nan
         rest_frac_mvc = tex.rest_frac_of_task_peak * cfg.uci_task_peak_mvc_frac
         e_rest_unit = self._mean_envelope(tex.rest_noise)
-        self._rest_gain = cfg.floor_scale * rest_frac_mvc * self.e_mvc / e_rest_unit
+        self._rest_gain = (
+            cfg.floor_scale * rest_frac_mvc * self.e_mvc / e_rest_unit if e_rest_unit > 0 else math.nan
+        )
         self.rest_mvc_frac = cfg.floor_scale * rest_frac_mvc
+        # a gain that is not finite would put NaN into every state from here on, silently
+        for name, g in (
+            ("E_r carrier", self._gain[0]),
+            ("E_l carrier", self._gain[1]),
+            ("rest noise", self._rest_gain),
+        ):
+            if not math.isfinite(g) or g < 0:
+                raise ValueError(f"EMG synthesiser ({tex.source}): the {name} gain is {g}, not a finite gain")
         n_c = [len(c) for c in tex.carrier]
         self._pos = [int(self.rng.integers(0, n)) for n in n_c]
         self._rest_pos = [int(self.rng.integers(0, len(tex.rest_noise))) for _ in range(2)]
@@ -385,13 +463,19 @@ class EmgSynthesizer:
                 raise
             log.warning("UCI EMG data not found: synthesising EMG from band-limited Gaussian noise")
             return gaussian_texture(seed)
-        return load_uci_texture(str(Path(path)), (cfg.active_threshold, cfg.envelope_window))
+        return load_uci_texture(str(Path(path)), (cfg.active_frac, cfg.envelope_window, cfg.min_carrier_s))
 
     @staticmethod
     def _mean_envelope(x: np.ndarray) -> float:
+        """Mean E (eq. 25) of x played in a loop, as the synthesiser plays it: the chain settles on the
+        loop's last second, then E is measured over one whole pass of x."""
+        x = np.asarray(x, dtype=float)
+        settle = int(PAPER_FS_HZ)
+        lead = np.resize(x[::-1], settle)[::-1]  # the last second of the loop, wrapped if x is shorter
         proc = EmgProcessor(PAPER_FS_HZ, n_channels=1)
-        r = proc.rectify(np.asarray(x)[:, None])[int(PAPER_FS_HZ) :]  # skip the filter transient
-        return float(envelope_sums(r, PAPER_WINDOW).mean())
+        r = proc.rectify(np.concatenate([lead, x])[:, None])[settle:]
+        e = envelope_sums(r, PAPER_WINDOW)
+        return float(e.mean()) if len(e) else math.nan
 
     def _take(self, arr: np.ndarray, pos: int, n: int) -> tuple[np.ndarray, int]:
         idx = (pos + np.arange(n)) % len(arr)
@@ -429,6 +513,16 @@ class AssistedArmEnv:
         self._episode = 0
         self.physics = ArmPhysics(cfg)
         self.subject = SimulatedSubject(cfg, seed=seed)
+        if cfg.gravity:
+            hold = cfg.mass_kg * cfg.g_mps2 * cfg.com_frac * cfg.length_m  # at its worst, horizontal
+            strongest = self.subject.strongest_net_torque_nm
+            if hold > strongest:
+                log.warning(
+                    "gravity: holding the %.2f kg link horizontal takes %.2f N m, more than the simulated "
+                    "subject's strongest net torque (%.2f N m): unassisted the arm falls; a mass_kg of "
+                    "%.2f or less leaves it half its strength for the reach",
+                    cfg.mass_kg, hold, strongest, 0.5 * strongest / (cfg.g_mps2 * cfg.com_frac * cfg.length_m),
+                )  # fmt: skip
         self.synth = EmgSynthesizer(self.e_mvc, cfg.synth, seed=seed + 7919)
         self.processor = EmgProcessor(PAPER_FS_HZ, 2, cfg.processing)
         self._ring = np.zeros((PAPER_WINDOW, 2))
@@ -455,6 +549,17 @@ class AssistedArmEnv:
     def reset(self) -> np.ndarray:
         """Arm at rest at theta0; the subject pre-tensed at E0 (paper's mu_0), EMG chain settled."""
         cfg = self.config
+        self.new_episode()
+        self.processor.reset()
+        n_pre = int(round(cfg.preroll_s / self.physics_dt))
+        n_pre += (-n_pre) % PAPER_WINDOW
+        for _ in range(n_pre):  # arm held still; the EMG chain and window fill at the onset level
+            self.pretension_sample()
+        return self.begin_reach()
+
+    def new_episode(self) -> None:
+        """Arm back at theta0 at rest, the subject reset, a new noise stream; the EMG chain as it is
+        (a live world goes on with it, then sends the pre-tension out: ``pretension_sample``)."""
         # a new seed stream per episode, reproducible from the env seed
         ss = np.random.SeedSequence([self.seed, self._episode])
         s1, s2 = ss.spawn(2)
@@ -464,12 +569,16 @@ class AssistedArmEnv:
         self.synth._pos = [int(self.synth.rng.integers(0, len(c))) for c in self.synth.texture.carrier]
         self.physics.reset()
         self.subject.reset()
-        self.processor.reset()
-        a0 = cfg.subject.onset_e / self.e_mvc
-        n_pre = int(round(cfg.preroll_s / self.physics_dt))
-        n_pre += (-n_pre) % PAPER_WINDOW
-        for _ in range(n_pre):  # arm held still; the EMG chain and window fill at the onset level
-            self._emg_sample(a0, a0)
+
+    def pretension_sample(self) -> np.ndarray:
+        """One EMG sample of the pre-tension before a reach: the arm held at theta0, both channels at
+        the onset co-contraction (E0, the paper's mu_0); returns the raw sample (mV, shape (2,))."""
+        a0 = self.config.subject.onset_e / self.e_mvc
+        self.physics.reset()
+        return self._emg_sample(a0, a0)
+
+    def begin_reach(self) -> np.ndarray:
+        """t = 0 of the reach: E is the last 25 samples' sum (the pre-tension's); returns the state."""
         self._last_e = self._ring.sum(axis=0)
         self.t = 0.0
         self.trace = {"t": [], "theta": [], "theta_dot": [], "raw": [], "a": [], "u": []}
