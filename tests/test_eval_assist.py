@@ -100,7 +100,7 @@ def test_several_seeds_in_parallel_report_their_means_and_each_seed(shared_data,
     assert any(line.startswith("pooled over the seeds") for line in out)
     m = res["metrics"]
     assert res["run"]["seeds"] == [1, 2] and m["seeds_count"] == 2
-    per = m["per_seed"]
+    per = {k.removeprefix("per_seed/"): v for k, v in m.items() if k.startswith("per_seed/")}
     assert list(per) == ["seed1", "seed2"]
     # a seed run in a worker process gives what it gives alone, to the last digit
     for k in ("accumulated_cost", "mvc_pct", "mvc_r_pct", "mvc_l_pct", "unassisted_cost", "final_error_m"):

@@ -15,8 +15,12 @@ def test_pendulum_cli_reports_every_iteration_and_fails_when_not_solved(json_lin
     res = json_line()
     m = res["metrics"]
     assert m["seeds_count"] == 1 and m["solved_within_54s_count"] == 0
-    assert m["solved_interaction_s"] == [None] and m["solved_iteration_count"] == [None]
-    per = m["per_seed"]["seed0"]
+    # no seed solved: no solving time, and the count that says why the series are empty (they held null)
+    assert (
+        m["solved_interaction_s"] == [] and m["solved_iteration_count"] == [] and m["not_solved_count"] == 1
+    )
+    per = m["per_seed/seed0"]
+    assert per["solved_count"] == 0 and "solved_interaction_s" not in per
     assert per["data_count"] == [4 * 40]  # the four random rollouts of 40 actions
     assert per["evals_count"] == [4] and m["policy_opt_time_limited_count"] == 0  # the budget ended it
     # their 24 s (40 actions of 3 sub-steps of 0.05 s) and the learnt policy's 6 s
@@ -30,7 +34,7 @@ def test_pendulum_cli_counts_the_searches_its_time_limit_ended(json_line):
     # 150 evaluations cannot fit in 0.3 s: the search stops at the wall-clock limit, and says so
     assert pendulum.main(["--seeds", "1", "--max-iters", "1", "--time-limit", "0.3", "--json"]) == 1
     m = json_line()["metrics"]
-    assert m["policy_opt_time_limited_count"] == 1 and m["per_seed"]["seed0"]["evals_count"][0] < 150
+    assert m["policy_opt_time_limited_count"] == 1 and m["per_seed/seed0"]["evals_count"][0] < 150
 
 
 def test_pendulum_run_seed_stops_once_solved():

@@ -12,7 +12,9 @@ def test_walking_forecasts_are_scored_on_the_same_windows_beside_the_baselines(s
     walking = shared_data / "walking" / "pelvis_csv"
     args = ["--walking", str(walking), "--no-tracked", "--no-coupling", "--json"]
     assert eval_prediction.main(args) == 0
-    overall = json_line()["metrics"]["humim"]["overall"]
+    m = json_line()["metrics"]
+    overall = {k.removeprefix("humim/overall/"): v for k, v in m.items() if k.startswith("humim/overall/")}
+    assert {k for k in m if k.startswith("humim/per_trial/")}  # each held-out trial its rows
     methods = ("humim", "humim_mocap", "constant_velocity", "hold")
     counts = {overall[k]["windows_count"] for k in methods}
     assert len(counts) == 1 and counts.pop() > 100  # every method on the same held-out windows

@@ -41,14 +41,18 @@ def test_walking_eval_on_two_real_trials_meets_targets(shared_data, tmp_path, js
     own, model = m["own_markers"], m["gait_model"]
     # C3D trials with leg markers: own legs; the pelvis CSVs: the gait model.
     assert own["trials_count"] == 2 and model["trials_count"] == 2
-    assert set(m["trials"]["own_markers"]) == {f"{a}/{b}" for a, b in TRIALS}
+    per_trial = {
+        k.removeprefix("trials/own_markers/"): v for k, v in m.items() if k.startswith("trials/own_markers/")
+    }
+    assert set(per_trial) == {f"{a}/{b}" for a, b in TRIALS}
+    assert m["own_markers_by_split/report"]["trials_count"] == 2 and "gait_model_by_split/report" in m
     # The targets on trials with their own legs.
     assert own["com_rmse_m"] <= 0.05
     assert own["stride_error_m"] <= 0.05
     assert own["com_rmse_worst_trial_m"] <= 0.05 and own["stride_error_worst_trial_m"] <= 0.05
     assert own["found_frac"] >= 0.97 and own["acquire_max_s"] <= 0.2
     assert own["stride_detected_frac"] == 1.0 and own["strides_matched_count"] >= 4
-    for sc in m["trials"]["own_markers"].values():
+    for sc in per_trial.values():
         assert sc["strides_matched_count"] == sc["strides_true_count"] >= 2
     # The gait model's legs are tracked too (no target: the model's shins are not the subject's).
     assert model["com_rmse_m"] < 0.1 and model["stride_error_m"] < 0.1

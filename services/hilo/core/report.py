@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import numbers
 import platform
 import sys
 from collections.abc import Iterable, Mapping, Sequence
@@ -52,13 +53,60 @@ def run_info(
     }
 
 
-def check_metric_names(metrics: Mapping[str, Any], path: str = "") -> None:
-    """Every leaf metric name ends in its unit; nested maps are tables."""
+def _is_number(v: Any) -> bool:
+    """An int or float (numpy's and torch's scalars too); NaN is one (it prints as null: see emit)."""
+    if hasattr(v, "item") and callable(v.item) and getattr(v, "ndim", 0) == 0:
+        v = v.item()
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _check_value(name: str, v: Any) -> None:
+    if isinstance(v, Mapping):
+        raise ValueError(f"metric table {name!r} is nested deeper than one level: name its rows a/b/c")
+    if isinstance(v, list | tuple):
+        bad = [x for x in v if not _is_number(x)]
+        if bad:
+            raise ValueError(f"metric {name!r}: a series holds numbers only, not {bad[0]!r}")
+    elif not _is_number(v):
+        raise ValueError(f"metric {name!r} is {v!r}, not a number")
+    if not name.rsplit(".", 1)[-1].endswith(UNIT_SUFFIXES):
+        raise ValueError(f"metric {name!r} does not end in a unit suffix {UNIT_SUFFIXES}")
+
+
+def check_metric_names(metrics: Mapping[str, Any]) -> None:
+    """The shape DESIGN.md sets: a name that ends in its unit maps to a number or a list of numbers;
+    any other name is a table, one map of such names to such values, nested no deeper (a table of
+    tables is `flatten_tables`'d into rows named by their path). Raises ValueError naming the metric."""
     for k, v in metrics.items():
         if isinstance(v, Mapping):
-            check_metric_names(v, path + k + ".")
-        elif not k.endswith(UNIT_SUFFIXES):
-            raise ValueError(f"metric {path}{k!r} does not end in a unit suffix {UNIT_SUFFIXES}")
+            for name, x in v.items():
+                _check_value(f"{k}.{name}", x)
+        else:
+            _check_value(k, v)
+
+
+def flatten_tables(metrics: Mapping[str, Any], sep: str = "/") -> dict[str, Any]:
+    """One level of tables: the numbers (and series) of a map nested at path a.b.c become the row
+    `"a/b/c"`; the leaves at the top stay there. `{"eth": {"humim": {"ade_m": 1}}}` ->
+    `{"eth/humim": {"ade_m": 1}}`. Every figure is kept; a map that holds only maps gives no row."""
+    out: dict[str, Any] = {}
+
+    def rows(path: str, m: Mapping[str, Any]) -> None:
+        row = {str(k): v for k, v in m.items() if not isinstance(v, Mapping)}
+        if row:
+            if path in out:
+                raise ValueError(f"metric row {path!r} would be written twice")
+            out[path] = row
+        for k, v in m.items():
+            if isinstance(v, Mapping):
+                rows(f"{path}{sep}{k}", v)
+
+    for k, v in metrics.items():
+        if isinstance(v, Mapping):
+            rows(str(k), v)
+        else:
+            out[str(k)] = v
+    return out
 
 
 def _clean(v: Any) -> Any:

@@ -493,7 +493,7 @@ def main(argv: list[str] | None = None) -> int:
         metrics = per_seed[0]
     else:
         metrics = pooled_metrics(per_seed)
-        metrics["per_seed"] = {f"seed{s}": p for s, p in zip(seeds, per_seed, strict=True)}
+        metrics.update({f"per_seed/seed{s}": p for s, p in zip(seeds, per_seed, strict=True)})
     metrics["wall_s"] = time.perf_counter() - t0
     if a.plot:
         plot(results, a.plot)

@@ -139,7 +139,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--optimizer", default="lbfgs", choices=["lbfgs", "scipy", "adam"])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument(
-        "--max-evals", type=int, default=150, help="objective+gradient evaluations per optimisation"
+        "--max-evals",
+        type=int,
+        default=150,
+        help="objective+gradient evaluations per optimisation",
     )
     ap.add_argument(
         "--time-limit", type=float, default=OptimConfig.time_limit_s, help="seconds per optimisation"
@@ -162,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
                              policy_restarts=a.restarts)  # fmt: skip
     from tqdm import tqdm
 
-    from hilo.core.report import emit, format_table, run_info
+    from hilo.core.report import emit, flatten_tables, format_table, run_info
 
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     t0 = time.perf_counter()
@@ -182,11 +185,16 @@ def main(argv: list[str] | None = None) -> int:
         if r["solved_interaction_s"] is not None and r["solved_interaction_s"] <= 54.0 + 1e-9
     ]
     all_rows = [row for r in results for row in r["rows"]]
+    # a seed that never met the target has no solving time or iteration: the two series hold the solved
+    # seeds' only (in seed order; each seed's row says whether it was, `solved_count` 1 or 0), and
+    # `not_solved_count` says how many are missing from them
+    done = [r for r in results if r["solved_interaction_s"] is not None]
     metrics = {
         "seeds_count": len(seeds),
         "solved_within_54s_count": len(solved),
-        "solved_interaction_s": [r["solved_interaction_s"] for r in results],
-        "solved_iteration_count": [r["solved_iteration"] for r in results],
+        "not_solved_count": len(results) - len(done),
+        "solved_interaction_s": [r["solved_interaction_s"] for r in done],
+        "solved_iteration_count": [r["solved_iteration"] for r in done],
         "policy_opt_median_s": float(np.median([x["policy_opt_s"] for x in all_rows])),
         "policy_opt_max_s": float(np.max([x["policy_opt_s"] for x in all_rows])),
         "model_fit_max_s": float(np.max([x["model_fit_s"] for x in all_rows])),
@@ -197,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
         "wall_s": time.perf_counter() - t0,
         "per_seed": {f"seed{r['seed']}": {k: [row[k] for row in r["rows"]] for k in (
             "data_count", "model_fit_s", "policy_opt_s", "evals_count", "real_reward", "predicted_reward", "interaction_s")}
+            | {"solved_count": int(r["solved_interaction_s"] is not None)}
+            | ({"solved_interaction_s": r["solved_interaction_s"], "solved_iteration_count": r["solved_iteration"]}
+               if r["solved_interaction_s"] is not None else {})
             for r in results},
     }  # fmt: skip
     # per_seed leaves are lists; names must end in units: the costs themselves (lower is better), not
@@ -205,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
         v["real_cost"] = [-x for x in v.pop("real_reward")]
         v["predicted_cost"] = [-x for x in v.pop("predicted_reward")]
     text.append(format_table([{k: v for k, v in metrics.items() if not isinstance(v, dict)}]))
-    emit(metrics, run_info(asdict(cfg), seeds=seeds), as_json=a.json, text="\n\n".join(text))
+    # one level of tables: per_seed/seed0, ...
+    emit(flatten_tables(metrics), run_info(asdict(cfg), seeds=seeds), as_json=a.json, text="\n\n".join(text))
     return 0 if len(solved) >= min(4, len(seeds)) else 1
 
 

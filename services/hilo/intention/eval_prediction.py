@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hilo.core.report import emit, format_table, run_info
+from hilo.core.report import emit, flatten_tables, format_table, run_info
 from hilo.data import ethucy, walking
 from hilo.data.trajectory import causal_resample
 from hilo.intention import data as idata
@@ -333,7 +333,9 @@ def main(argv: list[str] | None = None) -> int:
         metrics_out, files, text = eval_ethucy(args.ethucy, args.weights)
         cfg = {"mode": "ethucy", "dir": str(args.ethucy)}
     wfiles = sorted(str(p) for p in Path(args.weights).glob("*.safetensors"))
-    emit(metrics_out, run_info(cfg, files=files + wfiles), as_json=args.json, text=text)
+    # one level of tables: `humim/overall/humim`, `humim/per_trial/<trial>/hold`, `humim_tracked/<profile>/humim`,
+    # `coupling/<data>/<profile>/coupling`; ETH/UCY: `<scene>/humim`, `average/constant_velocity`
+    emit(flatten_tables(metrics_out), run_info(cfg, files=files + wfiles), as_json=args.json, text=text)
     return 0
 
 

@@ -30,7 +30,7 @@ import numpy as np
 from hilo.algorithms.legtracking import PersonTracker, ScanGeometry, TrackerConfig
 from hilo.algorithms.legtracking.scan import ScanProjector
 from hilo.algorithms.legtracking.segmentation import SegmentationConfig, segment_scan
-from hilo.core.report import emit, format_table, run_info
+from hilo.core.report import emit, flatten_tables, format_table, run_info
 from hilo.data.legtracker import (
     Annotations,
     LaserRecording,
@@ -271,7 +271,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         files = extra.pop("files")
         run = run_info(config=asdict(tcfg), files=files, seeds=ecfg.world_seed, **extra)
-        emit(metrics, run, as_json=args.json, text=text)
+        # one level of tables: `own_markers`, `own_markers_by_split/tune`, `trials/own_markers/<trial>`
+        emit(flatten_tables(metrics), run, as_json=args.json, text=text)
         return 0
     if args.scans is None and args.truth is None:
         s, t = default_paths()

@@ -156,6 +156,27 @@ def measure(rates: list[float], recording: Path, settle_s: float = 2.0) -> list[
         terminate(router)
 
 
+def chain_metrics(rows: list[dict[str, Any]], load: float) -> dict[str, Any]:
+    """The JSON metrics of `measure`'s rows: a row per rate (`by_rate/x4`); `real_time_lost_count` the
+    scans lost at 1x, present only when 1x was among the rates (`real_time_runs_count` 1, else 0);
+    `fastest_no_drop_rate_ratio` the fastest rate that lost none, present only when one did
+    (`no_drop_rates_count` > 0). A latency of a rate that no command came back at is NaN, null in
+    the JSON: there is no number for it."""
+    ok = [r["rate"] for r in rows if r["scans_count"] > 0 and r["lost_count"] == 0]
+    real_time = [r["lost_count"] for r in rows if r["rate"] == 1.0]
+    metrics: dict[str, Any] = {
+        **{f"by_rate/x{r['rate']:g}": {k: v for k, v in r.items() if k != "rate"} for r in rows},
+        "real_time_runs_count": len(real_time),
+        "no_drop_rates_count": len(ok),
+        "load_average_before_ratio": load,  # 1-min load average (runnable processes) before the run
+    }
+    if real_time:
+        metrics["real_time_lost_count"] = real_time[0]
+    if ok:
+        metrics["fastest_no_drop_rate_ratio"] = max(ok)
+    return metrics
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo bench chain", description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--rates", default="1,2,3,4,6", help="replay rates, comma-separated, in order")
@@ -170,18 +191,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"{args.recording} not found")
     load = os.getloadavg()[0]
     rows = measure(rates, args.recording)
-    ok = [r["rate"] for r in rows if r["scans_count"] > 0 and r["lost_count"] == 0]
-    metrics = {
-        "by_rate": {f"x{r['rate']:g}": {k: v for k, v in r.items() if k != "rate"} for r in rows},
-        "real_time_lost_count": next((r["lost_count"] for r in rows if r["rate"] == 1.0), None),
-        "fastest_no_drop_rate_ratio": max(ok) if ok else None,
-        "load_average_before_ratio": load,  # 1-min load average (runnable processes) before the run
-    }
+    metrics = chain_metrics(rows, load)
     text = (
         "hilo bench chain: scans -> sensing -> intention -> planner -> command, real processes on one "
         f"loopback router, {args.recording.name} replayed by hilo play\n"
         + format_table([{k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows])
-        + f"\nfastest replay rate with every scan reaching a command: {metrics['fastest_no_drop_rate_ratio']}"
+        + f"\nfastest replay rate with every scan reaching a command: {metrics.get('fastest_no_drop_rate_ratio', 'none')}"
         f"  (load average before: {load:.2f}, {os.cpu_count()} CPUs)"
     )
     emit(metrics, run_info({"rates": rates, "recording": str(args.recording)}, cpus=os.cpu_count()),
