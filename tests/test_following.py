@@ -329,10 +329,17 @@ def test_eval_following_pools_seeds_and_lists_each(shared_data, json_line):
     args = ["--walking", str(walking), "--profile", "ataxic", "--modes", "kinematic", "--max-seconds", "3"]
     assert main([*args, "--seeds", "2", "--json"]) == 0
     out = json_line()
-    per_seed = out["run"]["per_seed"]
-    assert out["run"]["seeds"] == [0, 1] and set(per_seed) == {"0", "1"}
-    pooled = out["metrics"]["kinematic"]["position_rmse_m"]
-    s0, s1 = (per_seed[k]["kinematic"]["position_rmse_m"] for k in ("0", "1"))
+    m = out["metrics"]
+    assert out["run"]["seeds"] == [0, 1] and {k for k in m if k.startswith("per_seed/")} == {
+        "per_seed/0/kinematic",
+        "per_seed/1/kinematic",
+    }
+    assert not {"per_seed", "by_profile", "comparison", "planner_tick", "wall_s"} & set(out["run"])
+    assert m["walks_count"] == len(out["run"]["walks"]) and m["wall_s"] > 0
+    assert m["planner_tick/kinematic"]["p50_ms"] <= m["planner_tick/kinematic"]["p99_ms"]
+    assert m["by_profile/ataxic/kinematic"] == pytest.approx(m["kinematic"])  # one profile: the pool
+    pooled = m["kinematic"]["position_rmse_m"]
+    s0, s1 = (m[f"per_seed/{k}/kinematic"]["position_rmse_m"] for k in ("0", "1"))
     assert s0 != s1 and min(s0, s1) <= pooled <= max(s0, s1)
     # the run names what the numbers turn on besides the walks, with their hashes
     named = {Path(f).name for f in out["run"]["files"]}
@@ -357,15 +364,18 @@ def test_eval_following_states_each_verdict_with_its_interval(shared_data, json_
     args = ["--walking", str(walking), "--modes", "policy_mpc", "kinematic", "--max-seconds", "2"]
     assert main([*args, "--json"]) == 0
     out = json_line()
-    cells = out["run"]["comparison"]["normal"]["kinematic"]
-    for metric, mine in out["metrics"]["policy_mpc"].items():
-        assert cells[metric]["ratio"] == pytest.approx(mine / out["metrics"]["kinematic"][metric])
-        lo, hi = cells[metric]["ci95"]
-        assert lo <= cells[metric]["ratio"] <= hi
-        assert cells[metric]["verdict"] in ("win", "clear win", "loss", "clear loss", "tie")
-    assert "imitation" not in out["run"]["comparison"]["normal"]  # not run
+    m = out["metrics"]
+    cells = {metric: m[f"comparison/normal/kinematic/{metric}"] for metric in m["policy_mpc"]}
+    for metric, mine in m["policy_mpc"].items():
+        c = cells[metric]
+        assert c["rmse_ratio"] == pytest.approx(mine / m["kinematic"][metric])
+        assert c["ci95_low_ratio"] <= c["rmse_ratio"] <= c["ci95_high_ratio"]
+        assert c["win_count"] == (c["rmse_ratio"] < 1.0) and c["loss_count"] == (c["rmse_ratio"] > 1.0)
+        clear = c["ci95_high_ratio"] < 1.0 if c["win_count"] else c["ci95_low_ratio"] > 1.0
+        assert c["clear_count"] == clear
+    assert not any(k.startswith("comparison/normal/imitation") for k in m)  # not run
     assert main(args) == 0
-    won = sum(c["ratio"] < 1.0 for c in cells.values())
+    won = sum(c["rmse_ratio"] < 1.0 for c in cells.values())
     assert f"policy_mpc beats kinematic in {won} of 4 cells" in capsys.readouterr().out
 
 
@@ -499,3 +509,48 @@ def test_train_policy_refuses_corrective_gains_that_are_not_positive(capsys):
         main(["--corrective-gains", "1.5", "-1", "2", "--no-save"])
     assert e.value.code == 2
     assert "--corrective-gains must be three positive numbers" in capsys.readouterr().err
+
+
+def _committed(name: str) -> dict:
+    import json
+
+    from hilo.planner import eval_following as ef
+
+    path = {"mpc": ef.MPC_TUNING_FILE, "kinematic": ef.KINEMATIC_FILE}[name]
+    return json.loads(path.read_text())
+
+
+@pytest.mark.parametrize("mode", ["mpc", "kinematic"])
+def test_tune_modes_end_with_one_json_line_of_the_convention(mode, tmp_path, monkeypatch, json_line):
+    """`--tune-mpc --json` and `--tune-kinematic --json` end with the {metrics, run} line (they printed
+    text only): every figure of the search as one-level rows, the settings in `run`. The searches
+    themselves stand in by their committed results (they run for many minutes)."""
+    from hilo.core.report import check_metric_names
+    from hilo.planner import eval_following as ef
+
+    res = _committed(mode)
+    monkeypatch.setattr(ef, "MPC_TUNING_FILE", tmp_path / "mpc.json")
+    monkeypatch.setattr(ef, "KINEMATIC_FILE", tmp_path / "gains.json")
+    monkeypatch.setattr(ef, "tune_mpc", lambda *a, **k: res)
+    monkeypatch.setattr(ef, "tune_kinematic", lambda *a, **k: res)
+    monkeypatch.setattr("hilo.planner.train_policy.load_policy", lambda *a, **k: None)
+    assert ef.main([f"--tune-{mode}", "--planner-config", "", "--json"]) == 0
+    out = json_line()
+    m = out["metrics"]
+    check_metric_names(m)
+    n = len(res["all"])
+    assert m["grid_points_count"] == n and {f"grid/{i}" for i in range(n)} <= set(m)
+    if mode == "mpc":
+        best = res["best"]
+        assert m["grid/0"]["objective_ratio"] == best["objective_ratio"]
+        assert m["grid/0"]["ethucy_ratio"] == best["ratio_by_set"]["ethucy"]
+        assert m["grid/0/walking"] == best["metrics_by_set"]["walking"]
+        assert (
+            m["kinematic"] == res["kinematic_metrics"]
+            and m["imitation/ethucy"] == res["imitation_metrics_by_set"]["ethucy"]
+        )
+        assert out["run"]["best_settings"] == best["settings"] == out["run"]["settings_by_rank"][0]
+    else:
+        assert m["grid/0"] == {**res["metrics"], "objective_ratio": res["objective"]}
+        assert m["defaults"] == res["defaults_metrics"] and m["lowest"] == res["lowest_metrics"]
+        assert out["run"]["gains"] == res["gains"] == out["run"]["gains_by_rank"][0]

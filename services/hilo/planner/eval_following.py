@@ -499,6 +499,88 @@ def _table(metrics: dict) -> str:
     return format_table(rows, ["method", *METRICS])
 
 
+def comparison_rows(comparison: dict) -> dict[str, dict[str, float]]:
+    """`C.compare`'s cells as one-level metric rows `comparison/<profile>/<baseline>/<metric>`: the ratio
+    (`rmse_ratio`), its interval (`ci95_low_ratio`, `ci95_high_ratio`: absent with fewer walks than
+    `C.MIN_WALKS`, where there is none) and the verdict as counts (`win_count`, `loss_count`: 1 on
+    that side of 1, both 0 for a tie or n/a; `clear_count` 1 when the interval agrees). A ratio that
+    cannot be formed (no ticks, a baseline without error) stays NaN, null in the JSON."""
+    out = {}
+    for profile, by_baseline in comparison.items():
+        for baseline, cells in by_baseline.items():
+            for metric, c in cells.items():
+                row = {"rmse_ratio": c["ratio"]}
+                lo, hi = c["ci95"]
+                if np.isfinite(lo) and np.isfinite(hi):
+                    row.update(ci95_low_ratio=lo, ci95_high_ratio=hi)
+                v = c["verdict"]
+                row.update(
+                    win_count=int(v.endswith("win")), loss_count=int(v.endswith("loss")),
+                    clear_count=int(v.startswith("clear")),
+                )  # fmt: skip
+                out[f"comparison/{profile}/{baseline}/{metric}"] = row
+    return out
+
+
+def following_metrics(
+    metrics: dict, per_seed: dict, by_profile: dict, comparison: dict, tick: dict, wall_s: float, n_walks: int
+) -> dict:
+    """The JSON metrics of a Table II run: the pooled RMSE per mode (rows `<mode>`), each seed's
+    (`per_seed/<seed>/<mode>`), each profile's (`by_profile/<profile>/<mode>`), the comparison
+    (`comparison_rows`), the planner's tick (`planner_tick/<mode>`), the walks and the wall time."""
+    out: dict = dict(metrics)
+    out.update({f"per_seed/{s}/{m}": v for s, by_mode in per_seed.items() for m, v in by_mode.items()})
+    out.update({f"by_profile/{p}/{m}": v for p, by_mode in by_profile.items() for m, v in by_mode.items()})
+    out.update(comparison_rows(comparison))
+    out.update({f"planner_tick/{m}": v for m, v in tick.items()})
+    out["walks_count"] = n_walks
+    out["wall_s"] = wall_s
+    return out
+
+
+def tune_mpc_report(res: dict) -> tuple[dict, dict]:
+    """(metrics, run extras) of `tune_mpc`'s result for `--json`: rows `grid/<rank>` (0 the best: its
+    `objective_ratio`, its ratio per set as `<set>_ratio` and its pooled RMSEs), `grid/<rank>/<set>`
+    (the RMSEs per set), `kinematic`, `imitation` and `<baseline>/<set>`; the settings of each rank,
+    the grid and the training walks go into `run`."""
+    m: dict = {}
+    for i, r in enumerate(res["all"]):
+        m[f"grid/{i}"] = {
+            "objective_ratio": r["objective_ratio"],
+            **{f"{g}_ratio": v for g, v in r["ratio_by_set"].items()},
+            **r["metrics"],
+        }
+        for g, v in r["metrics_by_set"].items():
+            if g != "all":
+                m[f"grid/{i}/{g}"] = v
+    for b in ("kinematic", "imitation"):
+        m[b] = res[f"{b}_metrics"]
+        for g, v in res[f"{b}_metrics_by_set"].items():
+            if g != "all":
+                m[f"{b}/{g}"] = v
+    m["grid_points_count"] = len(res["all"])
+    run = {k: res[k] for k in ("objective", "ethucy_every_profile", "objective_def", "training_walks",
+                               "max_s_per_walk", "max_s_per_ethucy_track", "grid") if k in res}  # fmt: skip
+    run["settings_by_rank"] = [r["settings"] for r in res["all"]]
+    run["best_settings"] = res["best"]["settings"]
+    return m, run
+
+
+def tune_kinematic_report(res: dict) -> tuple[dict, dict]:
+    """(metrics, run extras) of `tune_kinematic`'s result for `--json`: rows `grid/<rank>` (0 the
+    chosen gains: their RMSEs and `objective_ratio`), `defaults` (the default gains' RMSEs) and
+    `lowest` (each RMSE's lowest over the grid); the gains of each rank, the grid and the walks in `run`."""
+    m: dict = {
+        f"grid/{i}": {**r["metrics"], "objective_ratio": r["objective"]} for i, r in enumerate(res["all"])
+    }
+    m["defaults"] = res["defaults_metrics"]
+    m["lowest"] = res["lowest_metrics"]
+    m["grid_points_count"] = len(res["all"])
+    run = {k: res[k] for k in ("gains", "grid", "objective_def", "training_walks", "max_s_per_walk")}
+    run["gains_by_rank"] = [r["gains"] for r in res["all"]]
+    return m, run
+
+
 def _comparison_text(comparison: dict, n_walks: int, n_seeds: int) -> list[str]:
     from hilo.core.report import format_table
 
@@ -621,14 +703,23 @@ def main(argv: list[str] | None = None) -> int:
             f"kinematic: {res['kinematic_metrics']}\nimitation: {res['imitation_metrics']}\n"
             f"written {MPC_TUNING_FILE}"
         )
+        if args.json:
+            m, extra = tune_mpc_report(res)
+            emit(m, run_info({"tune": "mpc", "planner_config": str(args.planner_config or "")},
+                             files=[MPC_TUNING_FILE], seeds=res["seeds"], **extra), as_json=True, text="")  # fmt: skip
         return 0
+    tuned: tuple[dict, dict] | None = None
     if args.tune_kinematic:
         res = tune_kinematic()
         KINEMATIC_FILE.parent.mkdir(parents=True, exist_ok=True)
         KINEMATIC_FILE.write_text(json.dumps(res, indent=2) + "\n")
         print(f"kinematic gains tuned on training walks: {res['gains']} (written to {KINEMATIC_FILE})")
+        tuned = tune_kinematic_report(res)
     if args.walking is None and args.ethucy is None:
-        if args.tune_kinematic:
+        if tuned is not None:
+            if args.json:
+                emit(tuned[0], run_info({"tune": "kinematic"}, files=[KINEMATIC_FILE], **tuned[1]),
+                     as_json=True, text="")  # fmt: skip
             return 0
         ap.error("give --walking DIR and/or --ethucy DIR")
     profiles = list(PROFILES) if "all" in args.profile else args.profile
@@ -751,13 +842,13 @@ def main(argv: list[str] | None = None) -> int:
         files=files,
         seeds=seeds,
         walks=[s.name for s in sources],
-        per_seed={str(k): v for k, v in per_seed.items()},
-        by_profile=by_profile,
-        comparison=comparison,
-        planner_tick=tick,
-        wall_s=wall,
     )
-    emit(metrics, run, as_json=args.json, text="\n".join(lines))
+    out = following_metrics(metrics, per_seed, by_profile, comparison, tick, wall, len(sources))
+    if tuned is not None:  # --tune-kinematic before the evaluation: one JSON line holds both
+        out.update({f"tune_kinematic/{k}": v for k, v in tuned[0].items() if isinstance(v, dict)})
+        out["tune_kinematic_grid_points_count"] = tuned[0]["grid_points_count"]
+        run["tune_kinematic"] = tuned[1]
+    emit(out, run, as_json=args.json, text="\n".join(lines))
     return 0
 
 
