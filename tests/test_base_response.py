@@ -77,13 +77,13 @@ def test_cli_fits_a_recording_of_commands_and_odometry(tmp_path, capsys):
     assert out["metrics"]["response_tau_s"] == pytest.approx(0.04, abs=1e-9)
     # a drive configuration that is not there is refused, not replaced by defaults
     assert R.main([str(path), "--drive-config", str(tmp_path / "no_such_drive.toml")]) == 2
-    assert "no such file" in capsys.readouterr().out
+    assert "no such file" in capsys.readouterr().err
     # a recording without commands is refused clearly
     empty = tmp_path / "empty.mcap"
     with McapWriter(empty):
         pass
     assert R.main([str(empty)]) == 2
-    assert "velocity commands" in capsys.readouterr().out
+    assert "velocity commands" in capsys.readouterr().err
 
 
 def test_odometry_is_fitted_over_the_walk_only_when_the_truth_says_where_it_is():

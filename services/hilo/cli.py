@@ -112,12 +112,16 @@ def main(argv: list[str] | None = None) -> int:
         entry, *fixed = target.split()  # "module:function [leading args...]"
         module, func = entry.split(":")
         sys.argv[0] = f"hilo {name}"  # the program name argparse shows where a tool sets none
+        from hilo.core.cli_args import UsageError
+        from hilo.core.config import ConfigError
         from hilo.data.paths import DataNotFound
 
         try:
             return int(getattr(importlib.import_module(module), func)(fixed + argv[len(name.split()) :]) or 0)
-        except DataNotFound as e:
-            # the shared data absent or incomplete: the set-up's fault, said in one line
+        except (DataNotFound, ConfigError, UsageError) as e:
+            # bad input, said in one line as argparse says it: the shared data absent or incomplete (the
+            # set-up's fault), a configuration that does not load (a file, a key, a --set), or what a
+            # command found wrong with what it was given past its command line
             print(f"hilo {name}: {e}", file=sys.stderr)
             return 2
     # a group of two-word commands (`hilo bench`, `hilo eval --help`): its commands

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -186,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         base = deployed_base_config(path=drive, live_response=False)
         res = from_recording(args.recording, args.source, base)
     except (ValueError, OSError) as e:
-        print(f"hilo eval base-response: {e}")
+        print(f"hilo eval base-response: {e}", file=sys.stderr)  # stdout holds the table and the JSON
         return 2
     metrics = {k: v for k, v in res.items() if k not in ("top", "source")}
     text = "\n".join(

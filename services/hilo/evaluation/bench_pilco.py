@@ -21,6 +21,7 @@ import time
 import numpy as np
 import torch
 
+from hilo.core import cli_args
 from hilo.models.pilco import OptimConfig, Pilco
 
 
@@ -120,26 +121,30 @@ def bench_task(name: str, make, evals: int | None, reps: int, methods, seed: int
     return out
 
 
+TASKS = ("pendulum", "assist")
+METHODS = ("lbfgs", "scipy", "adam")  # OptimConfig.method
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo bench pilco", description=__doc__)
     ap.add_argument(
         "--evals",
-        type=int,
+        type=cli_args.positive_int,
         default=None,
         help="objective+gradient evaluations per optimiser (default: the task's own, as one iteration runs)",
     )
-    ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--tasks", default="pendulum,assist")
-    ap.add_argument("--methods", default="lbfgs,scipy,adam")
+    ap.add_argument("--reps", type=cli_args.positive_int, default=5)
+    ap.add_argument("--tasks", type=cli_args.choice_list(TASKS), default="pendulum,assist")
+    ap.add_argument("--methods", type=cli_args.choice_list(METHODS), default="lbfgs,scipy,adam")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     from hilo.core.report import emit, format_table, run_info
 
     makers = {"pendulum": _pendulum_agent, "assist": _assist_agent}
-    methods = a.methods.split(",")
+    methods = a.methods
     metrics, rows = {}, []
-    for task in a.tasks.split(","):
+    for task in a.tasks:
         print(f"bench {task} ...", file=sys.stderr)
         r = bench_task(task, makers[task], a.evals, a.reps, methods)
         metrics[task] = {k: v for k, v in r.items() if not isinstance(v, dict)}

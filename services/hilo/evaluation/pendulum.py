@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from hilo.algorithms.pendulum import Pendulum, PendulumConfig
+from hilo.core import cli_args
 from hilo.models.pilco import OptimConfig, Pilco, PilcoConfig, SaturatingCost, StateSpec
 
 log = logging.getLogger(__name__)
@@ -133,21 +134,21 @@ def run_seed(cfg: PendulumEvalConfig, seed: int, progress=None) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo eval pendulum", description=__doc__)
-    ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--first-seed", type=int, default=0)
-    ap.add_argument("--max-iters", type=int, default=8)
+    ap.add_argument("--seeds", type=cli_args.positive_int, default=5)
+    ap.add_argument("--first-seed", type=cli_args.non_negative_int, default=0)
+    ap.add_argument("--max-iters", type=cli_args.positive_int, default=8)
     ap.add_argument("--optimizer", default="lbfgs", choices=["lbfgs", "scipy", "adam"])
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=cli_args.positive_int, default=1)
     ap.add_argument(
         "--max-evals",
-        type=int,
+        type=cli_args.positive_int,
         default=150,
         help="objective+gradient evaluations per optimisation",
     )
     ap.add_argument(
         "--time-limit", type=float, default=OptimConfig.time_limit_s, help="seconds per optimisation"
     )
-    ap.add_argument("--restarts", type=int, default=PendulumEvalConfig.policy_restarts,
+    ap.add_argument("--restarts", type=cli_args.non_negative_int, default=PendulumEvalConfig.policy_restarts,
                     help="screened random restarts of the policy search (0: the warm start alone)")  # fmt: skip
     ap.add_argument("--compile", action="store_true", help="torch.compile the GP moment matching")
     ap.add_argument("--cost-width", type=float, default=PendulumEvalConfig.cost_width)

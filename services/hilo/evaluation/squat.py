@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from hilo.algorithms.squat_arm import SquatArm, SquatConfig, desired
+from hilo.core import cli_args
 from hilo.models.pilco import OptimConfig, Pilco, PilcoConfig, SaturatingCost, StateSpec
 from hilo.models.pilco.sparse import SparseGPConfig
 
@@ -79,7 +80,9 @@ def run(cfg: SquatEvalConfig, seed: int = 0, progress=None) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo eval squat", description=__doc__)
-    ap.add_argument("--iterations", type=int, default=20, help="fewer than the paper's 20 to save time")
+    ap.add_argument(
+        "--iterations", type=cli_args.positive_int, default=20, help="fewer than the paper's 20 to save time"
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--plot", default=None, help="PNG of the accumulated cost per iteration (Fig. 3)")
     ap.add_argument("--json", action="store_true")

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hilo.core import cli_args
 from hilo.core.report import emit, run_info
 from hilo.intention.predictor import WEIGHTS_DIR, IntentionPredictor
 
@@ -66,13 +67,16 @@ def bench(pred: IntentionPredictor, n: int = 2000, warmup: int = 100) -> dict[st
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo bench intention", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--weights", type=Path, default=WEIGHTS_DIR)
-    ap.add_argument("-n", type=int, default=2000, help="forecasts timed")
+    ap.add_argument("--weights", type=cli_args.existing_dir, default=WEIGHTS_DIR)
+    ap.add_argument("-n", type=cli_args.positive_int, default=2000, help="forecasts timed")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     torch.set_num_threads(1)
-    pred = IntentionPredictor.from_dir(args.weights)
+    try:
+        pred = IntentionPredictor.from_dir(args.weights)
+    except FileNotFoundError as e:  # a folder without the models: --weights names the wrong one
+        raise cli_args.UsageError(f"--weights: {e}") from None
     m = bench(pred, args.n)
     m["coupling_model_count"] = int(pred.coupling is not None)
     _, _, files = _inputs(1)

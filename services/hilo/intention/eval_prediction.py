@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hilo.core import cli_args
 from hilo.core.report import emit, flatten_tables, format_table, run_info
 from hilo.data import ethucy, walking
 from hilo.data.trajectory import causal_resample
@@ -261,6 +262,10 @@ def eval_ethucy(directory: Path, wdir: Path) -> tuple[dict, list[str], str]:
     res, rows, files = {}, [], []
     for scene in ethucy.SCENES:
         tfiles = sorted((directory / scene / "test").glob("*.txt"))
+        if not tfiles:
+            raise cli_args.UsageError(
+                f"--ethucy {directory}: no {scene}/test/*.txt (the leave-one-out layout: <scene>/train, <scene>/test)"
+            )
         files += [str(f) for f in tfiles]
         try:
             model, pkg = load_model(wdir, f"humim_ethucy_{scene}", hm.build, hm.MODEL_NAME)
@@ -303,14 +308,16 @@ def eval_ethucy(directory: Path, wdir: Path) -> tuple[dict, list[str], str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo eval prediction", description=__doc__.split("\n\n")[0])
     g = ap.add_mutually_exclusive_group(required=True)
-    g.add_argument("--walking", type=Path, help="folder of pelvis-format CSV trials")
-    g.add_argument("--ethucy", type=Path, help="the ethucy/ folder (leave-one-out layout)")
-    ap.add_argument("--weights", type=Path, default=WEIGHTS_DIR)
+    g.add_argument("--walking", type=cli_args.existing_dir, help="folder of pelvis-format CSV trials")
+    g.add_argument("--ethucy", type=cli_args.existing_dir, help="the ethucy/ folder (leave-one-out layout)")
+    ap.add_argument("--weights", type=cli_args.existing_dir, default=WEIGHTS_DIR)
     ap.add_argument("--include-training", action="store_true", help="also trials the models trained on")
     ap.add_argument("--no-coupling", action="store_true")
     ap.add_argument("--no-tracked", action="store_true", help="skip HuMIM on the tracker's output")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.walking is not None and not any(args.walking.glob("*.csv")):
+        ap.error(f"--walking {args.walking}: no pelvis-format *.csv trials there")
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     torch.set_num_threads(1)
     if args.walking is not None:

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from hilo.algorithms.planner import Planner, PlannerConfig
+from hilo.core import cli_args
 from hilo.models.policy import PAPER_LAYERS, FollowPolicy
 
 MID_LAYERS = (("fc", 512), ("fc", 256), ("lstm", 256), ("lstm", 128))
@@ -58,8 +59,13 @@ def main(argv: list[str] | None = None) -> int:
     from hilo.planner.train_policy import WEIGHTS_DIR, load_policy
 
     ap = argparse.ArgumentParser(prog="hilo bench planner", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--samples", type=int, nargs="+", default=[10, 25, 50, 100])
-    ap.add_argument("--reps", type=int, default=100, help="ticks timed per point (the paper size: a tenth)")
+    ap.add_argument("--samples", type=cli_args.positive_int, nargs="+", default=[10, 25, 50, 100])
+    ap.add_argument(
+        "--reps",
+        type=cli_args.positive_int,
+        default=100,
+        help="ticks timed per point (the paper size: a tenth)",
+    )
     ap.add_argument(
         "--sizes", nargs="+", default=["default", "mid", "paper"], choices=["default", "mid", "paper"]
     )

@@ -19,6 +19,7 @@ import numpy as np
 
 from hilo.algorithms.legtracking import PersonTracker, ScanGeometry, TrackerConfig
 from hilo.algorithms.legtracking.synth import WalkParams, raycast_circles, to_sensor, walking_legs
+from hilo.core import cli_args
 from hilo.core.report import emit, format_table, run_info
 from hilo.data.legtracker import default_paths, load_scans
 
@@ -73,11 +74,15 @@ def _stats(ms: np.ndarray) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scans", help="recorded scans (.npz); default: the shared outdoor recording")
-    ap.add_argument("--repeat", type=int, default=1, help="passes over the recording")
+    ap.add_argument(
+        "--scans",
+        type=cli_args.existing_file,
+        help="recorded scans (.npz); default: the shared outdoor recording",
+    )
+    ap.add_argument("--repeat", type=cli_args.positive_int, default=1, help="passes over the recording")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    scans = args.scans or str(default_paths()[0])
+    scans = str(args.scans or default_paths()[0])
     cpu = None
     if hasattr(os, "sched_setaffinity"):
         old = os.sched_getaffinity(0)

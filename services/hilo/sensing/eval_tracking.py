@@ -30,6 +30,7 @@ import numpy as np
 from hilo.algorithms.legtracking import PersonTracker, ScanGeometry, TrackerConfig
 from hilo.algorithms.legtracking.scan import ScanProjector
 from hilo.algorithms.legtracking.segmentation import SegmentationConfig, segment_scan
+from hilo.core import cli_args
 from hilo.core.report import emit, flatten_tables, format_table, run_info
 from hilo.data.legtracker import (
     Annotations,
@@ -174,7 +175,10 @@ def eval_walking(
     if split != "all":
         sources = [s for s in sources if (s.group in cfg.tune_groups) == (split == "tune")]
     if not sources:
-        raise FileNotFoundError(f"no walking trials (C3D or pelvis CSV) under {root} for split {split}")
+        raise cli_args.UsageError(
+            f"no walking trials (C3D or pelvis CSV) under {root} for split {split}"
+            + (f" whose name contains {' or '.join(only)}" if only else "")
+        )
     it = sources
     if progress:
         from tqdm import tqdm
@@ -236,6 +240,7 @@ def main(argv: list[str] | None = None) -> int:
         "--walking",
         nargs="?",
         const="",
+        type=cli_args.existing_dir,
         metavar="DIR",
         help="simulated rollator scans of the walking trials in DIR (default: the shared walking/)",
     )
@@ -246,8 +251,12 @@ def main(argv: list[str] | None = None) -> int:
         help="--walking: legs from a C3D's own markers where it has them (auto), or the gait model always",
     )
     ap.add_argument("--trial", action="append", help="--walking: only trials whose name contains this")
-    ap.add_argument("--scans", help="recorded scans (.npz); default: the shared outdoor recording")
-    ap.add_argument("--truth", help="annotation (.csv) matching --scans")
+    ap.add_argument(
+        "--scans",
+        type=cli_args.existing_file,
+        help="recorded scans (.npz); default: the shared outdoor recording",
+    )
+    ap.add_argument("--truth", type=cli_args.existing_file, help="annotation (.csv) matching --scans")
     ap.add_argument(
         "--split",
         choices=("all", "tune", "report"),

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from hilo.core import keys
+from hilo.core import cli_args, keys
 from hilo.core import messages as m
 from hilo.core.report import emit, format_table, run_info
 
@@ -179,14 +179,17 @@ def chain_metrics(rows: list[dict[str, Any]], load: float) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hilo bench chain", description=(__doc__ or "").splitlines()[0])
-    ap.add_argument("--rates", default="1,2,3,4,6", help="replay rates, comma-separated, in order")
+    ap.add_argument(
+        "--rates",
+        type=cli_args.positive_floats,
+        default="1,2,3,4,6",
+        help="replay rates, comma-separated, in order",
+    )
     ap.add_argument("--recording", type=Path, default=RECORDING)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    rates = [float(r) for r in args.rates.split(",") if r.strip()]
-    if not rates or min(rates) <= 0:
-        ap.error("--rates must be positive numbers")
+    rates = args.rates
     if not args.recording.exists():
         ap.error(f"{args.recording} not found")
     load = os.getloadavg()[0]

@@ -7,7 +7,10 @@ from __future__ import annotations
 import argparse
 import logging
 
+import zenoh
+
 from hilo.core.bus import init_logging, open_router
+from hilo.core.cli_args import UsageError
 from hilo.core.signals import stop_event_on_signals
 
 log = logging.getLogger(__name__)
@@ -21,7 +24,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     init_logging("error")
     stop = stop_event_on_signals()
-    session = open_router(args.listen, args.config)
+    try:
+        session = open_router(args.listen, args.config)
+    except (zenoh.ZError, FileNotFoundError) as e:  # an endpoint Zenoh refuses or cannot bind, no config
+        where = ", ".join(args.listen) or args.config
+        raise UsageError(f"cannot open a router on {where}: {e}") from None
     log.info("router %s listening on %s", session.zid(), ", ".join(args.listen) or "the config's endpoints")
     stop.wait()
     session.close()
