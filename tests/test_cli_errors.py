@@ -80,6 +80,36 @@ def test_an_endpoint_zenoh_refuses_is_one_line_and_exit_2():
     )
 
 
+def test_a_port_in_use_is_exit_1_which_the_launcher_restarts():
+    """A router that cannot bind is no usage error: exit 2 would mark it failed for good in `hilo
+    launch`, and the port may come free."""
+    import socket
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        r = subprocess.run(
+            [sys.executable, "-m", "hilo.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert r.returncode == 1 and "cannot open a router on" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_eval_tracking_walking_without_a_folder_reads_the_shared_trials(shared_data, monkeypatch):
+    """`--walking` alone (the documented default) had become the folder "." (argparse ran its const
+    through the folder check)."""
+    from hilo.sensing import eval_tracking
+
+    seen = []
+    monkeypatch.setattr(eval_tracking, "eval_walking", lambda root, *a, **k: seen.append(root) or 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        eval_tracking.main(["--walking", "--trial", "Walk1"])
+    assert seen == [shared_data / "walking"]
+
+
 def test_an_internal_error_keeps_its_traceback(monkeypatch):
     """Only bad input is exit 2: a bug inside a command still raises."""
     from hilo.evaluation import squat

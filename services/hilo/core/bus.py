@@ -370,10 +370,26 @@ def keyexpr_intersects(a: str, b: str) -> bool:
         raise ValueError(f"invalid key expression {a!r} or {b!r}: {e}") from None
 
 
+class BadBusConfig(ValueError):
+    """A Zenoh configuration that Zenoh cannot read (an endpoint written wrong): the user's to fix."""
+
+
+class BusOpenError(RuntimeError):
+    """A session that a readable configuration could not open (a port in use): it may clear."""
+
+
 def open_router(listen: list[str] | None = None, zenoh_config_file: str = "router.json5") -> zenoh.Session:
-    """A Zenoh router session in this process (`hilo router`)."""
+    """A Zenoh router session in this process (`hilo router`). Raises FileNotFoundError or BadBusConfig
+    for a configuration that is wrong, BusOpenError for one that cannot be opened now."""
     cfg = BusConfig(zenoh_config=zenoh_config_file, listen=list(listen or []), mode="router")
-    return zenoh.open(zenoh_config(cfg, use_env=False))
+    try:
+        zc = zenoh_config(cfg, use_env=False)
+    except zenoh.ZError as e:
+        raise BadBusConfig(str(e)) from None
+    try:
+        return zenoh.open(zc)
+    except zenoh.ZError as e:
+        raise BusOpenError(str(e)) from None
 
 
 def init_logging(level: str = "error") -> None:

@@ -239,8 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--walking",
         nargs="?",
-        const="",
-        type=cli_args.existing_dir,
+        const="",  # no type=: argparse would run the const through it, "" becoming the folder "."
         metavar="DIR",
         help="simulated rollator scans of the walking trials in DIR (default: the shared walking/)",
     )
@@ -270,6 +269,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.walking is not None:
         if args.scans or args.truth:
             ap.error("--walking does not take --scans/--truth")
+        if args.walking:
+            try:
+                cli_args.existing_dir(args.walking)
+            except argparse.ArgumentTypeError as e:
+                ap.error(f"--walking: {e}")
         root = Path(args.walking) if args.walking else data_path("walking")
         tcfg = TrackerConfig.rollator()
         if args.estimator:

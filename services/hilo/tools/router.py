@@ -7,9 +7,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-import zenoh
-
-from hilo.core.bus import init_logging, open_router
+from hilo.core.bus import BadBusConfig, BusOpenError, init_logging, open_router
 from hilo.core.cli_args import UsageError
 from hilo.core.signals import stop_event_on_signals
 
@@ -24,11 +22,14 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     init_logging("error")
     stop = stop_event_on_signals()
+    where = ", ".join(args.listen) or args.config
     try:
         session = open_router(args.listen, args.config)
-    except (zenoh.ZError, FileNotFoundError) as e:  # an endpoint Zenoh refuses or cannot bind, no config
-        where = ", ".join(args.listen) or args.config
+    except (BadBusConfig, FileNotFoundError) as e:  # an endpoint written wrong, no config: exit 2
         raise UsageError(f"cannot open a router on {where}: {e}") from None
+    except BusOpenError as e:  # a port in use: it may clear, so exit 1, which `hilo launch` restarts
+        log.error("cannot open a router on %s: %s", where, e)
+        return 1
     log.info("router %s listening on %s", session.zid(), ", ".join(args.listen) or "the config's endpoints")
     stop.wait()
     session.close()
