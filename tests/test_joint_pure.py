@@ -969,3 +969,22 @@ def test_the_live_envelope_at_each_reach_start_is_the_pre_tension_and_the_worlds
     np.testing.assert_allclose(bus_e[31:], felt[31:], atol=1e-4)
     for i in starts[1:]:  # x_0 on the bus: the onset co-contraction, mu_0 = 1.5
         assert np.all(np.abs(bus_e[i] - 1.5) < 0.8), bus_e[i]
+
+
+@pytest.mark.parametrize(
+    "setting, says",
+    [
+        ({"pretension_s": -0.1}, "pretension_s"),  # never began a reach: t and x_0 never reset
+        ({"pretension_s": 0.0}, "pretension_s"),  # no pre-tension: the reach began relaxed, not at mu_0
+        ({"episode_s": 3.02}, "episode_s"),  # reaches after the first off hilo emg's windows
+        ({"rest_s": 0.05}, "rest_s"),
+    ],
+)
+def test_sim_joint_refuses_lengths_off_the_e_windows(setting, says, capsys):
+    from hilo.canbus.interfaces import CanConfig
+    from hilo.sim.joint import SimJoint, SimJointConfig
+
+    cfg = SimJointConfig(can=CanConfig(interface="virtual", channel="windows"), **setting)
+    with pytest.raises(SystemExit) as e:
+        SimJoint(cfg, StandInBus("sim")).start()
+    assert e.value.code == 2 and says in capsys.readouterr().err

@@ -649,6 +649,33 @@ def test_sim_walker_refuses_settings_it_cannot_play(kw, says, capsys):
     assert e.value.code == 2 and says in capsys.readouterr().err
 
 
+def test_sim_walker_keeps_the_traceback_of_a_bug_inside_its_world(monkeypatch):
+    """Only a trajectory named wrong or a file absent or unreadable is a configuration error (exit 2,
+    one line, not restarted by the launcher): a ValueError from inside the gait is a bug."""
+    from hilo.algorithms.walker_world import user as user_mod
+
+    def broken(*a, **k):
+        raise ValueError("operands could not be broadcast together")
+
+    monkeypatch.setattr(user_mod, "user_from_trajectory", broken)
+    monkeypatch.setattr("hilo.sim.walker.user_from_trajectory", broken)
+    with pytest.raises(ValueError, match="broadcast"):
+        _sim()
+
+
+def test_an_on_grid_csv_with_a_gap_is_bridged_as_one_off_the_grid(tmp_path):
+    """A 28 ms file with a NaN row was kept as it was, gap and all: `cannot convert float NaN to integer`
+    as a configuration error; off the grid such a gap is bridged by the resampling."""
+    from hilo.data.trajectory import Trajectory, to_grid
+
+    t = 0.028 * np.arange(200)
+    xy = np.c_[0.8 * t, np.zeros_like(t)]
+    xy[50] = np.nan
+    out = to_grid(Trajectory(t=t, xy=xy), 0.028)
+    assert np.isfinite(out.xy).all() and np.isfinite(out.vxy).all()
+    assert out.t[-1] == pytest.approx(t[-1], abs=0.03)
+
+
 def test_current_step_length_is_the_latest_stride_and_computed_once_per_walk(monkeypatch):
     """Half the latest completed stride per sample (of strikes at one time the last listed), as the
     loop over every strike said; and the simulator's truth takes it from the reference, made once for

@@ -34,7 +34,9 @@ def data_root() -> Path:
 
 
 def missing_sets(root: Path) -> list[str]:
-    """The sets of `DATA_SETS` that `root` lacks (a folder that holds none of them is not the data)."""
+    """The sets of `DATA_SETS` that `root` lacks. The tests' `shared_data` fixture takes a folder that
+    lacks any of them for no copy of the shared data and skips (fails under CI): a partial copy could
+    run some tests, but each would then fail on its own missing file instead of skipping."""
     return [s for s in DATA_SETS if not (root / s).is_dir()]
 
 

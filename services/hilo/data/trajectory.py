@@ -127,7 +127,7 @@ def to_grid(traj: Trajectory, period_s: float = LASER_PERIOD_S, cutoff_hz: float
     others are resampled (`resample`, unfiltered by default: the path as given, spline-derivative
     velocities)."""
     t = np.asarray(traj.t, dtype=float)
-    if on_grid(t, period_s):
+    if on_grid(t, period_s) and np.isfinite(traj.xy).all():  # gaps (NaN rows) go through `resample`
         v = traj.vxy if traj.vxy is not None else np.gradient(traj.xy, t, axis=0)
         return Trajectory(t=t - t[0], xy=traj.xy, vxy=v, source=traj.source, meta=dict(traj.meta))
     tn, xy, v = resample(t, traj.xy, period_s=period_s, cutoff_hz=cutoff_hz)

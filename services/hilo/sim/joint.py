@@ -45,7 +45,7 @@ from hilo.algorithms.emg_processing import PAPER_WINDOW
 from hilo.canbus.interfaces import CanConfig
 from hilo.core import keys
 from hilo.core import messages as m
-from hilo.core.service import Service, ServiceConfig, run
+from hilo.core.service import BadConfiguration, Service, ServiceConfig, run
 
 log = logging.getLogger(__name__)
 
@@ -137,11 +137,34 @@ class SimJoint(Service):
     name = "sim"
     config_type = SimJointConfig
 
+    def _check_windows(self, c: SimJointConfig) -> None:
+        """Episode and rest whole E windows (so that `hilo emg`'s windows end where reaches start, as
+        the world's own do), a pre-tension before each reach (the subject starts it at mu_0): exit 2
+        otherwise. A negative pre-tension never began a reach; 3.02 s episodes put every reach after
+        the first off `hilo emg`'s windows."""
+        window_s = PAPER_WINDOW * c.arm.physics_dt_s
+        if not (math.isfinite(c.pretension_s) and c.pretension_s > 0):
+            raise BadConfiguration(
+                self.name, f"pretension_s = {c.pretension_s!r} must be > 0 (rounded up to whole E windows)"
+            )
+        for name in ("episode_s", "rest_s"):
+            v = getattr(c, name)
+            n = v / window_s
+            if (
+                not (math.isfinite(v) and v >= (window_s if name == "episode_s" else 0))
+                or abs(n - round(n)) > 1e-6
+            ):
+                raise BadConfiguration(
+                    self.name,
+                    f"{name} = {v!r} must be a whole number of E windows ({window_s:g} s: 25 samples)",
+                )
+
     def start(self) -> None:
         from hilo.canbus.interfaces import open_bus
         from hilo.canbus.odrive_emulator import EmulatorRunner, ODriveAxisConfig, ODriveEmulator
 
         c: SimJointConfig = self.config
+        self._check_windows(c)
         self.world = JointWorld(c)
         self.tick_period_s = c.block_samples * self.world.dt
         axis_cfg = ODriveAxisConfig(

@@ -71,6 +71,10 @@ class SimWalkerConfig(ServiceConfig):
     at_end: str = "exit"
 
 
+class TrajectoryError(ValueError):
+    """A trajectory setting that names no walk, or a file that holds none: a configuration error."""
+
+
 def load_user(
     spec: str, profile: ProfileConfig, start_ramp_s: float = 0.0, period_s: float = LASER_PERIOD_S
 ) -> UserMotion:
@@ -96,19 +100,23 @@ def load_user(
             # a profile transforms the pelvis path, with legs from the gait model (as for ETH/UCY)
             pelvis = data_path(*walking.PELVIS_DIR, f"{csv_name}.csv")
             if not pelvis.exists():
-                raise ValueError(f"walking trial {arg!r}: profile {profile.name!r} needs {pelvis}")
+                raise TrajectoryError(f"walking trial {arg!r}: profile {profile.name!r} needs {pelvis}")
             # resampled onto the scan grid as every evaluation does (its native 100-240 Hz samples, one
             # per scan, had the user walk 1.4-6.7 times too slowly)
             pelvis_traj = walking.load_pelvis(pelvis, resampled=True, period_s=period_s)
             traj = start_from_standstill(pelvis_traj, start_ramp_s)
             return user_from_trajectory(traj, profile=profile)
-        raise ValueError(f"no walking trial named {arg!r} (a C3D stem or a pelvis CSV name)")
+        raise TrajectoryError(f"no walking trial named {arg!r} (a C3D stem or a pelvis CSV name)")
     if kind == "csv":
         # on the scan grid, with velocities (a t,x,y file has none; one at another rate played one
         # sample per scan at the wrong speed)
-        walk = to_grid(recordings.load_demo_walk(arg), period_s)
+        try:
+            rows = recordings.load_demo_walk(arg)
+        except ValueError as e:  # rows np.loadtxt cannot read: the file's fault
+            raise TrajectoryError(f"{arg}: not a t,x,y[,vx,vy] CSV ({e})") from None
+        walk = to_grid(rows, period_s)
         return user_from_trajectory(start_from_standstill(walk, start_ramp_s), profile=profile)
-    raise ValueError(f"trajectory {spec!r}: expected demo, walking:<trial> or csv:<path>")
+    raise TrajectoryError(f"trajectory {spec!r}: expected demo, walking:<trial> or csv:<path>")
 
 
 class WheelBase:
@@ -180,7 +188,8 @@ class SimWalker(Service):
             )  # fmt: skip
         try:
             self.user = load_user(c.trajectory, c.profile, c.start_ramp_s, c.world.laser.scan_time_s)
-        except (ValueError, FileNotFoundError) as e:  # a trajectory named wrong, a file absent or bad
+        except (TrajectoryError, FileNotFoundError) as e:  # named wrong, a file absent or unreadable
+            # (only these: a ValueError from inside the profiles or the gait is a bug, with its traceback)
             raise BadConfiguration(self.name, f"trajectory {c.trajectory!r}: {e}") from None
         if not on_grid(self.user.t, c.world.laser.scan_time_s):
             # the world plays one sample per scan: any other period plays the walk at the wrong speed
