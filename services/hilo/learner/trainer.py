@@ -85,8 +85,9 @@ class TrainerConfig:
     #: S_0: the start's spread (arm at rest, the subject's onset co-contraction varies a little).
     #: The one setting that differs from `hilo eval assist`, which takes the covariance of its
     #: episodes' observed starts (+ 1e-4): the live stream does not mark where episodes start. On
-    #: seeds 0 and 1 those starts give about (1e-4, 1e-4, 0.01-0.016, 0.047-0.058).
-    s0_diag: tuple[float, float, float, float] = (1e-4, 1e-4, 0.05, 0.05)
+    #: seeds 0 and 1, 30 starts each, the E variances are 0.060 / 0.055 and 0.096 / 0.100 since the
+    #: EMG texture keeps the real recordings' window-to-window spread (0.01-0.058 before it did).
+    s0_diag: tuple[float, float, float, float] = (1e-4, 1e-4, 0.08, 0.08)
     # The other settings of the task are those `hilo eval assist` evaluates (hilo.evaluation.assist.
     # make_task; a test holds the two together), so that its figures describe what this learner does.
     #: The paper's T_v on (E_r, E_l), in the exponent over sigma_c^2 = cost_width^2 (see eval assist).
