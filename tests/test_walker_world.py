@@ -781,3 +781,158 @@ def test_profiles_play_a_path_whose_clock_does_not_start_at_zero(profile):
     assert np.allclose(b.xy[0], walk.xy[0], atol=0.2) and np.allclose(b.xy[-1], walk.xy[-1], atol=0.2)
     sped = P.start_from_standstill(late, 0.0)  # no ramp: the path as it is, through the profile
     assert np.allclose(P.apply_profile(sped, cfg)[0].xy, a.xy)
+
+
+def _ataxic(walk, **ataxic):
+    """The ataxic profile of `walk` with `ataxic` settings overridden, and its legs."""
+    cfg = P.ProfileConfig(name="ataxic")
+    for k, v in ataxic.items():
+        setattr(cfg.ataxic, k, v)
+    out, var = P.apply_profile(walk, cfg)
+    return out, G.generate_legs(out.t, out.xy, out.vxy, G.GaitParams(), var, np.random.default_rng(0))
+
+
+def test_ataxic_sway_is_locked_to_the_legs_stance():
+    """The sway follows the legs' own stride phase, irregular strides included: over a minute's walk
+    (along x, wander off) the CoM is over the left foot whenever the left alone is in stance, over the
+    right whenever the right alone is, and on the walked line at every heel strike. It ran on a phase
+    of its own from the mean cadence and drifted out of step by -0.11..+0.74 strides over 53 s (the
+    CoM swayed towards the swing foot for half a minute on end)."""
+    amp = P.AtaxicConfig().sway_amp_m
+    out, g = _ataxic(straight_walk(1.0, 60.0), wander_sd_m=0.0)
+    lat = out.xy[:, 1]  # left of the walking direction (+x)
+    st = G.GaitParams().stance_frac
+    f_l, f_r = g.phase[:, 0] % 1, g.phase[:, 1] % 1
+    left_only = (f_l < st) & (f_r >= st)
+    right_only = (f_r < st) & (f_l >= st)
+    assert left_only.sum() > 500 and right_only.sum() > 500
+    # single support runs from the other foot's toe-off to its strike, where the CoM crosses the line
+    assert np.all(lat[left_only] > -0.002) and np.all(lat[right_only] < 0.002)
+    assert np.mean(lat[left_only]) > 0.6 * amp and np.mean(lat[right_only]) < -0.6 * amp
+    assert np.abs(lat).max() == pytest.approx(amp, abs=0.002)
+    for leg in range(2):
+        hs_t = g.heel_strikes[leg][0]
+        assert len(hs_t) > 40 and np.all(np.abs(np.interp(hs_t, out.t, lat)) < 0.004)
+
+
+def test_ataxic_feet_are_placed_along_the_walking_direction(shared_data):
+    """With its noise off the ataxic user's step width is the configured one (1.6 times the fitted)
+    and the feet never cross, on a straight walk and on the demo walk's curves: the feet were placed
+    along the swayed CoM's heading, 16 deg p50 / 26 deg p95 off the walk, step widths IQR
+    0.032-0.339 m for 0.213 expected, the left foot right of the right 5.3 % of the time."""
+    from hilo.data.recordings import load_demo_walk
+
+    w = G.GaitParams().step_width_m * P.AtaxicConfig().step_width_scale
+    quiet = P.ProfileConfig(name="ataxic")
+    a = quiet.ataxic
+    a.wander_sd_m = a.stride_time_cv = a.step_length_sd_m = a.step_width_sd_m = 0.0
+    for walk, tol in (
+        (straight_walk(1.0, 30.0), 0.002),
+        (P.start_from_standstill(load_demo_walk(), 5.0), 0.02),
+    ):
+        u = U.user_from_trajectory(walk, profile=quiet)
+        wd = R.walking_direction(u.t, u.com_v)
+        n = np.stack([-np.sin(wd), np.cos(wd)], 1)
+        hs = u.heel_strikes
+        widths = []
+        for h0, h1 in zip(hs[:-1], hs[1:], strict=False):
+            k = np.searchsorted(u.t, 0.5 * (h0.t + h1.t))
+            if h0.leg != h1.leg and np.hypot(*u.com_v[k]) > 0.3:
+                widths.append(abs((h1.xy - h0.xy) @ n[k]))
+        widths = np.array(widths)
+        assert len(widths) > 40
+        assert np.median(widths) == pytest.approx(w, abs=tol)
+        assert np.percentile(widths, 75) - np.percentile(widths, 25) < 2 * tol
+        for pts in (u.feet, u.legs):  # left of the right foot, across the walk, all the time
+            assert np.min(np.sum((pts[:, 0] - pts[:, 1]) * n, axis=1)) > 0.05
+
+
+def _curving_walk():
+    t = np.arange(0, 25, DT)
+    th = 0.6 * np.sin(0.25 * t)
+    v = np.stack([np.cos(th), np.sin(th)], 1) * (1.0 + 0.2 * np.sin(0.7 * t))[:, None]
+    return Trajectory(t=t, xy=np.cumsum(v * DT, axis=0), vxy=v, source="synthetic")
+
+
+def _fingerprint(u):
+    hs = np.array([[h.t, h.leg, *h.xy] for h in u.heel_strikes])
+    return [
+        len(u.t),
+        len(hs),
+        *u.com.sum(0),
+        *u.legs.reshape(-1, 4).sum(0),
+        *u.feet.reshape(-1, 4).sum(0),
+        float((u.legs**2).sum()),
+        *hs.sum(0),
+    ]
+
+
+#: `_fingerprint` of each profile's user on `_curving_walk` and on the mocap trial vicon_zerowire, as
+#: the gait model and profiles gave them before the ataxic sway was locked to the legs' phase
+UNCHANGED_PROFILES = {
+    "normal": (
+        [893.0, 44.0, 10493.1009865, 2083.59656316, 10469.4196877, 2137.72819081, 10471.029924, 2029.64823397]
+        + [10378.573064, 2137.79476366, 10380.0001077, 2029.66298158, 337338.221697, 541.032618525, 22.0]
+        + [518.424440381, 103.507722439],
+        [109.0, 5.0, 55.3062174266, 23.3460857524, 47.8355036973, 12.2050310989, 47.9874226246, 34.5354373658]
+        + [
+            66.6751768432,
+            15.578718348,
+            70.4707551519,
+            28.3799003116,
+            213.112739104,
+            7.392,
+            2.0,
+            1.66192902378,
+        ]
+        + [0.932109278324],
+    ),
+    "slow": (
+        [
+            1622.0,
+            80.0,
+            19050.0832742,
+            3788.4129876,
+            19026.4321503,
+            3886.93616052,
+            19027.7729767,
+            3689.76352872,
+        ]
+        + [18933.8144355, 3886.87442383, 18935.9851566, 3690.10523916, 612885.277718, 1811.94069003, 40.0]
+        + [946.815736618, 185.091100343],
+        [197.0, 9.0, 100.559468534, 42.2281836651, 103.817439843, 29.3079921611, 102.703209248, 55.3068735959]
+        + [116.256223636, 29.7714366237, 114.373269965, 55.6435808525, 419.249787397, 23.9739396222, 5.0]
+        + [3.89691104208, 1.97615611256],
+    ),
+    "freezing": (
+        [
+            1613.0,
+            81.0,
+            18741.9385659,
+            4101.92799229,
+            18721.7900252,
+            4195.25368665,
+            18712.2430526,
+            4008.20209059,
+        ]
+        + [18644.5209861, 4194.67052388, 18633.1793721, 4009.72388605, 585723.44039, 1805.43145867, 41.0]
+        + [941.475408961, 194.130934179],
+        [155.0, 9.0, 79.1081926923, 33.2223423382, 83.6013271413, 23.105518148, 79.2776908598, 43.1754517461]
+        + [94.0940980866, 23.4762026496, 89.0262888113, 43.4542745005, 329.5139763, 20.0675944926, 5.0]
+        + [2.94838315932, 1.92475139144],
+    ),
+}
+
+
+@pytest.mark.parametrize("profile", sorted(UNCHANGED_PROFILES))
+def test_profiles_other_than_ataxic_are_unchanged_by_the_sway_lock(shared_data, profile):
+    """The normal, slow and freezing users (CoM, legs, feet, heel strikes) are those of before the
+    ataxic sway was locked to the legs' phase (their arrays compared equal bit for bit then; here
+    to 1e-9)."""
+    from hilo.sim.walker import load_user
+
+    synthetic, trial = UNCHANGED_PROFILES[profile]
+    u = U.user_from_trajectory(_curving_walk(), profile=P.ProfileConfig(name=profile))
+    assert _fingerprint(u) == pytest.approx(synthetic, rel=1e-9)
+    u = load_user("walking:vicon_zerowire", P.ProfileConfig(name=profile))
+    assert _fingerprint(u) == pytest.approx(trial, rel=1e-9)

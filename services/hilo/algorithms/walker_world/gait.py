@@ -242,6 +242,13 @@ class GaitVariation:
     step_width_sd_m: float = 0.0  # per-step foothold noise across it
     #: per sample of the path (N,): a further factor on the step length (festination), or None
     step_length_scale_t: np.ndarray | None = None
+    #: per sample (N, 2): the sway-free walking velocity the legs follow (their speed, stride phase
+    #: and the heading their feet are placed along), where the CoM path has a sway on top; None: the
+    #: CoM's own velocity
+    walk_v_t: np.ndarray | None = None
+    #: per sample (N,): the legs' common stride phase (`stride_phase`), where the profile drew it
+    #: first (to lock its sway to it); None: `generate_legs` derives it from the walking speed
+    stride_phase_t: np.ndarray | None = None
 
 
 @dataclass
@@ -255,24 +262,29 @@ class GeneratedGait:
     heel_strikes: list[tuple[np.ndarray, np.ndarray]]
 
 
-def generate_legs(
-    t: np.ndarray,
-    com: np.ndarray,
-    com_v: np.ndarray,
-    params: GaitParams,
-    var: GaitVariation | None = None,
-    rng: np.random.Generator | None = None,
-) -> GeneratedGait:
-    var = var or GaitVariation()
-    rng = rng or np.random.default_rng(0)
-    n = len(t)
-    dt = np.diff(t, append=t[-1] + (t[-1] - t[-2]))
-    speed = np.hypot(com_v[:, 0], com_v[:, 1])
-    th = heading_from_velocity(com_v, min_speed=0.05)
+def own_leg_phase(phase0: np.ndarray, leg: int) -> np.ndarray:
+    """Leg `leg`'s (0 = L, 1 = R) own stride phase from the common one (`stride_phase`): the walk
+    starts mid-stance / swing, not at a strike, the right foot half a stride after the left. Each foot
+    strikes where its phase is an integer and is in stance for `stance_frac` of a stride after it."""
+    return phase0 + (0.0 if leg == 0 else 0.5) + 0.25
+
+
+def step_lengths(speed: np.ndarray, params: GaitParams, var: GaitVariation) -> np.ndarray:
+    """The model's step length L (N,) at `speed` (N,) under the profile's variation."""
     L = params.step_length(speed) * var.step_length_scale
     if var.step_length_scale_t is not None:
         L = L * np.asarray(var.step_length_scale_t, dtype=float)
-    rate = speed / (2 * L)  # strides per second: a stance foot does not slip
+    return L
+
+
+def stride_phase(
+    t: np.ndarray, speed: np.ndarray, params: GaitParams, var: GaitVariation, rng: np.random.Generator
+) -> np.ndarray:
+    """The legs' common stride phase (N,), in strides from 0: it advances at v / (2 L(v)) strides/s
+    (a stance foot does not slip), each stride's rate scaled by one random factor (`stride_time_cv`,
+    drawn from `rng`). Each leg's own phase: `own_leg_phase`."""
+    dt = np.diff(t, append=t[-1] + (t[-1] - t[-2]))
+    rate = speed / (2 * step_lengths(speed, params, var))  # strides per second
     if var.stride_time_cv > 0:
         # one random cadence factor per stride, applied by the cumulative phase
         fac = np.exp(rng.normal(0, var.stride_time_cv, size=int(np.sum(rate * dt)) + 4))
@@ -282,6 +294,32 @@ def generate_legs(
         k = np.floor(phase0).astype(int)
         incr = rate * dt * fac[np.clip(k, 0, len(fac) - 1)]
         phase0 = np.cumsum(incr) - incr[0]
+    return phase0
+
+
+def generate_legs(
+    t: np.ndarray,
+    com: np.ndarray,
+    com_v: np.ndarray,
+    params: GaitParams,
+    var: GaitVariation | None = None,
+    rng: np.random.Generator | None = None,
+) -> GeneratedGait:
+    """Legs along the CoM path `com` (N, 2): footholds relative to the CoM at each heel strike, along
+    the walking direction. Speed, phase and direction come from `var.walk_v_t` where the profile gives
+    a sway-free walking velocity (the CoM's own `com_v` otherwise), the phase from `var.stride_phase_t`
+    where the profile drew it (`stride_phase` otherwise)."""
+    var = var or GaitVariation()
+    rng = rng or np.random.default_rng(0)
+    n = len(t)
+    walk_v = com_v if var.walk_v_t is None else np.asarray(var.walk_v_t, dtype=float)
+    speed = np.hypot(walk_v[:, 0], walk_v[:, 1])
+    th = heading_from_velocity(walk_v, min_speed=0.05)
+    L = step_lengths(speed, params, var)
+    if var.stride_phase_t is None:
+        phase0 = stride_phase(t, speed, params, var, rng)
+    else:
+        phase0 = np.asarray(var.stride_phase_t, dtype=float)
     R = rot(th)
     foot = np.zeros((n, 2, 2))
     shin = np.zeros((n, 2, 2))
@@ -290,7 +328,7 @@ def generate_legs(
     u_grid = np.linspace(0, 1, len(params.swing_profile))
     w = params.step_width_m * var.step_width_scale
     for leg in range(2):
-        ph = phase0 + (0.0 if leg == 0 else 0.5) + 0.25  # start mid-stance/swing, not at a strike
+        ph = own_leg_phase(phase0, leg)
         phase[:, leg] = ph
         side = 1.0 if leg == 0 else -1.0  # left foot on the left of the walking direction
         n_lo, n_hi = int(np.floor(ph[0])), int(np.floor(ph[-1])) + 1

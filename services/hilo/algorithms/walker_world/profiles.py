@@ -3,10 +3,16 @@
 - normal: the path as recorded.
 - slow: time stretched by 1 / `speed_scale` (same path, slower), strides shortened by
   `step_length_scale` on top of what the slower speed gives through L(v).
-- ataxic: slower; lateral sway at the stride frequency (`sway_amp_m`) plus a slow random lateral
-  wander (white noise low-passed at 1 / (2 pi `wander_tau_s`), stationary sd `wander_sd_m`, zero mean
-  over the walk: `lateral_wander`) added across the walking direction; wider
-  steps; irregular strides (per-stride cadence CV, per-step foothold noise).
+- ataxic: slower (`speed_scale`); a slow random lateral wander (white noise low-passed at
+  1 / (2 pi `wander_tau_s`), stationary sd `wander_sd_m`, zero mean over the walk: `lateral_wander`)
+  added across the walking direction gives the sway-free walk, which the legs follow: wider steps
+  (`step_width_scale`), irregular strides (per-stride cadence CV `stride_time_cv`, per-step foothold
+  noise `step_length_sd_m`, `step_width_sd_m`), feet placed along the sway-free walk's direction. On
+  top, across that direction, the CoM sways `sway_amp_m` * sin(2 pi phi_L), phi_L the left leg's own
+  stride phase (`gait.own_leg_phase`, irregular strides included): locked to the steps, over the foot
+  in stance (left while the left is in stance after its strike, right for the other half stride),
+  crossing the walk's line at each heel strike. The legs get that phase and walk velocity through the
+  `GaitVariation` (`stride_phase_t`, `walk_v_t`).
 - freezing: sudden stops and restarts: at Poisson times (`freeze_rate_per_s`; 0: no freezes) the
   progress along the path ramps to zero within `ramp_s`, stays for U(`freeze_min_s`, `freeze_max_s`),
   and ramps back; strides just before a freeze shortened (festination): over the `festination_s`
@@ -26,7 +32,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.signal import butter, sosfreqz
 
-from hilo.algorithms.walker_world.gait import GaitParams, GaitVariation
+from hilo.algorithms.walker_world.gait import GaitParams, GaitVariation, own_leg_phase, stride_phase
 from hilo.algorithms.walker_world.geometry import heading_from_velocity
 from hilo.data.trajectory import Trajectory, lowpass
 
@@ -42,7 +48,7 @@ class SlowConfig:
 @dataclass
 class AtaxicConfig:
     speed_scale: float = 0.75  # ataxic gait is slower than normal
-    sway_amp_m: float = 0.06  # lateral CoM sway at the stride frequency (normal ~2-3 cm)
+    sway_amp_m: float = 0.06  # lateral CoM sway, locked to the strides (normal ~2-3 cm)
     wander_sd_m: float = 0.08  # slow drift off the intended line
     wander_tau_s: float = 1.5
     step_width_scale: float = 1.6  # broad-based gait
@@ -199,13 +205,26 @@ def apply_profile(
         out = _time_warp(traj, np.full(int(np.ceil(traj.t[-1] / dt / c.speed_scale)) + 2, c.speed_scale), dt)
         th = heading_from_velocity(out.vxy, min_speed=0.05)
         nrm = np.stack([-np.sin(th), np.cos(th)], axis=1)
-        speed = np.hypot(*out.vxy.T)
-        # stride frequency from the fitted step-length model: v / (2 L(v))
-        f = speed / (2 * params.step_length(speed))
-        ph = np.cumsum(f * dt)
         wander = lateral_wander(len(out.t), dt, c.wander_tau_s, c.wander_sd_m, rng)
-        lat = c.sway_amp_m * np.sin(2 * np.pi * ph) + wander
-        xy = out.xy + nrm * lat[:, None]
+        # the sway-free walk: the slower path and its slow wander, which the legs follow
+        walk_xy = out.xy + nrm * wander[:, None]
+        walk_v = np.gradient(walk_xy, dt, axis=0)
+        var = GaitVariation(
+            step_width_scale=c.step_width_scale,
+            stride_time_cv=c.stride_time_cv,
+            step_length_sd_m=c.step_length_sd_m,
+            step_width_sd_m=c.step_width_sd_m,
+            walk_v_t=walk_v,
+        )
+        # the legs' own stride phase (its irregular strides included), drawn here so that the sway
+        # is locked to it: the CoM over the left foot while the left is in stance (its phase in
+        # (0, 0.5) after its strike), over the right for the other half, on the line at each strike
+        phase0 = stride_phase(out.t, np.hypot(*walk_v.T), params, var, rng)
+        var.stride_phase_t = phase0
+        th_w = heading_from_velocity(walk_v, min_speed=0.05)
+        nrm_w = np.stack([-np.sin(th_w), np.cos(th_w)], axis=1)
+        sway = c.sway_amp_m * np.sin(2 * np.pi * own_leg_phase(phase0, 0))
+        xy = walk_xy + nrm_w * sway[:, None]
         out = Trajectory(
             t=out.t,
             xy=xy,
@@ -213,12 +232,7 @@ def apply_profile(
             source=traj.source,
             meta=dict(out.meta, profile="ataxic"),
         )
-        return out, GaitVariation(
-            step_width_scale=c.step_width_scale,
-            stride_time_cv=c.stride_time_cv,
-            step_length_sd_m=c.step_length_sd_m,
-            step_width_sd_m=c.step_width_sd_m,
-        )
+        return out, var
     if cfg.name == "freezing":
         c = cfg.freezing
         holder = {}
