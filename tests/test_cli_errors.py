@@ -80,6 +80,19 @@ def test_an_endpoint_zenoh_refuses_is_one_line_and_exit_2():
     )
 
 
+@pytest.mark.parametrize("endpoint", ["tcp/127.0.0.1:99999", "foo/127.0.0.1:7447", "tcp/127.0.0.1"])
+def test_an_endpoint_zenoh_refuses_only_when_opening_is_exit_2_too(endpoint):
+    """Zenoh reads these as endpoints and refuses them only when it opens the session: a port out of
+    range, an unknown protocol, no port. Taken for a port in use, they were restarted for ever."""
+    r = subprocess.run(
+        [sys.executable, "-m", "hilo.cli", "router", "--listen", endpoint],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "cannot open a router on" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_a_port_in_use_is_exit_1_which_the_launcher_restarts():
     """A router that cannot bind is no usage error: exit 2 would mark it failed for good in `hilo
     launch`, and the port may come free."""

@@ -663,6 +663,25 @@ def test_sim_walker_keeps_the_traceback_of_a_bug_inside_its_world(monkeypatch):
         _sim()
 
 
+@pytest.mark.parametrize(
+    "rows",
+    [
+        "0.0,0.0,0.0\n",  # one row: fewer than 4 samples
+        "# t,x,y\n",  # no rows
+        "0.0,0.0,0.0\n0.1,0.1,0.0\n0.1,0.2,0.0\n0.2,0.3,0.0\n0.3,0.4,0.0\n",  # a stamp twice
+        "0.3,0.0,0.0\n0.2,0.1,0.0\n0.1,0.2,0.0\n0.0,0.3,0.0\n",  # time reversed
+        "0.0,0.0\n0.1,0.1\n0.2,0.2\n0.3,0.3\n0.4,0.4\n",  # t,x only
+    ],
+)
+def test_a_csv_that_holds_no_walk_is_a_configuration_error(rows, tmp_path, capsys):
+    """Found by resampling it, these raised a ValueError's traceback (exit 1, restarted by the launcher)."""
+    f = tmp_path / "walk.csv"
+    f.write_text(rows)
+    with pytest.raises(SystemExit) as e:
+        _sim(trajectory=f"csv:{f}", start_ramp_s=0.0)
+    assert e.value.code == 2 and "not a t,x,y" in capsys.readouterr().err
+
+
 def test_an_on_grid_csv_with_a_gap_is_bridged_as_one_off_the_grid(tmp_path):
     """A 28 ms file with a NaN row was kept as it was, gap and all: `cannot convert float NaN to integer`
     as a configuration error; off the grid such a gap is bridged by the resampling."""

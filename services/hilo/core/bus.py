@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -370,6 +371,9 @@ def keyexpr_intersects(a: str, b: str) -> bool:
         raise ValueError(f"invalid key expression {a!r} or {b!r}: {e}") from None
 
 
+_ADDRESS_IN_USE = re.compile(r"Address already in use|os error 98\b|EADDRINUSE")
+
+
 class BadBusConfig(ValueError):
     """A Zenoh configuration that Zenoh cannot read (an endpoint written wrong): the user's to fix."""
 
@@ -389,7 +393,12 @@ def open_router(listen: list[str] | None = None, zenoh_config_file: str = "route
     try:
         return zenoh.open(zc)
     except zenoh.ZError as e:
-        raise BusOpenError(str(e)) from None
+        # Zenoh 1.10 reports most bad settings only here (a port out of range, an unknown protocol, a host
+        # that does not resolve or is not this machine's, a TLS key file missing), and has no error
+        # kinds: a port in use is told by its OS error, the one failure that may clear by itself
+        if _ADDRESS_IN_USE.search(str(e)):
+            raise BusOpenError(str(e)) from None
+        raise BadBusConfig(str(e)) from None
 
 
 def init_logging(level: str = "error") -> None:

@@ -110,11 +110,13 @@ def load_user(
     if kind == "csv":
         # on the scan grid, with velocities (a t,x,y file has none; one at another rate played one
         # sample per scan at the wrong speed)
-        try:
+        try:  # rows np.loadtxt cannot read, too few, stamps not increasing: the file's fault
             rows = recordings.load_demo_walk(arg)
-        except ValueError as e:  # rows np.loadtxt cannot read: the file's fault
+            if rows.xy.ndim != 2 or rows.xy.shape[1] != 2:
+                raise ValueError(f"{rows.xy.shape[1] if rows.xy.ndim == 2 else 0} position columns")
+            walk = to_grid(rows, period_s)
+        except (ValueError, IndexError) as e:
             raise TrajectoryError(f"{arg}: not a t,x,y[,vx,vy] CSV ({e})") from None
-        walk = to_grid(rows, period_s)
         return user_from_trajectory(start_from_standstill(walk, start_ramp_s), profile=profile)
     raise TrajectoryError(f"trajectory {spec!r}: expected demo, walking:<trial> or csv:<path>")
 
