@@ -834,6 +834,20 @@ def test_ataxic_sway_is_locked_to_the_legs_stance():
         assert len(hs_t) > 40 and np.all(np.abs(np.interp(hs_t, out.t, lat)) < 0.004)
 
 
+def test_ataxic_first_and_last_footholds_lie_on_the_walk_too():
+    """Footholds before the walk's first sample and after its last are extrapolated from one state:
+    taken from the swayed CoM, the first stride's feet stood sway_amp_m (6 cm) off the walk line."""
+    quiet = P.ProfileConfig(name="ataxic")
+    a = quiet.ataxic
+    a.wander_sd_m = a.stride_time_cv = a.step_length_sd_m = a.step_width_sd_m = 0.0
+    out, var = P.apply_profile(straight_walk(1.0, 20.0), quiet)
+    assert abs(out.xy[0, 1]) > 0.05  # the CoM starts swayed
+    g = G.generate_legs(out.t, out.xy, out.vxy, G.GaitParams(), var, np.random.default_rng(0))
+    half = G.GaitParams().step_width_m * a.step_width_scale / 2
+    for k in (0, -1):
+        assert g.foot[k, :, 1] == pytest.approx([half, -half], abs=1e-6)
+
+
 def test_ataxic_feet_are_placed_along_the_walking_direction(shared_data):
     """With its noise off the ataxic user's step width is the configured one (1.6 times the fitted)
     and the feet never cross, on a straight walk and on the demo walk's curves: the feet were placed

@@ -246,6 +246,9 @@ class GaitVariation:
     #: and the heading their feet are placed along), where the CoM path has a sway on top; None: the
     #: CoM's own velocity
     walk_v_t: np.ndarray | None = None
+    #: per sample (N, 2): the sway-free walk itself, where the footholds are placed (the first and
+    #: last, extrapolated from one sample, lay on the swayed CoM: 6 cm off); None: the CoM path
+    walk_xy_t: np.ndarray | None = None
     #: per sample (N,): the legs' common stride phase (`stride_phase`), where the profile drew it
     #: first (to lock its sway to it); None: `generate_legs` derives it from the walking speed
     stride_phase_t: np.ndarray | None = None
@@ -327,6 +330,7 @@ def generate_legs(
     hs_out = []
     u_grid = np.linspace(0, 1, len(params.swing_profile))
     w = params.step_width_m * var.step_width_scale
+    base = com if var.walk_xy_t is None else np.asarray(var.walk_xy_t, dtype=float)  # where feet land
     for leg in range(2):
         ph = own_leg_phase(phase0, leg)
         phase[:, leg] = ph
@@ -338,7 +342,7 @@ def generate_legs(
             tj = np.interp(j, ph, t, left=np.nan, right=np.nan)
             if np.isfinite(tj):
                 cj, Rj, Lj = (
-                    np.array([np.interp(tj, t, com[:, 0]), np.interp(tj, t, com[:, 1])]),
+                    np.array([np.interp(tj, t, base[:, 0]), np.interp(tj, t, base[:, 1])]),
                     rot(np.interp(tj, t, th)),
                     np.interp(tj, t, L),
                 )
@@ -348,7 +352,7 @@ def generate_legs(
                 i = 0 if j <= ph[0] else n - 1
                 dphi = j - ph[i]
                 Lj = L[i]
-                cj, Rj = com[i], R[i]
+                cj, Rj = base[i], R[i]
                 ahead = params.hs_ahead_frac * Lj + dphi * 2 * Lj
             off = np.array([ahead, side * w / 2])
             off += [rng.normal(0, var.step_length_sd_m) if var.step_length_sd_m else 0.0, 0.0]

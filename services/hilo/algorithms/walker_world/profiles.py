@@ -215,6 +215,7 @@ def apply_profile(
             step_length_sd_m=c.step_length_sd_m,
             step_width_sd_m=c.step_width_sd_m,
             walk_v_t=walk_v,
+            walk_xy_t=walk_xy,
         )
         # the legs' own stride phase (its irregular strides included), drawn here so that the sway
         # is locked to it: the CoM over the left foot while the left is in stance (its phase in
