@@ -72,7 +72,16 @@ def test_planner_service(router, tmp_path):
             bad.sha256 = "0" * 64
             wpub.put(bad)
             wpub.put(to_message(good))
-            assert wait_for(lambda: any("policy v7" in h.detail for h in health), 5)
+            # the user walks on meanwhile: health names the policy only while it plans, and the swap
+            # and a health message both had to land within stale_after_s of the last forecast (it
+            # failed that race on a quiet machine too)
+            deadline, i = time.monotonic() + 5.0, 60
+            while not any("policy v7" in h.detail for h in health) and time.monotonic() < deadline:
+                opub.put(m.Odometry(v=cmds[-1].v, w=cmds[-1].w))
+                fpub.put(_forecast(i * 0.028), source_stamp_ns=m.now_ns())
+                i += 1
+                time.sleep(0.028)
+            assert any("policy v7" in h.detail for h in health), [h.detail for h in health[-3:]]
             assert any(h.dropped.get("weights_sha256", 0) == 1 for h in health)
             assert (tmp_path / "policy.safetensors").exists()  # the last good weights persist
             # The user is lost: commands ramp down smoothly to zero.
