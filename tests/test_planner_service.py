@@ -65,9 +65,13 @@ def test_planner_service(router, tmp_path):
             assert rollouts[-1].n_samples == 50 and len(rollouts[-1].sampled_xy) == 50 * 10 * 2
             assert len(rollouts[-1].executed_xy) == 10 * 2  # what runs, beside the samples
             assert len(transitions[-1].human_forecast) == 40 and len(transitions[-1].action) == 2
-            # Weights: a corrupted package is rejected, a good one swapped in live.
-            net = policy_model.FollowPolicy()
-            good = weights.pack("policy", net.architecture(), net.state_dict(), version=7)
+            # Weights: a corrupted package is rejected, a good one swapped in live (the committed tensors
+            # as version 7: an untrained net swapped in left the rest of the test to its random output)
+            from dataclasses import replace
+
+            from hilo.planner.service import PlannerServiceConfig
+
+            good = replace(weights.load(PlannerServiceConfig().weights_dir, "policy"), version=7)
             bad = to_message(good)
             bad.sha256 = "0" * 64
             wpub.put(bad)
