@@ -147,13 +147,9 @@ class SimJoint(Service):
             raise BadConfiguration(
                 self.name, f"pretension_s = {c.pretension_s!r} must be > 0 (rounded up to whole E windows)"
             )
-        for name in ("episode_s", "rest_s"):
+        for name, least in (("episode_s", window_s), ("rest_s", 0.0)):
             v = getattr(c, name)
-            n = v / window_s
-            if (
-                not (math.isfinite(v) and v >= (window_s if name == "episode_s" else 0))
-                or abs(n - round(n)) > 1e-6
-            ):
+            if not (math.isfinite(v) and v >= least) or abs(v / window_s - round(v / window_s)) > 1e-6:
                 raise BadConfiguration(
                     self.name,
                     f"{name} = {v!r} must be a whole number of E windows ({window_s:g} s: 25 samples)",

@@ -98,9 +98,7 @@ def load_user(
             if profile.name == "normal" and trial.has_legs:
                 return user_from_leg_trial(c3d.resample_legs(trial, period_s=period_s))
             # a profile transforms the pelvis path, with legs from the gait model (as for ETH/UCY)
-            pelvis = data_path(*walking.PELVIS_DIR, f"{csv_name}.csv")
-            if not pelvis.exists():
-                raise TrajectoryError(f"walking trial {arg!r}: profile {profile.name!r} needs {pelvis}")
+            pelvis = data_path(*walking.PELVIS_DIR, f"{csv_name}.csv")  # DataNotFound if absent
             # resampled onto the scan grid as every evaluation does (its native 100-240 Hz samples, one
             # per scan, had the user walk 1.4-6.7 times too slowly)
             pelvis_traj = walking.load_pelvis(pelvis, resampled=True, period_s=period_s)
